@@ -1,0 +1,1 @@
+"""PUBA's agents: PPO training and evaluation against the PUBA envs, and baselines."""

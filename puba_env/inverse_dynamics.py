@@ -1,0 +1,58 @@
+"""Exact discrete inverse dynamics: the joint torques that reproduce a 50 FPS joint trajectory.
+
+The paper derives its actions from mocap by inverse dynamics on finite differences. Here the
+differences match MuJoCo's Euler step exactly (velocity = backward difference, acceleration =
+difference of consecutive velocities) and `mjENBL_INVDISCRETE` makes `mj_inverse` the inverse of
+`mj_step`, so simulating the returned torques reproduces the trajectory to round-off.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from puba_env.agent import ProxyAgent
+
+
+@dataclass(frozen=True)
+class InverseDynamicsResult:
+    """States and torques of a trajectory q_0..q_{T-1}.
+
+    `qpos[i], qvel[i]` is the state at frame i + 1 (frame 0 has no backward velocity);
+    `torque[i]` (N·m) drives state i to state i + 1, so there is one torque fewer than states.
+    `saturated[i]` marks torques beyond the agent's limits: simulating such a step with the
+    clipped torque will not reproduce the trajectory.
+    """
+
+    qpos: np.ndarray  # (T - 1, nq)
+    qvel: np.ndarray  # (T - 1, nq)
+    torque: np.ndarray  # (T - 2, nq)
+    saturated: np.ndarray  # (T - 2,) bool
+
+
+def finite_differences(qpos: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Backward-difference velocities (T - 1, nq) and accelerations (T - 2, nq)."""
+    qvel = np.diff(qpos, axis=0) / dt
+    qacc = np.diff(qvel, axis=0) / dt
+    return qvel, qacc
+
+
+def inverse_dynamics(agent: ProxyAgent, qpos: np.ndarray) -> InverseDynamicsResult:
+    """Torques that make the proxy agent follow `qpos` (T, nq), sampled at the agent's rate."""
+    qpos = agent.check_qpos(qpos)
+    if qpos.ndim != 2 or qpos.shape[0] < 3:
+        raise ValueError(f"qpos must be (T, nq) with T >= 3 frames, got shape {qpos.shape}")
+    m = agent.model
+    qvel, qacc = finite_differences(qpos, agent.dt)
+    d = mujoco.MjData(m)
+    torque = np.empty_like(qacc)
+    for t in range(qacc.shape[0]):
+        d.qpos[:] = qpos[t + 1]
+        d.qvel[:] = qvel[t]
+        d.qacc[:] = qacc[t]
+        mujoco.mj_inverse(m, d)
+        torque[t] = d.qfrc_inverse
+    saturated = np.any(np.abs(torque) > agent.torque_limit * (1.0 + 1e-9), axis=1)
+    return InverseDynamicsResult(qpos=qpos[1:], qvel=qvel, torque=torque, saturated=saturated)

@@ -1,0 +1,1 @@
+"""PUBA's renderer: keypoint rollouts to skeleton and photo-animation video."""
