@@ -114,18 +114,9 @@ def shard_paths(root: Path) -> list[Path]:
     return sorted(Path(root).glob("shard_*.npz"))
 
 
-def load_dataset(root: str | Path) -> Dataset:
-    """Load every shard under `root` and its stats; errors name the file and the problem."""
+def load_shard_arrays(root: str | Path) -> dict[str, np.ndarray]:
+    """Concatenate the arrays of every shard under `root`; errors name the shard."""
     root = Path(root)
-    if not root.is_dir():
-        raise DatasetError(f"dataset directory {root} does not exist")
-    stats_path = root / STATS_FILE
-    if not stats_path.is_file():
-        raise DatasetError(f"{stats_path} is missing: was `puba-data generate` run to the end?")
-    try:
-        stats = json.loads(stats_path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise DatasetError(f"cannot read {stats_path}: {exc}") from exc
     paths = shard_paths(root)
     if not paths:
         raise DatasetError(f"no shard_*.npz files in {root}")
@@ -144,7 +135,22 @@ def load_dataset(root: str | Path) -> Dataset:
     for k, a in arrays.items():
         if a.shape[0] != n:
             raise DatasetError(f"{root}: array {k} has {a.shape[0]} rows, expected {n}")
-    return Dataset(root=root, arrays=arrays, stats=stats)
+    return arrays
+
+
+def load_dataset(root: str | Path) -> Dataset:
+    """Load every shard under `root` and its stats; errors name the file and the problem."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"dataset directory {root} does not exist")
+    stats_path = root / STATS_FILE
+    if not stats_path.is_file():
+        raise DatasetError(f"{stats_path} is missing: was `puba-data generate` run to the end?")
+    try:
+        stats = json.loads(stats_path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"cannot read {stats_path}: {exc}") from exc
+    return Dataset(root=root, arrays=load_shard_arrays(root), stats=stats)
 
 
 def compute_stats(arrays: dict[str, np.ndarray]) -> dict:

@@ -48,7 +48,7 @@
         <body name="head" pos="0 0 0.4906">
           <joint name="neck_flex" stiffness="10" axis="1 0 0" range="-60 50" damping="1" armature="0.05"/>
           <joint name="neck_lateral" stiffness="10" axis="0 1 0" range="-40 40" damping="1" armature="0.05"/>
-          <joint name="neck_yaw" stiffness="10" axis="0 0 1" range="-70 70" damping="1" armature="0.05"/>
+          <joint name="neck_yaw" stiffness="5" axis="0 0 1" range="-70 70" damping="1" armature="0.05"/>
           <geom name="neck" fromto="0 0 0 0 -0.01 0.08" size="0.05" mass="1.2"/>
           <geom name="head" type="sphere" pos="0 -0.02 0.14" size="0.1" mass="4.47"/>
           <site name="nose" pos="0 -0.07 0.098"/>
@@ -87,19 +87,19 @@
   </worldbody>
 
   <actuator>
-    <motor name="waist_flex" joint="waist_flex" gear="200"/>
-    <motor name="waist_lateral" joint="waist_lateral" gear="200"/>
-    <motor name="waist_twist" joint="waist_twist" gear="80"/>
+    <motor name="waist_flex" joint="waist_flex" gear="300"/>
+    <motor name="waist_lateral" joint="waist_lateral" gear="300"/>
+    <motor name="waist_twist" joint="waist_twist" gear="100"/>
     <motor name="neck_flex" joint="neck_flex" gear="20"/>
     <motor name="neck_lateral" joint="neck_lateral" gear="20"/>
-    <motor name="neck_yaw" joint="neck_yaw" gear="10"/>
+    <motor name="neck_yaw" joint="neck_yaw" gear="15"/>
     <motor name="l_shoulder_flex" joint="l_shoulder_flex" gear="40"/>
     <motor name="l_shoulder_abd" joint="l_shoulder_abd" gear="40"/>
-    <motor name="l_shoulder_rot" joint="l_shoulder_rot" gear="10"/>
-    <motor name="l_elbow" joint="l_elbow" gear="15"/>
+    <motor name="l_shoulder_rot" joint="l_shoulder_rot" gear="20"/>
+    <motor name="l_elbow" joint="l_elbow" gear="25"/>
     <motor name="r_shoulder_flex" joint="r_shoulder_flex" gear="40"/>
     <motor name="r_shoulder_abd" joint="r_shoulder_abd" gear="40"/>
-    <motor name="r_shoulder_rot" joint="r_shoulder_rot" gear="10"/>
-    <motor name="r_elbow" joint="r_elbow" gear="15"/>
+    <motor name="r_shoulder_rot" joint="r_shoulder_rot" gear="20"/>
+    <motor name="r_elbow" joint="r_elbow" gear="25"/>
   </actuator>
 </mujoco>

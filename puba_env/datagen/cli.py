@@ -1,0 +1,136 @@
+"""`puba-data`: generate the dynamics model's training data, and look at it.
+
+    puba-data generate --frames N --out DIR --seed S [--bvh DIR] [--h36m FILE]
+    puba-data inspect DIR [--sheet FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from puba_env.dataset import SOURCES, SPLITS, DatasetError, load_dataset
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from puba_env.datagen.pipeline import GenerateConfig, generate
+    bvh_files: list[str] = []
+    if args.bvh is not None:
+        bvh_dir = Path(args.bvh)
+        if not bvh_dir.is_dir():
+            print(f"error: --bvh {bvh_dir}: not a directory", file=sys.stderr)
+            return 2
+        bvh_files = [str(p) for p in sorted(bvh_dir.glob("*.bvh"))]
+        if not bvh_files:
+            print(f"error: --bvh {bvh_dir}: no .bvh files in it", file=sys.stderr)
+            return 2
+    if args.h36m is not None and not Path(args.h36m).is_file():
+        print(f"error: --h36m {args.h36m}: no such file", file=sys.stderr)
+        return 2
+    if args.frames <= 0:
+        print(f"error: --frames must be positive, got {args.frames}", file=sys.stderr)
+        return 2
+    config = GenerateConfig(frames=args.frames, seed=args.seed, bvh_files=bvh_files,
+                            h36m_file=args.h36m, frames_per_shard=args.frames_per_shard)
+    try:
+        stats_path = generate(args.out, config, progress=not args.quiet)
+    except (DatasetError, ValueError, OSError) as exc:
+        # Shards finished before the failure stay on disk; a rerun resumes after them.
+        print(f"error: {exc}", file=sys.stderr)
+        print(f"shards written so far are kept in {args.out}; fix the input and rerun to "
+              f"resume", file=sys.stderr)
+        return 1
+    print(f"dataset: {Path(args.out).resolve()} (stats: {stats_path})")
+    return 0
+
+
+def counts_table(ds) -> str:
+    """Frames per source (rows) and split (columns), as a markdown table."""
+    lines = ["| source | " + " | ".join(SPLITS) + " | all |",
+             "|---" * (len(SPLITS) + 2) + "|"]
+    for s, name in enumerate(SOURCES):
+        row = [int(np.sum((ds["source"] == s) & (ds["split"] == k))) for k in range(len(SPLITS))]
+        lines.append(f"| {name} | " + " | ".join(map(str, row)) + f" | {sum(row)} |")
+    tot = [int(np.sum(ds["split"] == k)) for k in range(len(SPLITS))]
+    lines.append("| all | " + " | ".join(map(str, tot)) + f" | {len(ds)} |")
+    return "\n".join(lines)
+
+
+def contact_sheet(ds, path: Path, per_family: int = 8, seed: int = 0) -> Path:
+    """A PNG with one row of sample skeleton frames per motion family."""
+    import cv2
+
+    from puba_render.draw import canvas, draw_skeleton, draw_text, grid
+    rng = np.random.default_rng(seed)
+    families = ds.stats.get("families", [])
+    mocap = ds["source"] == SOURCES.index("mocap")
+    rows = []
+    for code, name in enumerate(families):
+        idx = np.nonzero(mocap & (ds["family"] == code))[0]
+        if idx.size == 0:
+            continue
+        pick = np.sort(rng.choice(idx, size=min(per_family, idx.size), replace=False))
+        cells = []
+        for i in pick:
+            img = draw_skeleton(canvas(), ds["keypoints"][i])
+            cells.append(draw_text(img, f"{name} #{int(ds['episode'][i]) % 1000000}", (6, 16)))
+        while len(cells) < per_family:
+            cells.append(canvas())
+        rows.extend(cells)
+    if not rows:
+        raise DatasetError(f"{ds.root}: no mocap frames to draw")
+    sheet = grid(rows, cols=per_family, pad=2)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.png")
+    if not cv2.imwrite(str(tmp), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
+        raise OSError(f"cannot write {path}")
+    tmp.replace(path)
+    return path
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    try:
+        ds = load_dataset(args.dir)
+    except DatasetError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(f"dataset {Path(args.dir).resolve()}: {len(ds)} frames, "
+          f"{ds.episodes().size} episodes")
+    print(counts_table(ds))
+    fam = ds.stats.get("families", [])
+    per_fam = {fam[c] if c < len(fam) else str(c): int(np.sum(ds["family"] == c))
+               for c in np.unique(ds["family"])}
+    print("frames per motion family:", ", ".join(f"{k} {v}" for k, v in per_fam.items()))
+    sheet = Path(args.sheet) if args.sheet else Path(args.dir) / "contact_sheet.png"
+    print(f"contact sheet: {contact_sheet(ds, sheet).resolve()}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="puba-data", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    g = sub.add_parser("generate", help="generate (or resume) a dataset")
+    g.add_argument("--frames", type=int, required=True,
+                   help="about how many procedural frames (mocap-like plus augmented)")
+    g.add_argument("--out", required=True, help="output directory")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--bvh", help="directory of .bvh files to add as mocap")
+    g.add_argument("--h36m", help="Human3.6M data_3d_h36m.npz to add as mocap")
+    g.add_argument("--frames-per-shard", type=int, default=20000)
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_generate)
+    i = sub.add_parser("inspect", help="counts per source and split, and a contact sheet")
+    i.add_argument("dir")
+    i.add_argument("--sheet", help="where to write the contact-sheet PNG "
+                                   "(default DIR/contact_sheet.png)")
+    i.set_defaults(func=_inspect)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

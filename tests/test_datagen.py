@@ -1,0 +1,143 @@
+import json
+
+import numpy as np
+import pytest
+
+from puba_env.dataset import SOURCES, SPLITS, DatasetError, load_dataset
+from puba_env.datagen import cli
+from puba_env.datagen.motions import FAMILIES, MotionLibrary
+from puba_env.datagen.pipeline import (Episode, GenerateConfig, ShardBuilder, generate)
+from puba_env.inverse_dynamics import inverse_dynamics
+from puba_env.simulation import Simulator
+
+SMALL = dict(frames=3000, frames_per_shard=1500, seed=7)
+
+
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds")
+    generate(out, GenerateConfig(**SMALL), progress=False, log=lambda s: None)
+    return out
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_motion_families_are_human_and_in_range(agent, family):
+    lib = MotionLibrary(agent)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        clip = lib.sample(rng, family)
+        q = clip.qpos
+        assert q.shape[1] == agent.num_dofs and q.shape[0] >= 60
+        assert np.all(q >= agent.lower) and np.all(q <= agent.upper)
+        assert not lib.passes_through_torso(q)
+        speed = np.abs(np.diff(q, axis=0)).max() * 50
+        assert speed < 12.0  # rad/s: brisk human motion, no jumps
+        idyn = inverse_dynamics(agent, q)
+        assert idyn.saturated.mean() < 0.02
+
+
+def test_torso_penetration_is_detected(agent):
+    lib = MotionLibrary(agent)
+    q = agent.rest_qpos()
+    # Right arm swung across the body into the torso.
+    q[agent.dof_index("r_shoulder_abd")] = np.radians(-40)
+    q[agent.dof_index("r_shoulder_flex")] = np.radians(10)
+    q[agent.dof_index("r_elbow")] = np.radians(100)
+    q[agent.dof_index("r_shoulder_rot")] = np.radians(70)
+    assert lib.passes_through_torso(q[None])
+    assert not lib.passes_through_torso(agent.rest_qpos()[None])
+
+
+def test_stored_transitions_replay_in_mujoco(agent, small_dataset):
+    ds = load_dataset(small_dataset)
+    act = ds["action"]
+    idx = np.nonzero(np.all(np.isfinite(act), axis=1))[0]
+    assert np.all(ds["episode"][idx] == ds["episode"][idx + 1])
+    nq, _ = Simulator(agent).step(ds["qpos"][idx], ds["qvel"][idx], act[idx])
+    err = np.abs(agent.keypoints(nq) - ds["keypoints"][idx + 1]).max()
+    assert err < 0.01
+    np.testing.assert_allclose(ds["keypoints"][idx + 1] - ds["keypoints"][idx], ds["dx"][idx + 1],
+                               atol=1e-3)
+    # One NaN action per episode: its last frame.
+    assert np.sum(~np.all(np.isfinite(act), axis=1)) == ds.episodes().size
+
+
+def test_sources_splits_and_stats(small_dataset):
+    ds = load_dataset(small_dataset)
+    for s in SOURCES:
+        assert np.sum(ds["source"] == SOURCES.index(s)) > 0, s
+    for e in ds.episodes():
+        assert np.unique(ds["split"][ds["episode"] == e]).size == 1
+    st = ds.stats
+    assert len(st["torque_std"]) == 14 and np.all(np.array(st["torque_std"]) > 0)
+    assert np.array(st["keypoint_min"]).shape == (13, 2)
+    kp = ds["keypoints"][ds["split"] == SPLITS.index("train")]
+    assert np.all(kp >= np.array(st["keypoint_min"]) - 1e-3)
+    dxn = ds["dx"] / np.array(st["dx_scale"])
+    assert np.abs(dxn[ds["split"] == 0]).max() <= 1.0
+    assert st["counts"]["frames"] == len(ds)
+    # The mix follows the paper: most frames are augmented.
+    frac = np.mean(ds["source"] == SOURCES.index("mocap"))
+    assert 0.2 < frac < 0.45
+
+
+def test_noise_augmentation_has_half_the_torque_std(agent):
+    cfg = GenerateConfig(frames=100)
+    sigma = np.linspace(1, 14, 14)
+    b = ShardBuilder(agent, Simulator(agent), cfg, sigma, np.random.default_rng(0))
+    q = np.tile(agent.rest_qpos(), (200, 1))
+    act = np.zeros((200, 14))
+    act[-1] = np.nan
+    ep = Episode(q, np.zeros_like(q), act, "mocap", 0, 0)
+    noisy = b.noise_windows([ep], 40)
+    a = np.concatenate([e.action[:-1] for e in noisy])
+    assert all(e.source == SOURCES.index("noise") for e in noisy)
+    np.testing.assert_allclose(a.std(axis=0), 0.5 * sigma, rtol=0.1)
+    passive = b.passive_windows([ep], 20)
+    pa = np.concatenate([e.action[:-1] for e in passive])
+    assert np.abs(pa).max() < 0.05 * sigma.max() * 6
+
+
+def test_generation_is_deterministic_and_resumes(tmp_path, small_dataset):
+    out = tmp_path / "again"
+    generate(out, GenerateConfig(**SMALL), progress=False, log=lambda s: None)
+    a, b = load_dataset(small_dataset), load_dataset(out)
+    for k in a.arrays:
+        np.testing.assert_array_equal(a[k], b[k])
+    shards = sorted(out.glob("shard_*.npz"))
+    assert len(shards) == 2
+    keep_mtime = shards[0].stat().st_mtime_ns
+    shards[1].unlink()
+    generate(out, GenerateConfig(**SMALL), progress=False, log=lambda s: None)
+    assert shards[0].stat().st_mtime_ns == keep_mtime  # not redone
+    c = load_dataset(out)
+    for k in a.arrays:
+        np.testing.assert_array_equal(a[k], c[k])
+    with pytest.raises(DatasetError, match="other settings"):
+        generate(out, GenerateConfig(frames=3000, frames_per_shard=1500, seed=8),
+                 progress=False, log=lambda s: None)
+
+
+def test_bad_mocap_keeps_shards_and_fails(tmp_path):
+    def loader(spec):
+        raise ValueError(f"{spec.split(':', 1)[1]}: line 3: expected ROOT")
+    out = tmp_path / "m"
+    cfg = GenerateConfig(frames=1500, frames_per_shard=1500, bvh_files=["/x/broken.bvh"])
+    with pytest.raises(ValueError, match="broken.bvh"):
+        generate(out, cfg, load_mocap=loader, progress=False, log=lambda s: None)
+    assert (out / "shard_00000.npz").is_file()
+    assert not (out / "stats.json").exists()
+    assert not list(out.glob("*.tmp"))
+
+
+def test_cli_inspect_and_errors(small_dataset, tmp_path, capsys):
+    sheet = tmp_path / "sheet.png"
+    assert cli.main(["inspect", str(small_dataset), "--sheet", str(sheet)]) == 0
+    out = capsys.readouterr().out
+    assert "| mocap |" in out and "contact sheet" in out
+    assert sheet.stat().st_size > 1000
+    assert cli.main(["inspect", str(tmp_path / "missing")]) == 1
+    assert cli.main(["generate", "--frames", "10", "--out", str(tmp_path / "o"),
+                     "--bvh", str(tmp_path / "nodir")]) == 2
+    stats = json.loads((small_dataset / "stats.json").read_text())
+    assert stats["families"][:len(FAMILIES)] == list(FAMILIES)
