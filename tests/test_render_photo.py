@@ -1,0 +1,138 @@
+import cv2
+import numpy as np
+import pytest
+
+from puba_env.skeleton import KEYPOINT_INDEX as K
+from puba_render.demo_person import demo_person
+from puba_render.photo import PhotoAnimator, ThinPlateSpline
+
+GREY = 128
+
+
+def grey_person():
+    """A grey 256x256 photo with a red right forearm; keypoints of a front-facing person."""
+    kp = np.zeros((13, 2))
+    kp[K["hip"]] = (128, 190)
+    kp[K["r_hip"]] = (110, 190)
+    kp[K["l_hip"]] = (146, 190)
+    kp[K["spine"]] = (128, 150)
+    kp[K["thorax"]] = (128, 110)
+    kp[K["nose"]] = (128, 92)
+    kp[K["head"]] = (128, 72)
+    kp[K["r_shoulder"]] = (98, 112)
+    kp[K["l_shoulder"]] = (158, 112)
+    kp[K["r_elbow"]] = (88, 150)
+    kp[K["l_elbow"]] = (168, 150)
+    kp[K["r_wrist"]] = (84, 186)
+    kp[K["l_wrist"]] = (172, 186)
+    img = np.full((256, 256, 3), GREY, np.uint8)
+    e, w = kp[K["r_elbow"]], kp[K["r_wrist"]]
+    cv2.line(img, tuple(int(v) for v in e), tuple(int(v) for v in w), (230, 20, 20), 6, cv2.LINE_AA)
+    return img, kp
+
+
+def red_mask(img):
+    f = img.astype(int)
+    return (f[..., 0] > 150) & (f[..., 1] < 90) & (f[..., 2] < 90)
+
+
+def rotate(p, c, ang):
+    d = p - c
+    cs, sn = np.cos(ang), np.sin(ang)
+    return c + np.array([cs * d[0] - sn * d[1], sn * d[0] + cs * d[1]])
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.6, 1.3, 2.2, -0.8])
+def test_red_forearm_follows_its_keypoints(angle):
+    img, kp = grey_person()
+    anim = PhotoAnimator(img, kp)
+    new = kp.copy()
+    # Swing the whole right arm about the shoulder and bend the elbow a little more.
+    for name in ("r_elbow", "r_wrist"):
+        new[K[name]] = rotate(kp[K[name]], kp[K["r_shoulder"]], angle)
+    new[K["r_wrist"]] = rotate(new[K["r_wrist"]], new[K["r_elbow"]], 0.3 * angle)
+    frame = anim.render(new)
+    assert frame.shape == img.shape and frame.dtype == np.uint8
+    m = red_mask(frame)
+    assert m.sum() > 0.7 * red_mask(img).sum()
+    ys, xs = np.nonzero(m)
+    centroid = np.array([xs.mean(), ys.mean()])
+    # The drawn red segment is elbow-to-wrist, so its centroid is their midpoint.
+    ref = 0.5 * (kp[K["r_elbow"]] + kp[K["r_wrist"]])
+    rest_centroid = np.array(np.nonzero(red_mask(img))[::-1]).mean(axis=1)
+    expected = 0.5 * (new[K["r_elbow"]] + new[K["r_wrist"]]) + (rest_centroid - ref)
+    assert np.linalg.norm(centroid - expected) < 2.0
+    if abs(angle) > 0.5:
+        # The old place of the forearm is filled from its surroundings (grey), not red.
+        ox, oy = ref.round().astype(int)
+        assert not m[oy - 2 : oy + 3, ox - 2 : ox + 3].any()
+        assert np.abs(frame[oy, ox].astype(int) - GREY).max() < 12
+
+
+def test_rest_pose_reproduces_the_photo():
+    img, kp = demo_person(256)
+    frame = PhotoAnimator(img, kp).render(kp)
+    diff = np.abs(frame.astype(int) - img.astype(int))
+    assert diff.mean() < 0.5
+    assert np.percentile(diff, 99.5) < 25
+
+
+def test_torso_warp_moves_a_torso_marker_and_pins_the_border():
+    img, kp = grey_person()
+    # A green marker on the chest, between thorax and spine.
+    cv2.circle(img, (128, 130), 4, (20, 220, 20), -1)
+    anim = PhotoAnimator(img, kp)
+    new = kp.copy()
+    for name in ("spine", "thorax", "nose", "head", "r_shoulder", "l_shoulder", "r_elbow", "l_elbow", "r_wrist", "l_wrist"):
+        new[K[name]] += (8.0, 0.0) if name != "spine" else (4.0, 0.0)
+    frame = anim.render(new)
+    f = frame.astype(int)
+    g = (f[..., 1] > 150) & (f[..., 0] < 100)
+    ys, xs = np.nonzero(g)
+    # Between spine (+4) and thorax (+8): about +6 px.
+    assert 4.0 < xs.mean() - 128 < 8.0
+    assert abs(ys.mean() - 130) < 1.5
+    np.testing.assert_array_equal(frame[0], img[0])  # the top row is pinned
+
+
+def test_tps_interpolates_its_control_points():
+    rng = np.random.default_rng(0)
+    c = rng.uniform(0, 1, size=(12, 2))
+    v = rng.normal(size=(12, 2))
+    tps = ThinPlateSpline(c, v, reg=0.0)
+    np.testing.assert_allclose(tps(c), v, atol=1e-8)
+    # An affine field is reproduced exactly everywhere.
+    A = np.array([[1.5, 0.2], [-0.3, 0.7]])
+    tps = ThinPlateSpline(c, c @ A.T + 0.5, reg=0.0)
+    q = rng.uniform(0, 1, size=(20, 2))
+    np.testing.assert_allclose(tps(q), q @ A.T + 0.5, atol=1e-8)
+
+
+def test_bad_inputs():
+    img, kp = grey_person()
+    with pytest.raises(ValueError, match="RGB uint8"):
+        PhotoAnimator(img.astype(np.float32), kp)
+    with pytest.raises(ValueError, match="shape"):
+        PhotoAnimator(img, kp[:12])
+    anim = PhotoAnimator(img, kp)
+    bad = kp.copy()
+    bad[4, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        anim.render(bad)
+    collapsed = kp.copy()
+    collapsed[K["r_elbow"]] = collapsed[K["r_shoulder"]]
+    with pytest.raises(ValueError, match="r_upper_arm"):
+        PhotoAnimator(img, collapsed)
+    # A pose that collapses a bone for one frame still renders.
+    assert anim.render(collapsed).shape == img.shape
+
+
+def test_odd_sized_photo_and_sequence():
+    img, kp = demo_person(256)
+    img = np.ascontiguousarray(img[:201, :187])
+    anim = PhotoAnimator(img, kp)
+    seq = np.repeat(kp[None], 3, axis=0)
+    seq[1:, K["l_wrist"]] += (10, -20)
+    frames = anim.render_sequence(seq)
+    assert len(frames) == 3 and all(f.shape == (201, 187, 3) for f in frames)
+    assert not np.array_equal(frames[0], frames[2])
