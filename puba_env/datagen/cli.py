@@ -2,6 +2,7 @@
 
     puba-data generate --frames N --out DIR --seed S [--bvh DIR] [--h36m FILE]
     puba-data inspect DIR [--sheet FILE]
+    puba-data pool --data DIR [--out FILE] [--seed S]
 """
 
 from __future__ import annotations
@@ -109,6 +110,26 @@ def _inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pool(args: argparse.Namespace) -> int:
+    from puba_env.pool import build_pool, default_pool_path
+    try:
+        ds = load_dataset(args.data)
+        arrays = build_pool(ds, seed=args.seed)
+    except DatasetError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    out = Path(args.out) if args.out else default_pool_path()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    tmp.replace(out)
+    sizes = ", ".join(f"{k} {v.shape[0]}" for k, v in arrays.items()
+                      if k.endswith(("keypoints", "reach_targets", "track_offsets")))
+    print(f"start-pose pool: {out.resolve()} ({out.stat().st_size / 1e6:.1f} MB; {sizes})")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="puba-data", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -128,6 +149,11 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("--sheet", help="where to write the contact-sheet PNG "
                                    "(default DIR/contact_sheet.png)")
     i.set_defaults(func=_inspect)
+    p = sub.add_parser("pool", help="sample the envs' start-pose pool from a dataset")
+    p.add_argument("--data", required=True, help="dataset directory made by `generate`")
+    p.add_argument("--out", help="pool file (default: the one shipped in puba_env/data)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_pool)
     args = parser.parse_args(argv)
     return args.func(args)
 

@@ -1,0 +1,99 @@
+"""Dynamics backends of the envs: the learned model (default) or MuJoCo ground-truth physics.
+
+Both expose the same batched interface over the 2D state, so a policy trained on the learned
+model can be evaluated on the physics of the proxy agent it was learned from, with the same
+start states and targets.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from puba_env.agent import ProxyAgent
+
+
+class Backend(Protocol):
+    """Batched dynamics over B envs: keypoints in, keypoints out, torques in N·m."""
+
+    name: str
+
+    def allocate(self, num_envs: int) -> None: ...
+
+    def reset(self, idx: np.ndarray, x0: np.ndarray, dx0: np.ndarray,
+              qpos0: np.ndarray | None, qvel0: np.ndarray | None) -> np.ndarray:
+        """Start envs `idx`; returns their actual start keypoints (n, 13, 2)."""
+
+    def step(self, x: np.ndarray, torque: np.ndarray) -> np.ndarray:
+        """Next keypoints (B, 13, 2) of all envs from keypoints x and torques (B, 14)."""
+
+
+class LearnedBackend:
+    """The GRU dynamics model: the hidden state is the only per-env memory."""
+
+    name = "learned"
+
+    def __init__(self, model_path: str | Path | None = None) -> None:
+        from puba_env.dynamics.inference import DynamicsModel
+        self.model = DynamicsModel.load(model_path)
+        self.h: np.ndarray | None = None
+
+    def allocate(self, num_envs: int) -> None:
+        probe = self.model.initial_hidden(np.zeros((1, 13, 2)), np.zeros((1, 13, 2)))
+        self.h = np.zeros((num_envs,) + probe.shape[1:], dtype=probe.dtype)
+
+    def reset(self, idx, x0, dx0, qpos0, qvel0):
+        self.h[idx] = self.model.initial_hidden(x0, dx0)
+        return np.asarray(x0, dtype=np.float64)
+
+    def step(self, x, torque):
+        self.h, dx = self.model.step(self.h, torque)
+        return x + dx
+
+
+class MujocoBackend:
+    """The proxy agent simulated by MuJoCo and projected through the canonical camera.
+
+    A start pose given only as keypoints (e.g. from a photo) is lifted to joint angles by 2D
+    inverse kinematics with the rest pose as depth prior; its start keypoints are then those of
+    the fitted pose (within about a pixel of the request for poses the agent can take).
+    """
+
+    name = "mujoco"
+
+    def __init__(self, agent: ProxyAgent | None = None) -> None:
+        from puba_env.ik import InverseKinematics
+        from puba_env.simulation import Simulator
+        self.agent = agent if agent is not None else ProxyAgent()
+        self.sim = Simulator(self.agent, nthread=1)
+        self.ik = InverseKinematics(self.agent)
+        self.qpos: np.ndarray | None = None
+        self.qvel: np.ndarray | None = None
+
+    def allocate(self, num_envs: int) -> None:
+        self.qpos = np.tile(self.agent.rest_qpos(), (num_envs, 1))
+        self.qvel = np.zeros_like(self.qpos)
+
+    def reset(self, idx, x0, dx0, qpos0, qvel0):
+        if qpos0 is None:
+            qpos0 = np.stack([self.ik.solve_2d(k).qpos for k in np.asarray(x0)])
+            qvel0 = np.zeros_like(qpos0)
+        self.qpos[idx] = qpos0
+        self.qvel[idx] = qvel0
+        return self.agent.keypoints(self.qpos[idx])
+
+    def step(self, x, torque):
+        self.qpos, self.qvel = self.sim.step(self.qpos, self.qvel, torque)
+        return self.agent.keypoints(self.qpos)
+
+
+def make_backend(dynamics: str, model_path: str | Path | None = None) -> Backend:
+    if dynamics == "learned":
+        return LearnedBackend(model_path)
+    if dynamics == "mujoco":
+        if model_path is not None:
+            raise ValueError("model_path is for dynamics='learned'; the mujoco backend has none")
+        return MujocoBackend()
+    raise ValueError(f"dynamics must be 'learned' or 'mujoco', got {dynamics!r}")

@@ -1,0 +1,297 @@
+"""`Puba-Reach-v0` and `Puba-Track-v0`: the Gymnasium environments (one env each).
+
+The classes here are thin: all state and arithmetic live in `puba_env.envs.core.PubaCore`
+with B = 1, which the native vector env and the SB3 adapter share.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from puba_env.envs.core import CoreConfig, Push, PubaCore, RandomPush, RewardWeights
+from puba_env.envs.tasks import PREVIEW
+from puba_env.pool import WRISTS
+from puba_env.skeleton import NUM_KEYPOINTS
+
+_COMMON_DOC = """
+    ## Description
+
+    A person in an image is an agent whose state is 2D and whose action is 3D (the method of
+    "Physically Plausible Animation of Human Upper Body from a Single Image", WACV 2023). The
+    state is 13 keypoints of the Human3.6M upper body in a canonical {width}x{height} image and
+    their offsets from the previous step; the action is a torque on each of the 14 hinges of a
+    MuJoCo proxy upper body (pelvis fixed). A learned GRU dynamics model (default) or the
+    proxy's own MuJoCo physics (`dynamics="mujoco"`) turns torques into the next keypoints,
+    at 50 steps per second.
+
+    ## Action space
+
+    `Box(-1, 1, (14,), float32)`; entry i times the torque limit of DoF i is the torque in N·m.
+    Out-of-range entries are clipped; NaN or infinite entries raise `ValueError` naming them.
+
+    | index | DoF | torque limit (N·m) |
+    |---|---|---|
+    | 0 | waist_flex (bend forward) | 300 |
+    | 1 | waist_lateral (bend to the person's left) | 300 |
+    | 2 | waist_twist (turn to the person's left) | 100 |
+    | 3 | neck_flex | 20 |
+    | 4 | neck_lateral | 20 |
+    | 5 | neck_yaw | 15 |
+    | 6, 10 | l/r_shoulder_flex (arm forward) | 40 |
+    | 7, 11 | l/r_shoulder_abd (arm sideways up) | 40 |
+    | 8, 12 | l/r_shoulder_rot (internal rotation) | 20 |
+    | 9, 13 | l/r_elbow (flexion) | 25 |
+
+    ## Observation space
+
+    `Box(-inf, inf, ({obs_dim},), float32)`; `env.unwrapped.observation_structure` names the
+    slices. Keypoint order: hip, r_hip, l_hip, spine, thorax, nose, head, l_shoulder, l_elbow,
+    l_wrist, r_shoulder, r_elbow, r_wrist.
+
+    | index | meaning | unit |
+    |---|---|---|
+    | 0-25 | keypoints x, (u, v) per keypoint, (x − W/2) / (W/2) | canonical image half-widths |
+    | 26-51 | offsets dx = x_t − x_(t−1), divided by the data's per-coordinate dx scale | ~[-1, 1] |
+{goal_rows}
+
+    ## Rewards
+
+    r = w_task·r_task + w_upright·r_upright + w_ctrl·r_ctrl + w_alive·r_alive (the paper's
+    terms), each weighted term returned in `info` and summing to the reward:
+
+    | info key | term | default weight |
+    |---|---|---|
+    | `reward_task` | −(‖x_R − g_R‖ + ‖x_L − g_L‖), px, after the step | 0.02 |
+    | `reward_upright` | −(max(0, v_neck − h_neck) + max(0, v_head − h_head)), px; h = default pose | 0.05 |
+    | `reward_ctrl` | −‖a‖, a the normalised action | 0.05 |
+    | `reward_alive` | 1 while every keypoint is in the image and neck and head are less than `fall_threshold_px` below the default pose, else 0 | 1.0 |
+
+    ## Starting state
+
+    A pose drawn from the shipped start-pose pool (mocap frames of the training data) with its
+    offsets, and targets drawn independently from the same pool. `reset(options=...)` accepts
+    `"keypoints"`: (13, 2) canonical pixels (offsets then start at 0), `"targets"`: see below,
+    and `"pushes"`: a list of push dicts replacing the configured schedule for that episode.
+
+    ## Episode end
+
+    Terminated when r_alive = 0. Truncated by the `TimeLimit` of the registration,
+    `max_episode_steps=50` (the paper's horizon); the env itself never truncates. Keypoints are
+    clipped into the data's valid range after every step.
+
+    ## Info
+
+    `keypoints` (13, 2) px, `targets` (2, 2) px (right, left wrist, for the current step),
+    `task_error_px` (mean wrist-to-target distance), `is_success`
+    (`task_error_px < success_threshold_px`), `step`, the four reward terms, and
+    `push_torque` (14,) N·m applied in the last step.
+
+    ## Arguments
+
+    | argument | default | meaning |
+    |---|---|---|
+    | `dynamics` | "learned" | "learned" (GRU) or "mujoco" (ground-truth physics) |
+    | `model_path` | None | dynamics checkpoint; None: the shipped model |
+    | `pool_path` | None | start-pose pool file; None: the shipped pool |
+    | `pool_split` | "train" | "train" or "test" part of the pool |
+    | `w_task`, `w_upright`, `w_ctrl`, `w_alive` | 0.02, 0.05, 0.05, 1.0 | reward weights |
+    | `success_threshold_px` | 10.0 | `is_success` threshold on `task_error_px` |
+    | `fall_threshold_px` | 40.0 | how far neck or head may sink before the episode ends |
+    | `pushes` | () | fixed pushes every episode: dicts `joint`, `torque` (N·m), `start`, `end` (steps) |
+    | `random_push` | None | dict of `puba_env.envs.core.RandomPush` fields (prob, magnitude, duration, start, joints) |
+    | `passive` | False | ignore the policy: zero policy torque (the paper's force control) |
+    | `goal_obs` | False | dict observation (observation, achieved_goal, desired_goal) for HER |
+    | `render_mode` | None | "rgb_array": the canonical image with skeleton, targets, pushes |
+    | `horizon` | 50 | steps the targets cover (match `max_episode_steps`) |
+
+    ## Version history
+
+    * v0: initial release (learned model trained on the procedural motion library).
+"""
+
+_REACH_GOAL = """    | 52-55 | x_R − target_R, x_L − target_L (wrists minus targets), / (W/2) | half-widths |"""
+_TRACK_GOAL = """    | 52-55 | wrists minus the trajectory point of the next step, / (W/2) | half-widths |
+    | 56-75 | wrists minus the {preview} points after that (right, left; u, v), / (W/2) | half-widths |"""
+
+
+class PubaEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+    task_name = "reach"
+
+    def __new__(cls, *args: Any, goal_obs: bool = False, **kwargs: Any):
+        # Only the goal-dict variant has compute_reward: SB3 treats any env that has one as a
+        # goal env and then insists on a Dict observation space.
+        if goal_obs and not issubclass(cls, _GoalEnvMixin):
+            cls = _goal_variant(cls)
+        return super().__new__(cls)
+
+    def __init__(self, dynamics: str = "learned", model_path: str | Path | None = None,
+                 pool_path: str | Path | None = None, pool_split: str = "train",
+                 w_task: float = 0.02, w_upright: float = 0.05, w_ctrl: float = 0.05,
+                 w_alive: float = 1.0, success_threshold_px: float = 10.0,
+                 fall_threshold_px: float = 40.0, pushes: Sequence[Mapping[str, Any] | Push] = (),
+                 random_push: Mapping[str, Any] | RandomPush | None = None,
+                 passive: bool = False, goal_obs: bool = False,
+                 render_mode: str | None = None, horizon: int = 50) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.goal_obs = bool(goal_obs)
+        config = CoreConfig(task=self.task_name, dynamics=dynamics, model_path=model_path,
+                            pool_path=pool_path, pool_split=pool_split, horizon=horizon,
+                            weights=RewardWeights(w_task, w_upright, w_ctrl, w_alive),
+                            success_threshold_px=success_threshold_px,
+                            fall_threshold_px=fall_threshold_px, pushes=tuple(pushes),
+                            random_push=random_push, passive=passive)
+        self._init_kwargs = dict(dynamics=dynamics, model_path=model_path, pool_path=pool_path,
+                                 pool_split=pool_split, w_task=w_task, w_upright=w_upright,
+                                 w_ctrl=w_ctrl, w_alive=w_alive,
+                                 success_threshold_px=success_threshold_px,
+                                 fall_threshold_px=fall_threshold_px, pushes=tuple(pushes),
+                                 random_push=random_push, passive=passive, goal_obs=goal_obs,
+                                 render_mode=render_mode, horizon=horizon)
+        self.core = PubaCore(1, config)
+        self.action_space = spaces.Box(-1.0, 1.0, (14,), np.float32)
+        self.observation_structure = observation_structure(self.core.task.goal_dim)
+        flat = spaces.Box(-np.inf, np.inf, (self.core.obs_dim,), np.float32)
+        if self.goal_obs:
+            g = spaces.Box(-np.inf, np.inf, (4,), np.float32)
+            self.observation_space = spaces.Dict({"observation": flat, "achieved_goal": g,
+                                                  "desired_goal": g})
+        else:
+            self.observation_space = flat
+        self._ready = False
+
+    # Pickling rebuilds the env from its arguments and restores its per-episode state.
+    def __getstate__(self) -> dict:
+        c = self.core
+        return {"kwargs": self._init_kwargs, "rng": c.rngs[0].bit_generator.state,
+                "ready": self._ready, "x": c.x, "dx": c.dx, "t": c.t, "targets": c.targets,
+                "push": c.push_torque, "backend": _backend_state(c.backend)}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(**state["kwargs"])
+        c = self.core
+        c.rngs[0].bit_generator.state = state["rng"]
+        c.x, c.dx, c.t = state["x"].copy(), state["dx"].copy(), state["t"].copy()
+        c.targets, c.push_torque = state["targets"].copy(), state["push"].copy()
+        _set_backend_state(c.backend, state["backend"])
+        self._ready = state["ready"]
+
+    def _obs(self):
+        flat = self.core.observations()[0]
+        if not self.goal_obs:
+            return flat
+        info = self.core.infos()
+        half = self.core.half
+        ach = ((info["keypoints"][0][list(WRISTS)] - half) / half).reshape(4).astype(np.float32)
+        des = ((info["targets"][0] - half) / half).reshape(4).astype(np.float32)
+        return {"observation": flat, "achieved_goal": ach, "desired_goal": des}
+
+    def _info(self) -> dict[str, Any]:
+        info = {k: v[0] for k, v in self.core.infos().items()}
+        info["is_success"] = bool(info["is_success"])
+        info["task_error_px"] = float(info["task_error_px"])
+        info["step"] = int(info["step"])
+        for k in ("reward_task", "reward_upright", "reward_ctrl", "reward_alive"):
+            info[k] = float(info[k])
+        return info
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.core.seed(0, seed)
+        self.core.reset([0], options=options)
+        self._ready = True
+        return self._obs(), self._info()
+
+    def step(self, action):
+        if not self._ready:
+            raise RuntimeError("call reset() before step()")
+        reward, terminated = self.core.step(action)
+        return self._obs(), float(reward[0]), bool(terminated[0]), False, self._info()
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from puba_env.envs.render import render_core
+        return render_core(self.core, 0)
+
+    def close(self) -> None:
+        sim = getattr(self.core.backend, "sim", None)
+        if sim is not None:
+            sim.close()
+
+
+class _GoalEnvMixin:
+    def compute_reward(self, achieved_goal, desired_goal, info) -> np.ndarray:
+        """Reward for (batches of) achieved and desired wrist goals, for HER relabelling.
+
+        The task term is recomputed from the goals (normalised as in the observation); the
+        other weighted terms are taken from `info` as they were when the step happened.
+        """
+        ach = np.asarray(achieved_goal, dtype=np.float64).reshape(-1, 2, 2)
+        des = np.asarray(desired_goal, dtype=np.float64).reshape(-1, 2, 2)
+        dist = np.linalg.norm(ach - des, axis=-1).sum(axis=-1) * self.core.half
+        task = -self.core.config.weights.task * dist
+        infos = [info] if isinstance(info, dict) else list(info)
+        try:
+            rest = np.array([i["reward_upright"] + i["reward_ctrl"] + i["reward_alive"]
+                             for i in infos], dtype=np.float64)
+        except KeyError:
+            raise ValueError(
+                "compute_reward needs the step's info (reward_upright, reward_ctrl, "
+                "reward_alive); with SB3's HerReplayBuffer pass "
+                "replay_buffer_kwargs={'copy_info_dict': True}") from None
+        out = task + rest
+        return out if np.ndim(achieved_goal) > 1 else float(out[0])
+
+
+
+def _goal_variant(cls: type) -> type:
+    return {PubaReachEnv: PubaReachGoalEnv, PubaTrackEnv: PubaTrackGoalEnv}[cls]
+
+
+def observation_structure(goal_dim: int) -> dict[str, slice]:
+    k = 2 * NUM_KEYPOINTS
+    s = {"keypoints": slice(0, k), "offsets": slice(k, 2 * k), "goal": slice(2 * k, 2 * k + 4)}
+    if goal_dim > 4:
+        s["preview"] = slice(2 * k + 4, 2 * k + goal_dim)
+    return s
+
+
+def _backend_state(backend) -> dict:
+    if backend.name == "learned":
+        return {"h": backend.h.copy()}
+    return {"qpos": backend.qpos.copy(), "qvel": backend.qvel.copy()}
+
+
+def _set_backend_state(backend, state: dict) -> None:
+    for k, v in state.items():
+        setattr(backend, k, v.copy())
+
+
+class PubaReachEnv(PubaEnv):
+    __doc__ = ("Puba-Reach-v0: move both wrists to two target points of the image.\n"
+               + _COMMON_DOC.format(width=256, height=256, obs_dim=56, goal_rows=_REACH_GOAL))
+    task_name = "reach"
+
+
+class PubaTrackEnv(PubaEnv):
+    __doc__ = ("Puba-Track-v0: follow one target point per step with each wrist.\n"
+               + _COMMON_DOC.format(width=256, height=256, obs_dim=56 + 4 * PREVIEW,
+                                    goal_rows=_TRACK_GOAL.format(preview=PREVIEW)))
+    task_name = "track"
+
+
+class PubaReachGoalEnv(_GoalEnvMixin, PubaReachEnv):
+    """`Puba-Reach-v0` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
+
+
+class PubaTrackGoalEnv(_GoalEnvMixin, PubaTrackEnv):
+    """`Puba-Track-v0` with `goal_obs=True`: dict observations and `compute_reward` for HER."""

@@ -1,0 +1,127 @@
+"""Native vector envs: N PUBA envs in one batched core, one batched model call per step.
+
+`gym.make_vec("Puba-Reach-v0", num_envs=N, vectorization_mode="vector_entry_point")` returns
+these. Env i seeded with `seed + i` equals a single env seeded with `seed + i`, step for step.
+Autoreset follows Gymnasium's NEXT_STEP mode: the step after an episode ends resets that env
+and returns its first observation with reward 0 and both flags False. `make_vec` refuses
+wrappers here, so pushes and passive mode are constructor arguments of the core.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+from puba_env.envs.core import CoreConfig, PubaCore, RewardWeights
+from puba_env.envs.single import PubaReachEnv, PubaTrackEnv, observation_structure
+
+
+class PubaVectorEnv(VectorEnv):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50,
+                "autoreset_mode": AutoresetMode.NEXT_STEP}
+    task_name = "reach"
+    single_env_class: type = PubaReachEnv
+
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = 50,
+                 dynamics: str = "learned", model_path=None, pool_path=None,
+                 pool_split: str = "train", w_task: float = 0.02, w_upright: float = 0.05,
+                 w_ctrl: float = 0.05, w_alive: float = 1.0, success_threshold_px: float = 10.0,
+                 fall_threshold_px: float = 40.0, pushes=(), random_push=None,
+                 passive: bool = False, render_mode: str | None = None,
+                 horizon: int | None = None) -> None:
+        self.max_episode_steps = max_episode_steps
+        horizon = horizon if horizon is not None else (max_episode_steps or 50)
+        config = CoreConfig(task=self.task_name, dynamics=dynamics, model_path=model_path,
+                            pool_path=pool_path, pool_split=pool_split, horizon=horizon,
+                            weights=RewardWeights(w_task, w_upright, w_ctrl, w_alive),
+                            success_threshold_px=success_threshold_px,
+                            fall_threshold_px=fall_threshold_px, pushes=tuple(pushes),
+                            random_push=random_push, passive=passive)
+        self.core = PubaCore(num_envs, config)
+        self.num_envs = num_envs
+        self.render_mode = render_mode
+        self.single_action_space = spaces.Box(-1.0, 1.0, (14,), np.float32)
+        self.single_observation_space = spaces.Box(-np.inf, np.inf, (self.core.obs_dim,),
+                                                   np.float32)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
+                                                              num_envs)
+        self.observation_structure = observation_structure(self.core.task.goal_dim)
+        self._needs_reset = np.zeros(num_envs, dtype=bool)
+        self._started = False
+
+    def reset(self, *, seed: int | list[int | None] | None = None,
+              options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        n = self.num_envs
+        if seed is None:
+            seeds = [None] * n
+        elif isinstance(seed, int):
+            seeds = [seed + i for i in range(n)]
+        else:
+            if len(seed) != n:
+                raise ValueError(f"got {len(seed)} seeds for {n} envs")
+            seeds = list(seed)
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        idx = np.arange(n) if mask is None else np.nonzero(np.asarray(mask, bool))[0]
+        self.core.reset(idx, seeds=[seeds[i] for i in idx], options=options)
+        self._needs_reset[idx] = False
+        self._started = True
+        return self.core.observations(), self._infos()
+
+    def _infos(self) -> dict[str, Any]:
+        info = self.core.infos()
+        out: dict[str, Any] = {}
+        for k, v in info.items():
+            out[k] = v
+            out["_" + k] = np.ones(self.num_envs, dtype=bool)
+        return out
+
+    def step(self, actions):
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        core = self.core
+        resetting = np.nonzero(self._needs_reset)[0]
+        # All envs step (one batched call); the ones that ended last step are reset after,
+        # which overwrites whatever that step did to them.
+        rewards, terminated = core.step(actions)
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        if self.max_episode_steps is not None:
+            truncated = (core.t >= self.max_episode_steps) & ~terminated
+        if resetting.size:
+            core.reset(resetting)
+            rewards[resetting] = 0.0
+            terminated[resetting] = False
+            truncated[resetting] = False
+        self._needs_reset = terminated | truncated
+        return core.observations(), rewards, terminated, truncated, self._infos()
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from puba_env.envs.render import render_core
+        return tuple(render_core(self.core, b) for b in range(self.num_envs))
+
+    def close_extras(self, **kwargs: Any) -> None:
+        sim = getattr(self.core.backend, "sim", None)
+        if sim is not None:
+            sim.close()
+
+
+class PubaReachVectorEnv(PubaVectorEnv):
+    """Native vector version of `Puba-Reach-v0` (see `PubaReachEnv` for the spaces)."""
+
+    task_name = "reach"
+    single_env_class = PubaReachEnv
+
+
+class PubaTrackVectorEnv(PubaVectorEnv):
+    """Native vector version of `Puba-Track-v0` (see `PubaTrackEnv` for the spaces)."""
+
+    task_name = "track"
+    single_env_class = PubaTrackEnv
