@@ -67,11 +67,13 @@ class InverseKinematics:
         return w
 
     def _solve(self, residual_and_jac, q_init: np.ndarray, q_prior: np.ndarray,
-               good_enough: float, restarts: int | None) -> np.ndarray:
+               good_enough: float, restarts: int | None, prior_weight: float | None = None
+               ) -> np.ndarray:
         """Minimise from `q_init`; if the data term stays above `good_enough` (a squared
         residual), retry from a few fixed random starts and keep the lowest total cost."""
         a = self.agent
-        sqrt_lam = np.sqrt(self.prior_weight)
+        lam = self.prior_weight if prior_weight is None else float(prior_weight)
+        sqrt_lam = np.sqrt(lam)
 
         def residual(x: np.ndarray) -> np.ndarray:
             cols = [np.concatenate([residual_and_jac(xi)[0], sqrt_lam * (xi - q_prior)])
@@ -89,7 +91,7 @@ class InverseKinematics:
                                           max_iter=self.max_iter, verbose=0)
             x = np.clip(x, a.lower, a.upper)
             data = float(np.sum(residual_and_jac(x)[0] ** 2))
-            return x, data, data + self.prior_weight * float(np.sum((x - q_prior) ** 2))
+            return x, data, data + lam * float(np.sum((x - q_prior) ** 2))
 
         restarts = self.restarts if restarts is None else restarts
         best = run(q_init)
@@ -103,7 +105,7 @@ class InverseKinematics:
                     best = cand
                 if best[1] <= good_enough:
                     break
-        if best[1] > good_enough:
+        if best[1] > good_enough and restarts > 0:
             # The prior biases the fit by up to a few mm; re-centre it on the solution so it
             # only keeps the unobservable directions where they are.
             q_prior = best[0]
@@ -113,12 +115,13 @@ class InverseKinematics:
     # -- 3D --------------------------------------------------------------------------------
     def solve(self, targets: np.ndarray, q_init: np.ndarray | None = None,
               q_prior: np.ndarray | None = None, weights: np.ndarray | None = None,
-              restarts: int | None = None) -> IKResult:
+              restarts: int | None = None, prior_weight: float | None = None) -> IKResult:
         """Joint angles whose 3D landmarks best match `targets` (13, 3), metres, world frame.
 
         Landmarks with weight 0 (or NaN targets) are ignored. `q_init` defaults to the rest
         pose, `q_prior` to `q_init`. `restarts` overrides the solver's number of random
-        restarts, tried only when the first solution misses a landmark by more than ~1 mm.
+        restarts, tried only when the first solution misses a landmark by more than ~1 mm;
+        `prior_weight` overrides λ for this call.
         """
         targets = np.asarray(targets, dtype=np.float64)
         if targets.shape != (NUM_KEYPOINTS, 3):
@@ -136,16 +139,21 @@ class InverseKinematics:
             return ((pos - tgt) * sw).ravel(), (jac * sw[:, :, None]).reshape(-1, jac.shape[-1])
 
         # Restart unless every landmark is within about 1 mm.
-        q = self._solve(res_jac, q_init, q_prior, float(np.sum(w)) * 1e-6, restarts)
+        q = self._solve(res_jac, q_init, q_prior, float(np.sum(w)) * 1e-6, restarts,
+                        prior_weight)
         err = np.linalg.norm(self.agent.landmarks(q) - tgt, axis=1)
         return IKResult(qpos=q, error=np.asarray(np.sum(err * w) / np.sum(w)))
 
     def solve_sequence(self, targets: np.ndarray, q_init: np.ndarray | None = None,
-                       weights: np.ndarray | None = None, progress: bool = False) -> IKResult:
+                       weights: np.ndarray | None = None, progress: bool = False,
+                       pull_weight: float = 1e-4) -> IKResult:
         """Solve frames (T, 13, 3) in order, each warm-started from and pulled to the last.
 
         Only the first frame may restart: later frames stay on the branch found, so the
-        motion is continuous.
+        motion is continuous. `pull_weight` (λ towards the previous frame) is stronger than
+        the single-frame default: where the landmarks leave a joint free (the twist of a
+        straight arm) a weak pull lets it flip between frames, which inverse dynamics turns
+        into torque spikes.
         """
         targets = np.asarray(targets, dtype=np.float64)
         if targets.ndim != 3:
@@ -158,7 +166,8 @@ class InverseKinematics:
             frames = tqdm(frames, desc="inverse kinematics", unit="frame")
         for t in frames:
             r = self.solve(targets[t], q_init=q, q_prior=q, weights=weights,
-                           restarts=None if t == 0 else 0)
+                           restarts=None if t == 0 else 0,
+                           prior_weight=None if t == 0 else pull_weight)
             q = r.qpos
             qs.append(q)
             errs.append(r.error)

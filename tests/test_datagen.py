@@ -141,3 +141,32 @@ def test_cli_inspect_and_errors(small_dataset, tmp_path, capsys):
                      "--bvh", str(tmp_path / "nodir")]) == 2
     stats = json.loads((small_dataset / "stats.json").read_text())
     assert stats["families"][:len(FAMILIES)] == list(FAMILIES)
+
+
+def test_cli_with_bvh_files_resumes_after_a_bad_file(tmp_path, capsys):
+    from test_mocap import motion_angles, root_position, write_bvh
+    bvh_dir = tmp_path / "bvh"
+    bvh_dir.mkdir()
+    # Three seconds: the one-second test rig motion, slowed down.
+    angles = {k: np.repeat(v, 3, axis=0) for k, v in motion_angles().items()}
+    root = np.repeat(root_position(), 3, axis=0)
+    write_bvh(bvh_dir / "a_raise.bvh", angles=angles, root=root)
+    (bvh_dir / "b_broken.bvh").write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n")
+    out = tmp_path / "ds"
+    args = ["generate", "--frames", "1500", "--frames-per-shard", "1500", "--out", str(out),
+            "--bvh", str(bvh_dir), "--quiet"]
+    assert cli.main(args) == 1
+    err = capsys.readouterr().err
+    assert "b_broken.bvh" in err
+    kept = sorted(p.name for p in out.glob("shard_*.npz"))
+    assert kept == ["shard_00000.npz", "shard_00001.npz"]  # procedural + a_raise
+    (bvh_dir / "b_broken.bvh").write_bytes((bvh_dir / "a_raise.bvh").read_bytes())
+    assert cli.main(args) == 0
+    ds = load_dataset(out)
+    bvh_code = ds.stats["families"].index("bvh")
+    real = (ds["family"] == bvh_code) & (ds["source"] == SOURCES.index("mocap"))
+    assert real.sum() > 200  # two 3 s clips at 50 FPS, minus the inverse-dynamics edges
+    # The retargeted left arm rises as written: the wrist ends far above where it started.
+    ep = ds["episode"][real][0]
+    wrist = ds["keypoints"][ds["episode"] == ep][:, 9]
+    assert wrist[0, 1] - wrist[-1, 1] > 60

@@ -83,13 +83,9 @@ class MotionLibrary:
         # Light weights on the torso points keep the body where the prior has it.
         for name in ("thorax", "nose", "head"):
             w[_K[name]] = 0.05
-        ik = self.ik
-        old = ik.prior_weight
-        ik.prior_weight = 2e-3  # a stronger pull: natural elbows and shoulders, not contortions
-        try:
-            return ik.solve(target, q_init=prior, q_prior=prior, weights=w).qpos
-        finally:
-            ik.prior_weight = old
+        # A strong pull to the prior: natural elbows and shoulders, not contortions.
+        return self.ik.solve(target, q_init=prior, q_prior=prior, weights=w,
+                             prior_weight=2e-3).qpos
 
     def _around_body(self, rng, side: int, reach: tuple[float, float] = (0.3, 0.95)
                      ) -> np.ndarray:

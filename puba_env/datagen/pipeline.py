@@ -104,6 +104,9 @@ class ShardBuilder:
                         from_rest: bool = False) -> list[Episode]:
         if from_rest:  # start at rest: the frame before equals the first frame
             q = np.concatenate([q[:1], q])
+        # Keep a hair inside the ranges: a frame exactly on a limit, reached with velocity,
+        # would be stopped there by the simulator's range projection and not replay.
+        q = np.clip(q, self.agent.lower + 1e-6, self.agent.upper - 1e-6)
         idyn = inverse_dynamics(self.agent, q)
         return [Episode(a, b, c, source, family, split)
                 for a, b, c in self.replayable_pieces(idyn.qpos, idyn.qvel, idyn.torque,

@@ -1,0 +1,77 @@
+"""Env throughput against gymnasium's Reacher-v5, side by side in one process.
+
+    python benchmarks/bench_envs.py [--model PATH] [--repeats 5]
+
+Prints steps/s of a single `Puba-Reach-v0` against a single `Reacher-v5` (both from
+`gym.make`, default wrappers), and env-steps/s of the native vector env at 1024 envs against
+`Reacher-v5` in a 64-env `SyncVectorEnv`, each as the median of several interleaved runs, and
+their ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import puba_env  # noqa: F401
+
+
+def single_rate(env: gym.Env, steps: int) -> float:
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps,) + env.action_space.shape)
+    actions = actions.astype(env.action_space.dtype)
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    return steps / (time.perf_counter() - t0)
+
+
+def vector_rate(env, steps: int) -> float:
+    env.reset(seed=0)
+    shape = env.action_space.shape
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps,) + shape).astype(np.float32)
+    t0 = time.perf_counter()
+    for a in actions:
+        env.step(a)
+    return steps * shape[0] / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", default=None, help="dynamics checkpoint (default: shipped)")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=5000)
+    parser.add_argument("--vector-steps", type=int, default=100)
+    args = parser.parse_args()
+    kw = {} if args.model is None else {"model_path": args.model}
+
+    puba = gym.make("Puba-Reach-v0", **kw)
+    reacher = gym.make("Reacher-v5")
+    pv = gym.make_vec("Puba-Reach-v0", num_envs=1024, vectorization_mode="vector_entry_point",
+                      **kw)
+    rv = gym.make_vec("Reacher-v5", num_envs=64, vectorization_mode="sync")
+    single_p, single_r, vec_p, vec_r = [], [], [], []
+    for _ in range(args.repeats):
+        single_p.append(single_rate(puba, args.steps))
+        single_r.append(single_rate(reacher, args.steps))
+        vec_p.append(vector_rate(pv, args.vector_steps))
+        vec_r.append(vector_rate(rv, args.vector_steps * 4))
+    med = statistics.median
+    print(f"single env   Puba-Reach-v0 {med(single_p):10.0f} steps/s   Reacher-v5 "
+          f"{med(single_r):10.0f} steps/s   ratio {med(single_p) / med(single_r):.2f}")
+    print(f"vector env   Puba-Reach-v0 x1024 {med(vec_p):10.0f} env-steps/s   Reacher-v5 "
+          f"SyncVectorEnv x64 {med(vec_r):10.0f} env-steps/s   ratio "
+          f"{med(vec_p) / med(vec_r):.1f}")
+    print(f"(medians of {args.repeats} interleaved runs; {args.steps} single steps, "
+          f"{args.vector_steps} vector steps per run)")
+
+
+if __name__ == "__main__":
+    main()
