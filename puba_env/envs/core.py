@@ -144,6 +144,11 @@ class PubaCore:
         self.q_estimate = np.tile(self.agent.rest_qpos(), (B, 1))  # see joint_angles()
         self._ik = None
         self.obs_dim = 4 * NUM_KEYPOINTS + self.task.goal_dim
+        self.task_error = np.zeros(B)  # mean wrist-to-target distance, px
+        self._rows = np.arange(B)
+        self._image_size = np.array([float(self.width), float(self.height)])
+        self._fall_neck = self.h_neck + config.fall_threshold_px
+        self._fall_head = self.h_head + config.fall_threshold_px
         self._last_terms = {k: np.zeros(B) for k in ("reward_task", "reward_upright",
                                                       "reward_ctrl", "reward_alive")}
 
@@ -262,6 +267,7 @@ class PubaCore:
         self.push_arrow[idx] = np.nan
         for v in self._last_terms.values():
             v[idx] = 0.0
+        self._update_error(idx)
 
     def joint_angles(self, b: int) -> np.ndarray:
         """The proxy agent's joint angles for env b's current keypoints.
@@ -288,8 +294,8 @@ class PubaCore:
             want = (NUM_DOFS,) if self.num_envs == 1 else (self.num_envs, NUM_DOFS)
             if not (self.num_envs == 1 and a.shape == (NUM_DOFS,)):
                 raise ValueError(f"actions must have shape {want}, got {a.shape}")
-            a = a[None]
-        if not np.all(np.isfinite(a)):
+            a = a.reshape(1, NUM_DOFS)
+        if not np.isfinite(a).all():
             bad = np.argwhere(~np.isfinite(a))
             where = [f"{self.dof_names[j]} (index {j})" if self.num_envs == 1
                      else f"env {i} {self.dof_names[j]} (index {j})" for i, j in bad[:6]]
@@ -300,35 +306,31 @@ class PubaCore:
         """Advance all envs one step; returns (reward, terminated)."""
         a = self.check_actions(actions)
         if self.passive:
-            a = np.zeros_like(a)
-        B = self.num_envs
-        rows = np.arange(B)
-        push = self.push_torque[rows, np.minimum(self.t, self.config.horizon)]
+            a[:] = 0.0
+        push = self.push_torque[self._rows, np.minimum(self.t, self.config.horizon)]
         self.last_push = push + self.external_torque
-        torque = a * self.torque_limit + self.last_push
         self.external_torque[:] = 0.0
-        x_new = self.backend.step(self.x, torque)
-        w, h = self.width, self.height
-        inside = np.all((x_new[..., 0] >= 0) & (x_new[..., 0] < w) & (x_new[..., 1] >= 0)
-                        & (x_new[..., 1] < h), axis=1)
-        thr = self.config.fall_threshold_px
-        standing = ((x_new[:, NECK, 1] < self.h_neck + thr) & (x_new[:, HEAD, 1] < self.h_head + thr))
-        alive = (inside & standing & np.all(np.isfinite(x_new), axis=(1, 2))).astype(np.float64)
-        x_new = np.clip(np.nan_to_num(x_new, nan=0.0), self.kp_min, self.kp_max)
+        x_new = self.backend.step(self.x, a * self.torque_limit + self.last_push)
+        finite = np.isfinite(x_new).all(axis=(1, 2))
+        if not finite.all():
+            x_new = np.nan_to_num(x_new, nan=0.0, posinf=0.0, neginf=0.0)
+        inside = ((x_new >= 0.0) & (x_new < self._image_size)).all(axis=(1, 2))
+        standing = (x_new[:, NECK, 1] < self._fall_neck) & (x_new[:, HEAD, 1] < self._fall_head)
+        alive = (inside & standing & finite).astype(np.float64)
+        np.clip(x_new, self.kp_min, self.kp_max, out=x_new)
         self.dx = x_new - self.x
         self.x = x_new
         self.t += 1
-        tgt = self.task.targets_at(self.targets, self.t)
-        dist = np.linalg.norm(x_new[:, WRISTS] - tgt, axis=-1)  # (B, 2)
-        r_task = -dist.sum(axis=1)
-        r_up = -(np.maximum(0.0, x_new[:, NECK, 1] - self.h_neck)
-                 + np.maximum(0.0, x_new[:, HEAD, 1] - self.h_head))
-        r_ctrl = -np.linalg.norm(a, axis=1)
+        d = x_new[:, WRISTS] - self.task.targets_at(self.targets, self.t)
+        dist = np.hypot(d[..., 0], d[..., 1])  # (B, 2)
+        self.task_error = 0.5 * (dist[:, 0] + dist[:, 1])
+        r_up = (np.maximum(0.0, x_new[:, NECK, 1] - self.h_neck)
+                + np.maximum(0.0, x_new[:, HEAD, 1] - self.h_head))
         wts = self.config.weights
         terms = self._last_terms
-        terms["reward_task"] = wts.task * r_task
-        terms["reward_upright"] = wts.upright * r_up
-        terms["reward_ctrl"] = wts.ctrl * r_ctrl
+        terms["reward_task"] = -wts.task * (dist[:, 0] + dist[:, 1])
+        terms["reward_upright"] = -wts.upright * r_up
+        terms["reward_ctrl"] = -wts.ctrl * np.sqrt(np.einsum("ij,ij->i", a, a))
         terms["reward_alive"] = wts.alive * alive
         reward = (terms["reward_task"] + terms["reward_upright"] + terms["reward_ctrl"]
                   + terms["reward_alive"])
@@ -343,10 +345,14 @@ class PubaCore:
                               (dx / self.dx_scale).reshape(n, -1), goal], axis=1)
         return obs.astype(np.float32)
 
+    def _update_error(self, idx: np.ndarray) -> None:
+        d = self.x[idx][:, WRISTS] - self.task.targets_at(self.targets[idx], self.t[idx])
+        self.task_error[idx] = np.hypot(d[..., 0], d[..., 1]).mean(axis=1)
+
     def infos(self, idx: np.ndarray | slice = slice(None)) -> dict[str, np.ndarray]:
         tgt = self.task.targets_at(self.targets[idx], self.t[idx])
         x = self.x[idx]
-        err = np.linalg.norm(x[:, WRISTS] - tgt, axis=-1).mean(axis=1)
+        err = self.task_error[idx]
         info = {"keypoints": x.astype(np.float32), "targets": tgt.astype(np.float32),
                 "task_error_px": err, "is_success": err < self.config.success_threshold_px,
                 "step": self.t[idx].copy(), "push_torque": self.last_push[idx].copy()}

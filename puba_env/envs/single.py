@@ -194,12 +194,14 @@ class PubaEnv(gym.Env):
         return {"observation": flat, "achieved_goal": ach, "desired_goal": des}
 
     def _info(self) -> dict[str, Any]:
-        info = {k: v[0] for k, v in self.core.infos().items()}
-        info["is_success"] = bool(info["is_success"])
-        info["task_error_px"] = float(info["task_error_px"])
-        info["step"] = int(info["step"])
-        for k in ("reward_task", "reward_upright", "reward_ctrl", "reward_alive"):
-            info[k] = float(info[k])
+        c = self.core
+        err = float(c.task_error[0])
+        info = {"keypoints": c.x[0].astype(np.float32),
+                "targets": c.task.targets_at(c.targets[:1], c.t[:1])[0].astype(np.float32),
+                "task_error_px": err, "is_success": err < c.config.success_threshold_px,
+                "step": int(c.t[0]), "push_torque": c.last_push[0].copy()}
+        for k, v in c._last_terms.items():
+            info[k] = float(v[0])
         return info
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
