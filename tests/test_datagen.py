@@ -170,3 +170,29 @@ def test_cli_with_bvh_files_resumes_after_a_bad_file(tmp_path, capsys):
     ep = ds["episode"][real][0]
     wrist = ds["keypoints"][ds["episode"] == ep][:, 9]
     assert wrist[0, 1] - wrist[-1, 1] > 60
+
+
+def test_h36m_file_round_trip(tmp_path, agent):
+    """A motion of the agent itself, written as Human3.6M-17 positions, comes back."""
+    from puba_env.skeleton import H36M17_INDEX
+    lib = MotionLibrary(agent)
+    clip = lib.sample(np.random.default_rng(3), "wave")
+    lm = agent.landmarks(clip.qpos)  # (T, 13, 3)
+    h17 = np.zeros((len(lm), 17, 3))
+    h17[:, list(H36M17_INDEX)] = lm
+    for knee, foot, hip in ((2, 3, 1), (5, 6, 4)):  # legs straight down from the hips
+        h17[:, knee] = h17[:, hip] - [0, 0, 0.45]
+        h17[:, foot] = h17[:, hip] - [0, 0, 0.9]
+    path = tmp_path / "data_3d_h36m.npz"
+    np.savez(path, positions_3d={"S9": {"Greeting 1": h17.astype(np.float32),
+                                        "Walking 1": h17.astype(np.float32)}})
+    out = tmp_path / "ds"
+    assert cli.main(["generate", "--frames", "1500", "--frames-per-shard", "1500",
+                     "--out", str(out), "--h36m", str(path), "--quiet"]) == 0
+    ds = load_dataset(out)
+    real = (ds["family"] == ds.stats["families"].index("h36m")) & (ds["source"] == 0)
+    # Only the Greeting clip (Walking is not one of the five classes), nearly all its frames.
+    assert len(clip.qpos) - 10 <= real.sum() <= len(clip.qpos)
+    got = ds["keypoints"][real]
+    want = agent.keypoints(clip.qpos)[1:1 + len(got)]
+    assert np.abs(got - want).mean() < 1.0  # px
