@@ -1,0 +1,36 @@
+"""The learned dynamics model of PUBA: definition, checkpoints, training, evaluation, inference.
+
+- `model`: the paper's GRU (`GRUDynamics`) and the single-step MLP ablation (`MLPDynamics`).
+- `checkpoint`: `load_checkpoint` / `save_checkpoint` with clear errors.
+- `train`: multi-step training on dataset windows (`puba-dynamics train`).
+- `evaluate`: the synthetic / mocap / idle ablation evaluation (`puba-dynamics eval`).
+- `inference`: `DynamicsModel`, the numpy inference path the envs use.
+
+Importing this package is cheap; torch is imported by the submodules that need it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+_EXPORTS = {
+    "DynamicsModel": "puba_env.dynamics.inference",
+    "default_weights_path": "puba_env.dynamics.inference",
+    "load_checkpoint": "puba_env.dynamics.checkpoint",
+    "save_checkpoint": "puba_env.dynamics.checkpoint",
+    "CheckpointError": "puba_env.dynamics.checkpoint",
+    "ModelConfig": "puba_env.dynamics.model",
+    "GRUDynamics": "puba_env.dynamics.model",
+    "MLPDynamics": "puba_env.dynamics.model",
+    "build_model": "puba_env.dynamics.model",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        import importlib
+
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'puba_env.dynamics' has no attribute {name!r}")

@@ -1,0 +1,144 @@
+"""`puba-dynamics`: train, evaluate, export and inspect dynamics models.
+
+    puba-dynamics train --data datasets/default --out runs/dyn_gru --minutes 30
+    puba-dynamics train --data datasets/default --out runs/dyn_nodata --sources mocap
+    puba-dynamics train --data datasets/default --out runs/dyn_mlp --arch mlp
+    puba-dynamics eval --model runs/dyn_gru/best.pt --ablation-nodata runs/dyn_nodata/best.pt \
+        --ablation-mlp runs/dyn_mlp/best.pt --data datasets/default --out runs/eval
+    puba-dynamics export --model runs/dyn_gru/best.pt --out puba_env/data/dynamics_default.pt
+    puba-dynamics info --model puba_env/data/dynamics_default.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from puba_env.dataset import SOURCES, DatasetError
+from puba_env.dynamics.checkpoint import CheckpointError, load_checkpoint, strip_for_release
+from puba_env.dynamics.model import ARCHS, count_parameters
+
+
+def _train(args: argparse.Namespace) -> int:
+    from puba_env.dynamics.train import TrainConfig, train
+
+    cfg = TrainConfig(data=args.data, out=args.out, arch=args.arch, hidden=args.hidden,
+                      layers=args.layers, mlp_hidden=args.mlp_hidden,
+                      mlp_layers=args.mlp_layers, window=args.window, batch=args.batch,
+                      lr=args.lr, epochs=args.epochs, epoch_windows=args.epoch_windows,
+                      patience=args.patience, minutes=args.minutes, resume=args.resume,
+                      sources=tuple(args.sources) if args.sources else None,
+                      tensorboard=args.tensorboard, threads=args.threads, seed=args.seed,
+                      progress=not args.no_progress, val_stride=args.val_stride)
+    train(cfg)
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from puba_env.dynamics.evaluate import evaluate, summary_table
+    from puba_env.dynamics.inference import default_weights_path
+
+    model = args.model or default_weights_path()
+    models: dict[str, str | Path] = {"gru": model}
+    if args.ablation_nodata:
+        models["no augmentation"] = args.ablation_nodata
+    if args.ablation_mlp:
+        models["single-step mlp"] = args.ablation_mlp
+    report = evaluate(models, args.data, args.out, steps=args.steps, stride=args.stride,
+                      split=args.split, synthetic_sources=tuple(args.synthetic_sources),
+                      threads=args.threads)
+    print(summary_table(report))
+    if args.out:
+        print(f"wrote {Path(args.out) / 'ablation.csv'}, ablation.json, ablation.png")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    load_checkpoint(args.model)  # refuse to ship a file that does not load
+    dst = strip_for_release(args.model, args.out)
+    print(f"wrote {dst} ({dst.stat().st_size / 1e6:.2f} MB)")
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    ck = load_checkpoint(args.model)
+    p = ck.payload
+    info = {"path": str(ck.path), "config": ck.config.to_dict(),
+            "parameters": count_parameters(ck.model), "epoch": ck.epoch,
+            "best_val": ck.best_val, "train_seconds": p.get("train_seconds"),
+            "train": p.get("train"), "resumable": "optimizer" in p,
+            "dataset_counts": ck.stats.get("counts")}
+    print(json.dumps(info, indent=2, default=str))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="puba-dynamics", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train a dynamics model (or an ablation)")
+    t.add_argument("--data", required=True, help="dataset directory (puba-data generate)")
+    t.add_argument("--out", required=True, help="run directory for checkpoints and logs")
+    t.add_argument("--arch", choices=ARCHS, default="gru",
+                   help="gru: the paper's model; mlp: the single-step ablation")
+    t.add_argument("--epochs", type=int, default=200)
+    t.add_argument("--hidden", type=int, default=256, help="GRU hidden size")
+    t.add_argument("--layers", type=int, default=1, help="GRU layers")
+    t.add_argument("--mlp-hidden", type=int, default=512)
+    t.add_argument("--mlp-layers", type=int, default=3)
+    t.add_argument("--window", type=int, default=50, help="training window length T")
+    t.add_argument("--batch", type=int, default=256)
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--epoch-windows", type=int, default=None,
+                   help="windows per epoch (default: all training windows)")
+    t.add_argument("--patience", type=int, default=8, help="early-stopping patience, epochs")
+    t.add_argument("--val-stride", type=int, default=10,
+                   help="validation windows start every this many frames")
+    t.add_argument("--minutes", type=float, default=None, help="wall-clock budget")
+    t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    t.add_argument("--sources", nargs="+", choices=SOURCES, default=None,
+                   help="train only on these sources (mocap: the no-augmentation ablation)")
+    t.add_argument("--tensorboard", action="store_true", help="log to OUT/tb")
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--no-progress", action="store_true", help="no tqdm bars")
+    t.set_defaults(func=_train)
+
+    e = sub.add_parser("eval", help="the paper's ablation evaluation (synthetic/mocap/idle)")
+    e.add_argument("--model", default=None, help="checkpoint (default: shipped weights)")
+    e.add_argument("--data", default="datasets/default")
+    e.add_argument("--out", default=None, help="directory for ablation.csv/.json/.png")
+    e.add_argument("--ablation-nodata", default=None, help="no-augmentation checkpoint")
+    e.add_argument("--ablation-mlp", default=None, help="single-step MLP checkpoint")
+    e.add_argument("--steps", type=int, default=50)
+    e.add_argument("--stride", type=int, default=50)
+    e.add_argument("--split", default="test")
+    e.add_argument("--synthetic-sources", nargs="+", choices=SOURCES, default=["noise"])
+    e.add_argument("--threads", type=int, default=2)
+    e.set_defaults(func=_eval)
+
+    x = sub.add_parser("export", help="copy a checkpoint without optimiser state")
+    x.add_argument("--model", required=True)
+    x.add_argument("--out", required=True)
+    x.set_defaults(func=_export)
+
+    i = sub.add_parser("info", help="print a checkpoint's config and training summary")
+    i.add_argument("--model", required=True)
+    i.set_defaults(func=_info)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (CheckpointError, DatasetError, FileNotFoundError, ValueError) as exc:
+        print(f"puba-dynamics {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

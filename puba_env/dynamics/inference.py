@@ -1,0 +1,234 @@
+"""Fast batched inference of a trained dynamics model in numpy, for the envs.
+
+The envs step the model one 20 ms step at a time, often for a single env, where torch's
+per-call overhead would dominate. Here the weights are extracted once into numpy arrays and the
+GRU cell is written out (same gate equations and layout as `torch.nn.GRU`):
+
+    r = sigmoid(W_ir e + b_ir + W_hr h + b_hr)
+    z = sigmoid(W_iz e + b_iz + W_hz h + b_hz)
+    n = tanh(W_in e + b_in + r * (W_hn h + b_hn))
+    h' = (1 - z) * n + z * h
+
+The torque normalisation (a - mean) / std is folded into FC_a, and dx_scale into FC_dx's
+output, so a step is a handful of matrix products. From `torch_min_batch` envs on (default
+32) the step switches to torch's fused GRU, which is faster for big batches; both give the
+same numbers to float rounding. Usage:
+
+    model = DynamicsModel.load()                  # shipped default weights
+    h = model.initial_hidden(x0, dx0)             # (B, 13, 2) px each -> (B, H)
+    h, dx = model.step(h, torque)                 # (B, 14) N·m -> (B, H), (B, 13, 2) px
+
+With more than one GRU layer the hidden state is (B, layers, H). The single-step MLP ablation
+is served through the same interface: its "hidden state" is the current state (x, dx) in
+pixels, flattened to (B, 4K).
+"""
+
+from __future__ import annotations
+
+import copy
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from puba_env.dynamics.checkpoint import Checkpoint, load_checkpoint
+from puba_env.dynamics.model import GRUDynamics, MLPDynamics
+
+DEFAULT_WEIGHTS = "dynamics_default.pt"
+BACKENDS: tuple[str, ...] = ("auto", "numpy", "torch")
+
+
+def default_weights_path() -> Path:
+    """Where the shipped default weights live (the file may not exist in a source tree)."""
+    return Path(str(resources.files("puba_env") / "data" / DEFAULT_WEIGHTS))
+
+
+def _sigmoid(v: np.ndarray) -> np.ndarray:
+    # tanh form: no overflow warnings for large |v|, and one ufunc call.
+    return 0.5 * (1.0 + np.tanh(0.5 * v))
+
+
+class DynamicsModel:
+    """A trained dynamics model as numpy arrays: batched, stateless, float32 or float64."""
+
+    def __init__(self, checkpoint: Checkpoint, dtype: type | np.dtype = np.float32,
+                 backend: str = "auto", torch_min_batch: int = 32) -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        self.backend = backend
+        self.torch_min_batch = int(torch_min_batch)
+        self._torch_net = None
+        self.checkpoint = checkpoint
+        self.path = checkpoint.path
+        self.config = checkpoint.config
+        self.stats: dict = checkpoint.stats
+        self.arch: str = checkpoint.config.arch
+        self.num_keypoints: int = checkpoint.config.num_keypoints
+        self.num_dofs: int = checkpoint.config.num_dofs
+        self.num_layers: int = checkpoint.config.num_layers if self.arch == "gru" else 1
+        self.dtype = np.dtype(dtype)
+        net = checkpoint.model
+        n = net.norm.get()
+        f = self.dtype
+        K = self.num_keypoints
+        self._x_center = n.x_center.reshape(-1).astype(f)
+        self._x_scale = n.x_scale.reshape(-1).astype(f)
+        self._dx_scale_flat = n.dx_scale.reshape(-1).astype(f)
+        self._limit = n.torque_limit.astype(f)
+        sd = {k: v.detach().double().numpy() for k, v in net.state_dict().items()}
+        if isinstance(net, GRUDynamics):
+            self.hidden_size: int = checkpoint.config.hidden_size
+            # [x, dx] normalisation folded into FC_h: s0_n = s0 * inv + off.
+            inv = np.concatenate([1.0 / n.x_scale.reshape(-1), 1.0 / n.dx_scale.reshape(-1)])
+            off = np.concatenate([-n.x_center.reshape(-1) / n.x_scale.reshape(-1),
+                                  np.zeros(2 * K)])
+            W, b = sd["fc_h.weight"], sd["fc_h.bias"]
+            self._Wh = (W * inv).T.astype(f)
+            self._bh = (b + W @ off).astype(f)
+            W, b = sd["fc_a.weight"], sd["fc_a.bias"]
+            self._Wa = (W / n.torque_std).T.astype(f)
+            self._ba = (b - W @ (n.torque_mean / n.torque_std)).astype(f)
+            self._Wih = [sd[f"gru.weight_ih_l{i}"].T.astype(f) for i in range(self.num_layers)]
+            self._Whh = [sd[f"gru.weight_hh_l{i}"].T.astype(f) for i in range(self.num_layers)]
+            self._bih = [sd[f"gru.bias_ih_l{i}"].astype(f) for i in range(self.num_layers)]
+            self._bhh = [sd[f"gru.bias_hh_l{i}"].astype(f) for i in range(self.num_layers)]
+            self._Wdx = sd["fc_dx.weight"].T.astype(f)
+            self._bdx = sd["fc_dx.bias"].astype(f)
+        elif isinstance(net, MLPDynamics):
+            self.hidden_size = 4 * K
+            lin = [m for m in net.net if hasattr(m, "weight")]
+            self._mlp = [(m.weight.detach().double().numpy().T.astype(f),
+                          m.bias.detach().double().numpy().astype(f)) for m in lin]
+            self._t_mean = n.torque_mean.astype(f)
+            self._t_std = n.torque_std.astype(f)
+        else:  # pragma: no cover - build_model only makes the two
+            raise TypeError(f"unsupported network {type(net).__name__}")
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, dtype: type | np.dtype = np.float32,
+             backend: str = "auto") -> "DynamicsModel":
+        """Load a checkpoint (None: the shipped default weights).
+
+        backend: "numpy" always uses the numpy GRU cell, "torch" always torch, "auto" (the
+        default) numpy below `torch_min_batch` envs and torch from there on, where torch's
+        fused GRU kernel beats numpy's one-ufunc-at-a-time evaluation.
+        """
+        if path is None:
+            path = default_weights_path()
+            if not path.is_file():
+                raise FileNotFoundError(
+                    f"no default dynamics weights are shipped at {path}; train a model with "
+                    f"`puba-dynamics train` and pass its checkpoint path")
+        return cls(load_checkpoint(path), dtype=dtype, backend=backend)
+
+    # ----------------------------------------------------------------------------------------
+    def _as(self, a: np.ndarray, shape_tail: tuple[int, ...], name: str) -> np.ndarray:
+        a = np.asarray(a, dtype=self.dtype)
+        if a.ndim != len(shape_tail) + 1 or a.shape[1:] != shape_tail:
+            raise ValueError(f"{name} must have shape (B, {', '.join(map(str, shape_tail))}), "
+                             f"got {a.shape}")
+        return a
+
+    @property
+    def hidden_shape(self) -> tuple[int, ...]:
+        """Shape of one env's hidden state."""
+        if self.arch == "gru" and self.num_layers > 1:
+            return (self.num_layers, self.hidden_size)
+        return (self.hidden_size,)
+
+    def initial_hidden(self, x0: np.ndarray, dx0: np.ndarray) -> np.ndarray:
+        """Hidden state from start keypoints and offsets, both (B, K, 2) in pixels."""
+        K = self.num_keypoints
+        x0 = self._as(x0, (K, 2), "x0").reshape(len(x0), -1)
+        dx0 = self._as(dx0, (K, 2), "dx0").reshape(len(dx0), -1)
+        if self.arch == "mlp":
+            return np.concatenate([x0, dx0], axis=1)
+        s0 = np.concatenate([x0, dx0], axis=1)
+        h = np.tanh(s0 @ self._Wh + self._bh)
+        if self.num_layers > 1:
+            return h.reshape(len(h), self.num_layers, self.hidden_size)
+        return h
+
+    def step(self, h: np.ndarray, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One step: hidden (B, ...) and torque (B, D) N·m -> new hidden, dx (B, K, 2) px."""
+        torque = self._as(torque, (self.num_dofs,), "torque")
+        h = self._as(h, self.hidden_shape, "h")
+        if len(h) != len(torque):
+            raise ValueError(f"batch sizes differ: h has {len(h)}, torque {len(torque)}")
+        if self.arch == "gru" and (self.backend == "torch" or (
+                self.backend == "auto" and len(h) >= self.torch_min_batch)):
+            return self._step_torch(h, torque)
+        a = np.clip(torque, -self._limit, self._limit)
+        if self.arch == "mlp":
+            return self._step_mlp(h, a)
+        H = self.hidden_size
+        inp = np.tanh(a @ self._Wa + self._ba)
+        layers = [h] if self.num_layers == 1 else [h[:, i] for i in range(self.num_layers)]
+        new = []
+        for i, hl in enumerate(layers):
+            gi = inp @ self._Wih[i] + self._bih[i]
+            gh = hl @ self._Whh[i] + self._bhh[i]
+            # r and z in one ufunc pass: at batch 1 the cost is the number of numpy calls.
+            rz = _sigmoid(gi[:, :2 * H] + gh[:, :2 * H])
+            r, z = rz[:, :H], rz[:, H:]
+            nn_ = np.tanh(gi[:, 2 * H:] + r * gh[:, 2 * H:])
+            hl = nn_ + z * (hl - nn_)
+            new.append(hl)
+            inp = hl
+        dx = np.tanh(inp @ self._Wdx + self._bdx) * self._dx_scale_flat
+        h_new = new[0] if self.num_layers == 1 else np.stack(new, axis=1)
+        return h_new, dx.reshape(len(dx), self.num_keypoints, 2)
+
+    def _step_torch(self, h: np.ndarray, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        import torch
+
+        if self._torch_net is None:
+            net = copy.deepcopy(self.checkpoint.model).eval()
+            self._torch_net = net.double() if self.dtype == np.float64 else net.float()
+        net = self._torch_net
+        with torch.no_grad():
+            ht = torch.from_numpy(np.ascontiguousarray(h))
+            ht = ht[None] if self.num_layers == 1 else ht.transpose(0, 1).contiguous()
+            dxn, h_last = net.rollout_normalized(ht, torch.from_numpy(torque)[:, None])
+            dx = (dxn[:, 0] * net.norm.dx_scale).numpy()
+            h_new = h_last[0] if self.num_layers == 1 else h_last.transpose(0, 1)
+            return np.ascontiguousarray(h_new.numpy()), dx
+
+    def _step_mlp(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n2 = 2 * self.num_keypoints
+        x, dx = s[:, :n2], s[:, n2:]
+        v = np.concatenate([(x - self._x_center) / self._x_scale, dx / self._dx_scale_flat,
+                            (a - self._t_mean) / self._t_std], axis=1)
+        for i, (W, b) in enumerate(self._mlp):
+            v = v @ W + b
+            if i < len(self._mlp) - 1:
+                v = np.tanh(v)
+        dx_new = np.tanh(v) * self._dx_scale_flat
+        return (np.concatenate([x + dx_new, dx_new], axis=1),
+                dx_new.reshape(len(dx_new), self.num_keypoints, 2))
+
+    def rollout(self, x0: np.ndarray, dx0: np.ndarray, torque: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """States 1..T: torque (B, T, D) -> x, dx of shape (B, T, K, 2) px."""
+        torque = np.asarray(torque, dtype=self.dtype)
+        h = self.initial_hidden(x0, dx0)
+        x = np.asarray(x0, dtype=self.dtype)
+        xs, dxs = [], []
+        for t in range(torque.shape[1]):
+            h, dx = self.step(h, torque[:, t])
+            x = x + dx
+            xs.append(x)
+            dxs.append(dx)
+        return np.stack(xs, axis=1), np.stack(dxs, axis=1)
+
+    def hidden_bytes_per_env(self) -> int:
+        """Memory of one env's recurrent state."""
+        return int(np.prod(self.hidden_shape)) * self.dtype.itemsize
+
+    def __repr__(self) -> str:
+        return (f"DynamicsModel({self.arch}, hidden={self.hidden_size}, layers={self.num_layers}"
+                f", keypoints={self.num_keypoints}, dofs={self.num_dofs}, dtype={self.dtype}, "
+                f"path={str(self.path)!r})")
+
+
+__all__ = ["DynamicsModel", "default_weights_path", "DEFAULT_WEIGHTS", "BACKENDS"]

@@ -1,0 +1,289 @@
+"""The learned dynamics model: a GRU that maps a 2D start state and 3D torques to 2D motion.
+
+Following the paper's "Dynamic Model" section, with s_0 = (x_0, dx_0):
+
+    h_0   = tanh(W_h [x_0, dx_0] + b_h)
+    h_t   = GRU(h_{t-1}, tanh(W_a a_t + b_a))            t >= 1
+    dx_t  = tanh(W_dx h_t + b_dx)                         (normalised into [-1, 1])
+    x_t   = x_0 + sum_{t' <= t} dx_t'
+
+The recurrence never sees its own predictions, so a "free rollout" of a window is one call of
+`torch.nn.GRU` over the whole torque sequence; that is what makes multi-step training cheap.
+
+The single-step ablation (`MLPDynamics`) maps (x_t, dx_t, a_t) to dx_{t+1} with an MLP and is
+rolled out autoregressively.
+
+All normalisation constants live in the model as buffers (`Normalizer`), so a checkpoint
+carries them and every user of a model (training, evaluation, the numpy inference path) applies
+exactly the same transforms. Public methods take and return pixels and N·m.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from puba_env.skeleton import NUM_KEYPOINTS
+
+ARCHS: tuple[str, ...] = ("gru", "mlp")
+
+
+@dataclass
+class ModelConfig:
+    """Architecture of a dynamics model; stored in every checkpoint."""
+
+    arch: str = "gru"
+    num_keypoints: int = NUM_KEYPOINTS
+    num_dofs: int = 14
+    hidden_size: int = 256
+    num_layers: int = 1
+    #: Width of tanh(W_a a + b_a); 0 means "same as hidden_size".
+    action_size: int = 0
+    #: MLP ablation only: width and number of hidden layers.
+    mlp_hidden: int = 512
+    mlp_layers: int = 3
+
+    def __post_init__(self) -> None:
+        if self.arch not in ARCHS:
+            raise ValueError(f"arch must be one of {ARCHS}, got {self.arch!r}")
+        for name in ("num_keypoints", "num_dofs", "hidden_size", "num_layers", "mlp_hidden",
+                     "mlp_layers"):
+            if int(getattr(self, name)) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.action_size < 0:
+            raise ValueError(f"action_size must be >= 0, got {self.action_size}")
+
+    @property
+    def embed_size(self) -> int:
+        return self.action_size or self.hidden_size
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "ModelConfig":
+        known = set(cls.__dataclass_fields__)
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown model config keys {sorted(unknown)}")
+        return cls(**d)
+
+
+@dataclass
+class NormStats:
+    """The numbers that map pixels and N·m to network units, in plain numpy."""
+
+    x_center: np.ndarray  # (K, 2) px: input keypoints are (x - center) / scale
+    x_scale: np.ndarray  # (K, 2) px
+    dx_scale: np.ndarray  # (K, 2) px: network dx in [-1, 1] times this is pixels
+    torque_mean: np.ndarray  # (D,) N·m
+    torque_std: np.ndarray  # (D,) N·m
+    torque_limit: np.ndarray  # (D,) N·m: inputs saturate here, as in the simulator
+    loss_x_scale: float = 128.0  # px: keypoint errors in the loss are divided by this
+
+    @classmethod
+    def from_stats(cls, stats: dict, torque_limit: np.ndarray,
+                   image_size: tuple[int, int] | None = None) -> "NormStats":
+        """Build from a dataset's `stats.json` dict.
+
+        Keypoint inputs are centred and scaled per coordinate by the valid range in the data
+        (a 1 px floor keeps the fixed pelvis and hips finite). The loss measures keypoint
+        errors in units of half the image size, so pixels weigh the same everywhere in the
+        image and the x and dx terms have comparable magnitudes.
+        """
+        kmin = np.asarray(stats["keypoint_min"], dtype=np.float64)
+        kmax = np.asarray(stats["keypoint_max"], dtype=np.float64)
+        if image_size is None:
+            size = stats.get("image_size") or (256, 256)
+            image_size = (int(size[0]), int(size[1]))
+        std = np.asarray(stats["torque_std"], dtype=np.float64)
+        return cls(
+            x_center=0.5 * (kmin + kmax),
+            x_scale=np.maximum(0.5 * (kmax - kmin), 1.0),
+            dx_scale=np.asarray(stats["dx_scale"], dtype=np.float64),
+            torque_mean=np.asarray(stats["torque_mean"], dtype=np.float64),
+            # A DoF that never moves in the data would otherwise blow up its input.
+            torque_std=np.maximum(std, 1e-3),
+            torque_limit=np.asarray(torque_limit, dtype=np.float64),
+            loss_x_scale=0.5 * float(max(image_size)),
+        )
+
+
+class Normalizer(nn.Module):
+    """Normalisation constants as buffers, so they travel inside `state_dict`."""
+
+    def __init__(self, num_keypoints: int, num_dofs: int) -> None:
+        super().__init__()
+        K, D = num_keypoints, num_dofs
+        self.register_buffer("x_center", torch.zeros(K, 2))
+        self.register_buffer("x_scale", torch.ones(K, 2))
+        self.register_buffer("dx_scale", torch.ones(K, 2))
+        self.register_buffer("torque_mean", torch.zeros(D))
+        self.register_buffer("torque_std", torch.ones(D))
+        self.register_buffer("torque_limit", torch.full((D,), float("inf")))
+        self.register_buffer("loss_x_scale", torch.tensor(128.0))
+
+    def set(self, norm: NormStats) -> None:
+        with torch.no_grad():
+            for name in ("x_center", "x_scale", "dx_scale", "torque_mean", "torque_std",
+                         "torque_limit"):
+                value = torch.as_tensor(np.asarray(getattr(norm, name)), dtype=torch.float32)
+                buf = getattr(self, name)
+                if value.shape != buf.shape:
+                    raise ValueError(f"normalisation {name} has shape {tuple(value.shape)}, "
+                                     f"the model expects {tuple(buf.shape)}")
+                buf.copy_(value)
+            self.loss_x_scale.fill_(float(norm.loss_x_scale))
+
+    def get(self) -> NormStats:
+        a = {n: getattr(self, n).detach().cpu().double().numpy().copy()
+             for n in ("x_center", "x_scale", "dx_scale", "torque_mean", "torque_std",
+                       "torque_limit")}
+        return NormStats(**a, loss_x_scale=float(self.loss_x_scale))
+
+    def x_in(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.x_center) / self.x_scale
+
+    def dx_in(self, dx: torch.Tensor) -> torch.Tensor:
+        return dx / self.dx_scale
+
+    def torque_in(self, a: torch.Tensor) -> torch.Tensor:
+        a = torch.clamp(a, -self.torque_limit, self.torque_limit)
+        return (a - self.torque_mean) / self.torque_std
+
+
+class DynamicsNet(nn.Module):
+    """Common interface of both architectures (pixels and N·m in and out)."""
+
+    config: ModelConfig
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.norm = Normalizer(config.num_keypoints, config.num_dofs)
+
+    def rollout(self, x0: torch.Tensor, dx0: torch.Tensor, torque: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Predict states 1..T from s_0 and torques a_0..a_{T-1}.
+
+        x0, dx0: (B, K, 2) px; torque: (B, T, D) N·m. Returns x, dx of shape (B, T, K, 2) px.
+        """
+        raise NotImplementedError
+
+    def _check(self, x0: torch.Tensor, dx0: torch.Tensor, torque: torch.Tensor) -> None:
+        K, D = self.config.num_keypoints, self.config.num_dofs
+        if x0.shape[1:] != (K, 2) or dx0.shape != x0.shape:
+            raise ValueError(f"x0 and dx0 must be (B, {K}, 2), got {tuple(x0.shape)} and "
+                             f"{tuple(dx0.shape)}")
+        if torque.ndim != 3 or torque.shape[0] != x0.shape[0] or torque.shape[2] != D:
+            raise ValueError(f"torque must be (B={x0.shape[0]}, T, {D}), got "
+                             f"{tuple(torque.shape)}")
+
+
+class GRUDynamics(DynamicsNet):
+    """The paper's model: FC_h initialises the GRU from s_0, FC_a embeds torques, FC_dx reads
+    out normalised offsets."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__(config)
+        K, D, H, L = config.num_keypoints, config.num_dofs, config.hidden_size, config.num_layers
+        self.fc_h = nn.Linear(4 * K, L * H)
+        self.fc_a = nn.Linear(D, config.embed_size)
+        self.gru = nn.GRU(config.embed_size, H, num_layers=L, batch_first=True)
+        self.fc_dx = nn.Linear(H, 2 * K)
+
+    def initial_hidden(self, x0: torch.Tensor, dx0: torch.Tensor) -> torch.Tensor:
+        """h_0 = tanh(W_h [x_0, dx_0] + b_h) as (num_layers, B, H), the layout of nn.GRU."""
+        B = x0.shape[0]
+        s0 = torch.cat([self.norm.x_in(x0).reshape(B, -1), self.norm.dx_in(dx0).reshape(B, -1)],
+                       dim=1)
+        h = torch.tanh(self.fc_h(s0))
+        return h.reshape(B, self.config.num_layers, self.config.hidden_size).transpose(0, 1) \
+            .contiguous()
+
+    def rollout_normalized(self, h0: torch.Tensor, torque: torch.Tensor
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised offsets (B, T, K, 2) in [-1, 1] and the final hidden state."""
+        e = torch.tanh(self.fc_a(self.norm.torque_in(torque)))
+        hs, h_last = self.gru(e, h0)
+        dxn = torch.tanh(self.fc_dx(hs))
+        return dxn.reshape(hs.shape[0], hs.shape[1], self.config.num_keypoints, 2), h_last
+
+    def rollout(self, x0: torch.Tensor, dx0: torch.Tensor, torque: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        self._check(x0, dx0, torque)
+        dxn, _ = self.rollout_normalized(self.initial_hidden(x0, dx0), torque)
+        dx = dxn * self.norm.dx_scale
+        return x0.unsqueeze(1) + torch.cumsum(dx, dim=1), dx
+
+
+class MLPDynamics(DynamicsNet):
+    """Single-step ablation: dx_{t+1} = tanh(MLP([x_t, dx_t, a_t])), no memory beyond s_t."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__(config)
+        K, D = config.num_keypoints, config.num_dofs
+        layers: list[nn.Module] = []
+        width = 4 * K + D
+        for _ in range(config.mlp_layers):
+            layers += [nn.Linear(width, config.mlp_hidden), nn.Tanh()]
+            width = config.mlp_hidden
+        layers.append(nn.Linear(width, 2 * K))
+        self.net = nn.Sequential(*layers)
+
+    def step_normalized(self, x: torch.Tensor, dx: torch.Tensor, torque: torch.Tensor
+                        ) -> torch.Tensor:
+        """Normalised next offset (B, K, 2) from the pixel state and torque (B, D)."""
+        B = x.shape[0]
+        inp = torch.cat([self.norm.x_in(x).reshape(B, -1), self.norm.dx_in(dx).reshape(B, -1),
+                         self.norm.torque_in(torque)], dim=1)
+        return torch.tanh(self.net(inp)).reshape(B, self.config.num_keypoints, 2)
+
+    def rollout(self, x0: torch.Tensor, dx0: torch.Tensor, torque: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        self._check(x0, dx0, torque)
+        x, dx = x0, dx0
+        xs, dxs = [], []
+        for t in range(torque.shape[1]):
+            dx = self.step_normalized(x, dx, torque[:, t]) * self.norm.dx_scale
+            x = x + dx
+            xs.append(x)
+            dxs.append(dx)
+        return torch.stack(xs, dim=1), torch.stack(dxs, dim=1)
+
+
+def build_model(config: ModelConfig, norm: NormStats | None = None) -> DynamicsNet:
+    """A fresh model of the given architecture, with normalisation constants if given."""
+    model: DynamicsNet = GRUDynamics(config) if config.arch == "gru" else MLPDynamics(config)
+    if norm is not None:
+        model.norm.set(norm)
+    return model
+
+
+def count_parameters(model: nn.Module) -> int:
+    return int(sum(p.numel() for p in model.parameters()))
+
+
+def rollout_loss(model: DynamicsNet, x: torch.Tensor, dx: torch.Tensor, torque: torch.Tensor
+                 ) -> tuple[torch.Tensor, dict[str, float]]:
+    """The paper's loss: MSE of keypoints plus MSE of offsets over a free rollout.
+
+    x, dx: (B, T + 1, K, 2) px, ground truth with index 0 the start state; torque: (B, T, D).
+    Keypoint errors are measured in units of `loss_x_scale` (half the image), offsets in units
+    of `dx_scale` (the network's output space), so both terms are O(1) for a bad model.
+    """
+    xp, dxp = model.rollout(x[:, 0], dx[:, 0], torque)
+    n = model.norm
+    lx = (((xp - x[:, 1:]) / n.loss_x_scale) ** 2).mean()
+    ldx = (((dxp - dx[:, 1:]) / n.dx_scale) ** 2).mean()
+    loss = lx + ldx
+    return loss, {"loss": float(loss.detach()), "loss_x": float(lx.detach()),
+                  "loss_dx": float(ldx.detach())}
+
+
+__all__ = ["ARCHS", "ModelConfig", "NormStats", "Normalizer", "DynamicsNet", "GRUDynamics",
+           "MLPDynamics", "build_model", "count_parameters", "rollout_loss"]

@@ -1,0 +1,298 @@
+"""Training of the dynamics model on length-T windows of a PUBA dataset.
+
+Read top to bottom: load the dataset, cut every length-T window of the training split (only the
+chosen sources), roll the model out freely over each window (the GRU never sees ground-truth
+states after s_0) and minimise the paper's loss, MSE(x) + MSE(dx). After every epoch the same
+loss on the validation split decides the learning-rate schedule, the best checkpoint and early
+stopping. `last.pt` holds everything needed to resume (weights, optimiser, scheduler, epoch,
+best validation loss, history, time used); `best.pt` the best weights only.
+
+The single-step ablation (`arch="mlp"`) is trained on one-step windows (T = 1): it learns
+s_t, a_t -> dx_{t+1} and is only rolled out autoregressively at evaluation time.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from puba_env.agent import ProxyAgent
+from puba_env.dataset import SOURCES, Dataset, load_dataset, write_json_atomic
+from puba_env.dynamics.checkpoint import (CheckpointError, load_checkpoint, make_payload,
+                                          save_atomic)
+from puba_env.dynamics.model import (DynamicsNet, ModelConfig, NormStats, build_model,
+                                     count_parameters, rollout_loss)
+
+
+@dataclass
+class TrainConfig:
+    """Settings of one training run; every field has a `puba-dynamics train` flag."""
+
+    data: str
+    out: str
+    arch: str = "gru"
+    hidden: int = 256
+    layers: int = 1
+    mlp_hidden: int = 512
+    mlp_layers: int = 3
+    window: int = 50
+    batch: int = 128
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    grad_clip: float = 1.0
+    epochs: int = 200
+    #: Windows drawn per epoch (None: all). Overlapping windows are highly redundant, so a
+    #: capped epoch gives more frequent validation for the same compute.
+    epoch_windows: int | None = None
+    val_stride: int = 10
+    val_max_windows: int = 4000
+    patience: int = 8
+    lr_patience: int = 3
+    minutes: float | None = None
+    resume: bool = False
+    sources: tuple[str, ...] | None = None
+    tensorboard: bool = False
+    threads: int = 2
+    seed: int = 0
+    progress: bool = True
+
+    @property
+    def train_window(self) -> int:
+        return 1 if self.arch == "mlp" else self.window
+
+
+class Windows:
+    """Length-T windows over shared frame tensors; `batch(idx)` gathers ground truth."""
+
+    def __init__(self, frames: dict[str, torch.Tensor], starts: np.ndarray, length: int) -> None:
+        self.frames = frames
+        self.starts = torch.as_tensor(starts, dtype=torch.long)
+        self.offsets = torch.arange(length + 1)
+        self.length = length
+
+    def __len__(self) -> int:
+        return int(self.starts.numel())
+
+    def batch(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        rows = self.starts[idx][:, None] + self.offsets
+        f = self.frames
+        return f["x"][rows], f["dx"][rows], f["a"][rows[:, :-1]]
+
+
+def frame_tensors(ds: Dataset) -> dict[str, torch.Tensor]:
+    act = np.array(ds["action"], dtype=np.float32)
+    # The last frame of an episode has no action (NaN); windows never use it, but a NaN
+    # gathered by mistake must not poison a batch.
+    act[~np.isfinite(act)] = 0.0
+    return {"x": torch.from_numpy(np.ascontiguousarray(ds["keypoints"], dtype=np.float32)),
+            "dx": torch.from_numpy(np.ascontiguousarray(ds["dx"], dtype=np.float32)),
+            "a": torch.from_numpy(act)}
+
+
+def check_sources(sources: tuple[str, ...] | None) -> tuple[str, ...] | None:
+    if sources is None:
+        return None
+    bad = [s for s in sources if s not in SOURCES]
+    if bad:
+        raise ValueError(f"unknown sources {bad}; known: {', '.join(SOURCES)}")
+    return tuple(sources)
+
+
+@torch.no_grad()
+def validation_metrics(model: DynamicsNet, windows: Windows, batch: int = 512
+                       ) -> dict[str, float]:
+    """Mean loss and mean keypoint L2 error (px) over windows."""
+    model.eval()
+    tot_loss, tot_l2, n = 0.0, 0.0, 0
+    for i in range(0, len(windows), batch):
+        idx = torch.arange(i, min(i + batch, len(windows)))
+        x, dx, a = windows.batch(idx)
+        loss, _ = rollout_loss(model, x, dx, a)
+        xp, _ = model.rollout(x[:, 0], dx[:, 0], a)
+        tot_loss += float(loss) * len(idx)
+        tot_l2 += float(torch.linalg.norm(xp - x[:, 1:], dim=-1).mean()) * len(idx)
+        n += len(idx)
+    model.train()
+    if n == 0:
+        return {"val_loss": float("nan"), "val_l2_px": float("nan")}
+    return {"val_loss": tot_loss / n, "val_l2_px": tot_l2 / n}
+
+
+def _subsample(starts: np.ndarray, max_n: int, seed: int) -> np.ndarray:
+    if len(starts) <= max_n:
+        return starts
+    rng = np.random.default_rng(seed)
+    return np.sort(rng.choice(starts, size=max_n, replace=False))
+
+
+def _progress(iterable, total: int, desc: str, enabled: bool):
+    try:
+        from tqdm import tqdm
+    except ImportError:  # tqdm is a dependency, but training must not die for a progress bar
+        return iterable
+    # Logs of background runs get one line every 30 s instead of a carriage-return storm.
+    interactive = sys.stderr.isatty()
+    return tqdm(iterable, total=total, desc=desc, disable=not enabled, leave=False,
+                mininterval=0.5 if interactive else 30.0, dynamic_ncols=interactive)
+
+
+def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run (or resume) training; returns a summary dict also written to `out/summary.json`."""
+    if log is None:
+        # Flushed, so a log file of a background run is current.
+        def log(msg: str) -> None:
+            print(msg, flush=True)
+    torch.set_num_threads(max(1, cfg.threads))
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    sources = check_sources(cfg.sources)
+    ds = load_dataset(cfg.data)
+    agent = ProxyAgent()
+    if ds["action"].shape[1] != agent.num_dofs:
+        raise ValueError(f"{cfg.data}: actions have {ds['action'].shape[1]} DoFs, the proxy "
+                         f"agent has {agent.num_dofs}")
+    T = cfg.train_window
+    frames = frame_tensors(ds)
+    train_w = Windows(frames, ds.window_starts(T, "train", sources), T)
+    val_starts = ds.window_starts(T, "val", sources, stride=cfg.val_stride if T > 1 else 1)
+    val_w = Windows(frames, _subsample(val_starts, cfg.val_max_windows, cfg.seed), T)
+    if len(train_w) == 0:
+        raise ValueError(f"{cfg.data}: no length-{T} training windows for sources {sources}")
+    log(f"dataset {cfg.data}: {len(ds)} frames, {len(train_w)} train windows, "
+        f"{len(val_w)} val windows (T={T}, sources={sources or 'all'})")
+
+    mcfg = ModelConfig(arch=cfg.arch, num_keypoints=ds["keypoints"].shape[1],
+                       num_dofs=agent.num_dofs, hidden_size=cfg.hidden, num_layers=cfg.layers,
+                       mlp_hidden=cfg.mlp_hidden, mlp_layers=cfg.mlp_layers)
+    norm = NormStats.from_stats(ds.stats, agent.torque_limit,
+                                image_size=(agent.camera.width, agent.camera.height))
+    model = build_model(mcfg, norm)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5,
+                                                       patience=cfg.lr_patience)
+    state: dict[str, Any] = {"epoch": 0, "best_val": math.inf, "bad_epochs": 0, "history": [],
+                             "train_seconds": 0.0}
+    last_path, best_path = out / "last.pt", out / "best.pt"
+    if cfg.resume and last_path.is_file():
+        ck = load_checkpoint(last_path)
+        if ck.config != mcfg:
+            raise CheckpointError(f"{last_path}: cannot resume, its model config "
+                                  f"{ck.config.to_dict()} differs from the requested "
+                                  f"{mcfg.to_dict()}")
+        model.load_state_dict(ck.model.state_dict())
+        if "optimizer" in ck.payload:
+            opt.load_state_dict(ck.payload["optimizer"])
+        if "scheduler" in ck.payload:
+            sched.load_state_dict(ck.payload["scheduler"])
+        for k in state:
+            if k in ck.payload:
+                state[k] = ck.payload[k]
+        log(f"resumed {last_path} at epoch {state['epoch']} (best val {state['best_val']:.5g})")
+    elif cfg.resume:
+        log(f"--resume: no {last_path} yet, starting from scratch")
+    log(f"model {cfg.arch}: {count_parameters(model)} parameters, config {mcfg.to_dict()}")
+
+    writer = None
+    if cfg.tensorboard:
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError as exc:
+            raise RuntimeError("--tensorboard needs the tensorboard package "
+                               "(pip install 'puba[tensorboard]')") from exc
+        writer = SummaryWriter(str(out / "tb"))
+
+    train_meta = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
+    train_meta["train_window"] = T
+
+    def payload(full: bool) -> dict:
+        extra = {k: state[k] for k in state}
+        extra["train"] = train_meta
+        if full:
+            extra["optimizer"] = opt.state_dict()
+            extra["scheduler"] = sched.state_dict()
+        return make_payload(model, ds.stats, agent.dof_names, **extra)
+
+    budget = cfg.minutes * 60.0 if cfg.minutes is not None else math.inf
+    t_start = time.monotonic()
+    gen = torch.Generator().manual_seed(cfg.seed + 1000 * int(state["epoch"]))
+    stop_reason = "epochs"
+    model.train()
+    while state["epoch"] < cfg.epochs:
+        epoch = int(state["epoch"]) + 1
+        perm = torch.randperm(len(train_w), generator=gen)
+        if cfg.epoch_windows:
+            perm = perm[:cfg.epoch_windows]
+        nb = math.ceil(len(perm) / cfg.batch)
+        t_epoch = time.monotonic()
+        run_loss, run_n, out_of_time = 0.0, 0, False
+        bar = _progress(range(nb), nb, f"epoch {epoch}", cfg.progress)
+        for b in bar:
+            x, dx, a = train_w.batch(perm[b * cfg.batch:(b + 1) * cfg.batch])
+            loss, parts = rollout_loss(model, x, dx, a)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            run_loss += parts["loss"] * len(x)
+            run_n += len(x)
+            if hasattr(bar, "set_postfix") and b % 20 == 0:
+                bar.set_postfix(loss=f"{run_loss / run_n:.4g}", refresh=False)
+            if time.monotonic() - t_start > budget:
+                out_of_time = True
+                break
+        if hasattr(bar, "close"):
+            bar.close()
+        val = validation_metrics(model, val_w)
+        sched.step(val["val_loss"])
+        state["epoch"] = epoch
+        state["train_seconds"] = float(state["train_seconds"]) + time.monotonic() - t_epoch
+        rec = {"epoch": epoch, "train_loss": run_loss / max(run_n, 1), **val,
+               "lr": opt.param_groups[0]["lr"], "seconds": time.monotonic() - t_epoch,
+               "windows": run_n}
+        state["history"] = list(state["history"]) + [rec]
+        improved = val["val_loss"] < float(state["best_val"])
+        if improved:
+            state["best_val"] = val["val_loss"]
+            state["bad_epochs"] = 0
+            save_atomic(payload(full=False), best_path)
+        else:
+            state["bad_epochs"] = int(state["bad_epochs"]) + 1
+        save_atomic(payload(full=True), last_path)
+        log(f"epoch {epoch}: train {rec['train_loss']:.5g}  val {val['val_loss']:.5g}  "
+            f"val L2 {val['val_l2_px']:.3f} px  lr {rec['lr']:.2g}  {rec['seconds']:.0f} s"
+            f"{'  *' if improved else ''}")
+        if writer is not None:
+            for k in ("train_loss", "val_loss", "val_l2_px", "lr"):
+                writer.add_scalar(k, rec[k], epoch)
+            writer.flush()
+        if out_of_time:
+            stop_reason = f"time budget of {cfg.minutes} min"
+            break
+        if int(state["bad_epochs"]) >= cfg.patience:
+            stop_reason = f"early stopping (no improvement in {cfg.patience} epochs)"
+            break
+    if writer is not None:
+        writer.close()
+    if not best_path.is_file():  # zero epochs run (e.g. resumed a finished run)
+        save_atomic(payload(full=False), best_path)
+    summary = {"stop_reason": stop_reason, "epochs": state["epoch"],
+               "best_val": state["best_val"], "train_seconds": state["train_seconds"],
+               "wall_seconds_this_run": time.monotonic() - t_start,
+               "parameters": count_parameters(model), "train_windows": len(train_w),
+               "val_windows": len(val_w), "config": train_meta, "model": mcfg.to_dict(),
+               "history": state["history"]}
+    write_json_atomic(out / "summary.json", summary)
+    log(f"stopped: {stop_reason}; best val {state['best_val']:.5g}; checkpoints in {out}")
+    return summary
+
+
+__all__ = ["TrainConfig", "Windows", "train", "validation_metrics", "frame_tensors"]
