@@ -1,39 +1,81 @@
 import json
 
+import cv2
 import numpy as np
+import pytest
 
 from puba_render.cli import main
 from puba_render.demo_person import demo_person, rest_keypoints
 from puba_render.video import read_video
 
 
-def test_demo_writes_a_gif(tmp_path, capsys):
-    out = tmp_path / "demo.gif"
-    assert main(["--demo", "--steps", "12", "-o", str(out), "--fps", "25"]) == 0
-    frames, fps = read_video(out)
-    assert frames.shape == (12, 256, 256, 3) and fps == 25
-    assert "wrote" in capsys.readouterr().out
-
-
-def test_photo_keypoints_and_motion_files(tmp_path):
-    import cv2
-
+@pytest.fixture()
+def person(tmp_path):
     photo, kp = demo_person(200)
     cv2.imwrite(str(tmp_path / "p.png"), cv2.cvtColor(photo, cv2.COLOR_RGB2BGR))
     (tmp_path / "kp.json").write_text(json.dumps({"format": "puba-13", "keypoints": kp.tolist()}))
+    return tmp_path / "p.png", tmp_path / "kp.json", kp
+
+
+def test_motion_file_replay(tmp_path, person):
+    photo, kpf, _ = person
     motion = np.repeat(rest_keypoints()[None], 8, axis=0)
     motion[:, 12] += np.linspace(0, -30, 8)[:, None]
     np.save(tmp_path / "m.npy", motion)
     out = tmp_path / "a.mp4"
-    rc = main(["--photo", str(tmp_path / "p.png"), "--keypoints", str(tmp_path / "kp.json"),
-               "--motion", str(tmp_path / "m.npy"), "-o", str(out), "--side-by-side"])
+    rc = main([str(photo), "--keypoints", str(kpf), "--motion", str(tmp_path / "m.npy"),
+               "-o", str(out), "--side-by-side"])
     assert rc == 0
     frames, _ = read_video(out)
     assert frames.shape == (8, 200, 400, 3)
 
 
-def test_errors_are_reported_not_raised(tmp_path, capsys):
-    assert main(["--photo", str(tmp_path / "missing.png"), "--keypoints", "x.json"]) == 2
-    assert "no such photo" in capsys.readouterr().err
-    assert main([]) == 2
-    assert not list(tmp_path.iterdir())
+def test_passive_and_push_on_the_learned_model(tmp_path, person, tiny_model, capsys):
+    photo, kpf, _ = person
+    base = [str(photo), "--keypoints", str(kpf), "--passive", "--steps", "20",
+            "--dynamics-model", str(tiny_model), "--no-smooth"]
+    assert main(base + ["-o", str(tmp_path / "calm.mp4")]) == 0
+    assert main(base + ["-o", str(tmp_path / "push.mp4"),
+                        "--push", "joint=waist_lateral,start=2,end=12,torque=250"]) == 0
+    calm, fps = read_video(tmp_path / "calm.mp4")
+    pushed, _ = read_video(tmp_path / "push.mp4")
+    assert calm.shape == pushed.shape == (21, 200, 200, 3) and fps == 50
+    first = np.abs(calm[0].astype(int) - pushed[0].astype(int)).mean()
+    last = np.abs(calm[-1].astype(int) - pushed[-1].astype(int)).mean()
+    print("mean abs frame difference: first", first, "last", last)
+    assert first < 1.0  # the same start (up to H.264 noise) ...
+    assert last > 3 * first + 1.0  # ... and a visibly different end
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_bad_inputs_fail_cleanly(tmp_path, person, capsys):
+    photo, kpf, kp = person
+    out = tmp_path / "never.mp4"
+    cases = [
+        ([str(tmp_path / "missing.png"), "--keypoints", str(kpf), "--passive"], "no such photo"),
+        ([str(photo), "--passive"], "no keypoints"),
+        ([str(photo), "--keypoints", str(kpf)], "choose one of"),
+        ([str(photo), "--keypoints", str(kpf), "--reach", "10,10", "999,10"], "outside"),
+        ([str(photo), "--keypoints", str(kpf), "--reach", "10,x", "20,20"], "X,Y"),
+        ([str(photo), "--keypoints", str(kpf), "--passive", "--push", "joint=waist"], "needs"),
+    ]
+    bad_track = np.full((21, 2, 2), 50.0)
+    bad_track[3, 0, 1] = np.nan
+    np.save(tmp_path / "nan.npy", bad_track)
+    cases.append(([str(photo), "--keypoints", str(kpf), "--track", str(tmp_path / "nan.npy"),
+                   "--steps", "20"], "NaN"))
+    np.save(tmp_path / "short.npy", np.full((5, 2, 2), 50.0))
+    cases.append(([str(photo), "--keypoints", str(kpf), "--track", str(tmp_path / "short.npy"),
+                   "--steps", "20"], "points per wrist"))
+    outside = kp.copy()
+    outside[9] = [500.0, 10.0]
+    (tmp_path / "out.json").write_text(json.dumps({"format": "puba-13",
+                                                   "keypoints": outside.tolist()}))
+    cases.append(([str(photo), "--keypoints", str(tmp_path / "out.json"), "--passive"],
+                  "outside"))
+    for argv, message in cases:
+        assert main(argv + ["-o", str(out)]) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err, (argv, err)
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.suffix in (".mp4", ".tmp")]

@@ -22,6 +22,11 @@ from puba_env.skeleton import HEAD, NECK, NUM_KEYPOINTS
 
 NUM_DOFS = 14
 
+#: The paper's perturbation: an impulse torque on the waist from t = 20 to t = 30. The
+#: magnitude (N·m, sideways bend towards the person's left) is large enough to move the person
+#: visibly; see the README for the displacement it causes.
+PAPER_PUSH = {"joint": "waist_lateral", "start": 20, "end": 30, "torque": 150.0}
+
 
 @dataclass(frozen=True)
 class Push:

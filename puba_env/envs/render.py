@@ -16,23 +16,34 @@ _PUSH_DRAWING = {
 }
 
 
-def push_arrow(core, b: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """(point, vector) in pixels for env b's push in the last step, or None."""
-    arrow = core.push_arrow[b]
-    if np.all(np.isfinite(arrow)):
-        return arrow[:2], arrow[2:]
-    rel = core.last_push[b] / core.torque_limit
+def push_arrow_for(torque: np.ndarray, keypoints: np.ndarray,
+                   torque_limit: np.ndarray | None = None,
+                   dof_names: tuple[str, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(point, vector) in pixels drawing a joint-torque push (14,) N·m on pose (13, 2)."""
+    if torque_limit is None or dof_names is None:
+        from puba_env.agent import ProxyAgent
+        agent = ProxyAgent()
+        torque_limit, dof_names = agent.torque_limit, agent.dof_names
+    rel = np.asarray(torque, dtype=np.float64) / torque_limit
     j = int(np.argmax(np.abs(rel)))
-    if rel[j] == 0.0:
-        return None
-    name = core.dof_names[j]
+    name = dof_names[j]
     if name in _PUSH_DRAWING:
         anchor, direction = _PUSH_DRAWING[name]
     else:  # shoulder DoFs move the elbow, the elbow moves the wrist
         anchor = name[:2] + ("wrist" if name.endswith("elbow") else "elbow")
         direction = (0.0, -1.0)
     vec = np.sign(rel[j]) * np.asarray(direction) * 40.0 * min(1.0, 2.0 * abs(rel[j]))
-    return core.x[b, KEYPOINT_INDEX[anchor]], vec
+    return np.asarray(keypoints)[KEYPOINT_INDEX[anchor]], vec
+
+
+def push_arrow(core, b: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(point, vector) in pixels for env b's push in the last step, or None."""
+    arrow = core.push_arrow[b]
+    if np.all(np.isfinite(arrow)):
+        return arrow[:2], arrow[2:]
+    if not np.any(core.last_push[b]):
+        return None
+    return push_arrow_for(core.last_push[b], core.x[b], core.torque_limit, core.dof_names)
 
 
 def render_core(core, b: int) -> np.ndarray:

@@ -1,0 +1,128 @@
+"""Keypoint motions for a photo from the policies and the envs: reach, track, push, go limp.
+
+This is the paper's interactive loop: the photo's pose is mapped into the canonical pose
+space of the envs (4-DoF scale and translation), a goal-conditioned policy drives the learned
+dynamics model towards the user's wrist targets or along their trajectories, pushes are added
+to the policy's torque, and passive steps apply zero policy torque so that gravity alone moves
+the arms. The resulting canonical keypoints go back to the photo for rendering.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+import puba_env  # noqa: F401  (registers the envs)
+from puba_env.envs.core import Push
+from puba_env.pool import WRISTS
+
+ENV_IDS = {"reach": "Puba-Reach-v0", "track": "Puba-Track-v0"}
+
+
+@dataclass
+class Rollout:
+    """A canonical keypoint sequence and what drove it."""
+
+    keypoints: np.ndarray  # (T + 1, 13, 2) canonical px, index 0 = start
+    targets: np.ndarray  # (2, 2) reach targets or (T + 1, 2, 2) trajectory, canonical px
+    task: str
+    push_torque: np.ndarray  # (T + 1, 14) N·m applied in the step leading to each frame
+    task_error_px: np.ndarray  # (T + 1,)
+    passive_from: int | None = None
+    labels: list[str] = field(default_factory=list)
+
+
+def load_policy(task: str, policy: str | Path = "pretrained"):
+    """A policy with SB3's `predict(obs, deterministic=True)` taking raw observations.
+
+    `policy`: "pretrained" (the shipped one), a directory laid out like the shipped policies,
+    or a PPO .zip (its VecNormalize statistics are read from `vecnormalize.pkl` or
+    `<name>_vecnormalize.pkl` next to it when present).
+    """
+    from puba_agents import NormalizedPolicy, pretrained
+    env_id = ENV_IDS[task]
+    if str(policy) == "pretrained":
+        return pretrained(env_id)
+    path = Path(policy)
+    if path.is_dir():
+        return pretrained(env_id, directory=path)
+    if not path.is_file():
+        raise FileNotFoundError(f"--policy {path}: no such file or directory")
+    candidates = [path.with_name("vecnormalize.pkl"),
+                  path.with_name(path.stem.replace("_ppo", "") + "_vecnormalize.pkl")]
+    vn = next((c for c in candidates if c.is_file()), None)
+    return NormalizedPolicy.load(path, vn, env_id=env_id)
+
+
+def parse_push(spec: str) -> Push:
+    """`"joint=waist_lateral,start=20,end=30,torque=150"` → Push (torque in N·m, steps)."""
+    fields: dict[str, str] = {}
+    for part in spec.split(","):
+        if "=" not in part:
+            raise ValueError(f"--push {spec!r}: expected key=value pairs separated by commas")
+        k, v = part.split("=", 1)
+        fields[k.strip()] = v.strip()
+    unknown = set(fields) - {"joint", "start", "end", "torque"}
+    missing = {"joint", "start", "end", "torque"} - set(fields)
+    if unknown or missing:
+        raise ValueError(f"--push {spec!r}: needs joint, start, end, torque"
+                         + (f"; unknown {sorted(unknown)}" if unknown else ""))
+    try:
+        push = Push({fields["joint"]: float(fields["torque"])}, int(fields["start"]),
+                    int(fields["end"]))
+    except ValueError as exc:
+        raise ValueError(f"--push {spec!r}: {exc}") from None
+    if not np.isfinite(push.torques[fields["joint"]]):
+        raise ValueError(f"--push {spec!r}: torque must be finite")
+    return push
+
+
+def run_task(start: np.ndarray, task: str, targets: np.ndarray | None = None,
+             steps: int = 50, pushes: Sequence[Push] = (), passive_from: int | None = None,
+             policy: Any = None, model_path: str | Path | None = None, seed: int = 0
+             ) -> Rollout:
+    """Roll out `steps` steps from canonical keypoints `start` (13, 2).
+
+    `targets`: Reach (2, 2) wrist targets, Track (steps or steps + 1, 2, 2) trajectory, both in
+    canonical pixels (None: keep the wrists where they start). From step `passive_from` on the
+    policy's torque is zero. `policy` defaults to the shipped one for the task (not needed
+    when every step is passive).
+    """
+    if task not in ENV_IDS:
+        raise ValueError(f"task must be 'reach' or 'track', got {task!r}")
+    start = np.asarray(start, dtype=np.float64)
+    if targets is None:
+        wr = start[list(WRISTS)]
+        targets = wr if task == "reach" else np.repeat(wr[None], steps + 1, axis=0)
+    kw: dict[str, Any] = {"horizon": steps}
+    if model_path is not None:
+        kw["model_path"] = str(model_path)
+    env = gym.make(ENV_IDS[task], max_episode_steps=steps, **kw)
+    all_passive = passive_from is not None and passive_from <= 0
+    if policy is None and not all_passive:
+        policy = load_policy(task)
+    obs, info = env.reset(seed=seed, options={"keypoints": start, "targets": targets,
+                                              "pushes": list(pushes)})
+    kps = [info["keypoints"]]
+    pushes_applied = [np.zeros(14)]
+    errors = [info["task_error_px"]]
+    full_targets = env.unwrapped.core.targets[0].copy()
+    for t in range(steps):
+        if passive_from is not None and t >= passive_from:
+            action = np.zeros(14, np.float32)
+        else:
+            action, _ = policy.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        kps.append(info["keypoints"])
+        pushes_applied.append(info["push_torque"])
+        errors.append(info["task_error_px"])
+        if terminated:
+            break
+    env.close()
+    return Rollout(keypoints=np.asarray(kps, np.float64), targets=full_targets, task=task,
+                   push_torque=np.asarray(pushes_applied), task_error_px=np.asarray(errors),
+                   passive_from=passive_from)
