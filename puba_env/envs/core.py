@@ -84,10 +84,16 @@ class RandomPush:
 
 @dataclass
 class RewardWeights:
-    task: float = 0.02  # per pixel of wrist error (sum over both wrists)
-    upright: float = 0.05  # per pixel that the neck or head sags below the default pose
-    ctrl: float = 0.05  # per unit of ‖a‖, a the normalised action
+    """Default weights keep a living step's reward positive for any wrist error the image
+    allows (2 × 100 px costs 1.0), so ending an episode early never pays."""
+
+    task: float = 0.005  # per pixel of wrist error (sum over both wrists)
+    upright: float = 0.01  # per pixel that the neck or head sags below the default pose
+    ctrl: float = 0.02  # per unit of ‖a‖, a the normalised action
     alive: float = 1.0
+
+
+DEFAULT_WEIGHTS = RewardWeights()
 
 
 @dataclass

@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from puba_env.envs.core import CoreConfig, PubaCore, RewardWeights
+from puba_env.envs.core import DEFAULT_WEIGHTS, CoreConfig, PubaCore, RewardWeights
 
 _INFO_KEYS = ("task_error_px", "is_success", "reward_task", "reward_upright", "reward_ctrl",
               "reward_alive")
@@ -28,9 +28,8 @@ class PubaSB3VecEnv(VecEnv):
         env_id = env_id.split(":")[-1]
         if env_id not in tasks:
             raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(tasks)}")
-        w = RewardWeights(*(env_kwargs.pop(k, d) for k, d in
-                            (("w_task", 0.02), ("w_upright", 0.05), ("w_ctrl", 0.05),
-                             ("w_alive", 1.0))))
+        w = RewardWeights(*(env_kwargs.pop(f"w_{k}", getattr(DEFAULT_WEIGHTS, k))
+                            for k in ("task", "upright", "ctrl", "alive")))
         horizon = env_kwargs.pop("horizon", max_episode_steps)
         config = CoreConfig(task=tasks[env_id], horizon=horizon, weights=w, **env_kwargs)
         self.core = PubaCore(num_envs, config)

@@ -13,7 +13,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from puba_env.envs.core import CoreConfig, Push, PubaCore, RandomPush, RewardWeights
+from puba_env.envs.core import (DEFAULT_WEIGHTS, CoreConfig, Push, PubaCore, RandomPush,
+                                RewardWeights)
 from puba_env.envs.tasks import PREVIEW
 from puba_env.pool import WRISTS
 from puba_env.skeleton import NUM_KEYPOINTS
@@ -66,9 +67,9 @@ _COMMON_DOC = """
 
     | info key | term | default weight |
     |---|---|---|
-    | `reward_task` | −(‖x_R − g_R‖ + ‖x_L − g_L‖), px, after the step | 0.02 |
-    | `reward_upright` | −(max(0, v_neck − h_neck) + max(0, v_head − h_head)), px; h = default pose | 0.05 |
-    | `reward_ctrl` | −‖a‖, a the normalised action | 0.05 |
+    | `reward_task` | −(‖x_R − g_R‖ + ‖x_L − g_L‖), px, after the step | 0.005 |
+    | `reward_upright` | −(max(0, v_neck − h_neck) + max(0, v_head − h_head)), px; h = default pose | 0.01 |
+    | `reward_ctrl` | −‖a‖, a the normalised action | 0.02 |
     | `reward_alive` | 1 while every keypoint is in the image and neck and head are less than `fall_threshold_px` below the default pose, else 0 | 1.0 |
 
     ## Starting state
@@ -99,7 +100,7 @@ _COMMON_DOC = """
     | `model_path` | None | dynamics checkpoint; None: the shipped model |
     | `pool_path` | None | start-pose pool file; None: the shipped pool |
     | `pool_split` | "train" | "train" or "test" part of the pool |
-    | `w_task`, `w_upright`, `w_ctrl`, `w_alive` | 0.02, 0.05, 0.05, 1.0 | reward weights |
+    | `w_task`, `w_upright`, `w_ctrl`, `w_alive` | 0.005, 0.01, 0.02, 1.0 | reward weights (a living step's reward stays positive) |
     | `success_threshold_px` | 10.0 | `is_success` threshold on `task_error_px` |
     | `fall_threshold_px` | 40.0 | how far neck or head may sink before the episode ends |
     | `pushes` | () | fixed pushes every episode: dicts `joint`, `torque` (N·m), `start`, `end` (steps) |
@@ -132,8 +133,8 @@ class PubaEnv(gym.Env):
 
     def __init__(self, dynamics: str = "learned", model_path: str | Path | None = None,
                  pool_path: str | Path | None = None, pool_split: str = "train",
-                 w_task: float = 0.02, w_upright: float = 0.05, w_ctrl: float = 0.05,
-                 w_alive: float = 1.0, success_threshold_px: float = 10.0,
+                 w_task: float = DEFAULT_WEIGHTS.task, w_upright: float = DEFAULT_WEIGHTS.upright,
+                 w_ctrl: float = DEFAULT_WEIGHTS.ctrl, w_alive: float = DEFAULT_WEIGHTS.alive, success_threshold_px: float = 10.0,
                  fall_threshold_px: float = 40.0, pushes: Sequence[Mapping[str, Any] | Push] = (),
                  random_push: Mapping[str, Any] | RandomPush | None = None,
                  passive: bool = False, goal_obs: bool = False,

@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from puba_env.envs.core import CoreConfig, PubaCore, RewardWeights
+from puba_env.envs.core import DEFAULT_WEIGHTS, CoreConfig, PubaCore, RewardWeights
 from puba_env.envs.single import PubaReachEnv, PubaTrackEnv, observation_structure
 
 
@@ -28,8 +28,9 @@ class PubaVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = 50,
                  dynamics: str = "learned", model_path=None, pool_path=None,
-                 pool_split: str = "train", w_task: float = 0.02, w_upright: float = 0.05,
-                 w_ctrl: float = 0.05, w_alive: float = 1.0, success_threshold_px: float = 10.0,
+                 pool_split: str = "train", w_task: float = DEFAULT_WEIGHTS.task,
+                 w_upright: float = DEFAULT_WEIGHTS.upright, w_ctrl: float = DEFAULT_WEIGHTS.ctrl,
+                 w_alive: float = DEFAULT_WEIGHTS.alive, success_threshold_px: float = 10.0,
                  fall_threshold_px: float = 40.0, pushes=(), random_push=None,
                  passive: bool = False, render_mode: str | None = None,
                  horizon: int | None = None) -> None:
