@@ -85,7 +85,6 @@ class InverseKinematics:
             return np.concatenate([j, sqrt_lam * np.eye(a.num_dofs)], axis=0)
 
         def run(x0: np.ndarray) -> tuple[np.ndarray, float, float]:
-            nonlocal q_prior
             x, _ = minimize.least_squares(np.clip(x0, a.lower, a.upper), residual,
                                           bounds=(a.lower, a.upper), jacobian=jacobian,
                                           max_iter=self.max_iter, verbose=0)

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from puba_env.skeleton import NUM_KEYPOINTS
-from puba_render.demo_person import demo_motion, demo_person, rest_keypoints
+from puba_render.demo_person import demo_person, rest_keypoints
 from puba_render.mapping import PoseMapping, retarget
 from puba_render.pose_io import PoseFileError, load_keypoints, save_keypoints
 from puba_render.rollout_video import render_rollout

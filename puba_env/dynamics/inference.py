@@ -139,8 +139,12 @@ class DynamicsModel:
     def initial_hidden(self, x0: np.ndarray, dx0: np.ndarray) -> np.ndarray:
         """Hidden state from start keypoints and offsets, both (B, K, 2) in pixels."""
         K = self.num_keypoints
-        x0 = self._as(x0, (K, 2), "x0").reshape(len(x0), -1)
-        dx0 = self._as(dx0, (K, 2), "dx0").reshape(len(dx0), -1)
+        x0 = self._as(x0, (K, 2), "x0")
+        dx0 = self._as(dx0, (K, 2), "dx0")
+        if x0.shape != dx0.shape:
+            raise ValueError(f"x0 and dx0 differ in shape: {x0.shape} vs {dx0.shape}")
+        # Explicit sizes (not -1) so that an empty batch (no env to reset) works too.
+        x0, dx0 = x0.reshape(len(x0), 2 * K), dx0.reshape(len(dx0), 2 * K)
         if self.arch == "mlp":
             return np.concatenate([x0, dx0], axis=1)
         s0 = np.concatenate([x0, dx0], axis=1)

@@ -112,6 +112,18 @@ class CoreConfig:
     passive: bool = False
 
 
+def make_config(task: str, *, w_task: float = DEFAULT_WEIGHTS.task,
+                w_upright: float = DEFAULT_WEIGHTS.upright, w_ctrl: float = DEFAULT_WEIGHTS.ctrl,
+                w_alive: float = DEFAULT_WEIGHTS.alive, pushes: Sequence[Any] = (),
+                **kwargs: Any) -> CoreConfig:
+    """A CoreConfig from the env constructors' flat keyword arguments."""
+    unknown = set(kwargs) - set(CoreConfig.__dataclass_fields__)
+    if unknown:
+        raise TypeError(f"unknown PUBA env arguments: {', '.join(sorted(unknown))}")
+    return CoreConfig(task=task, weights=RewardWeights(w_task, w_upright, w_ctrl, w_alive),
+                      pushes=tuple(pushes), **kwargs)
+
+
 class PubaCore:
     """B PUBA envs stepped together. Arrays are float64 inside, float32 in observations."""
 

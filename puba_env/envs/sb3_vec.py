@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from puba_env.envs.core import DEFAULT_WEIGHTS, CoreConfig, PubaCore, RewardWeights
+from puba_env.envs.core import PubaCore, make_config
 
 _INFO_KEYS = ("task_error_px", "is_success", "reward_task", "reward_upright", "reward_ctrl",
               "reward_alive")
@@ -28,10 +28,8 @@ class PubaSB3VecEnv(VecEnv):
         env_id = env_id.split(":")[-1]
         if env_id not in tasks:
             raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(tasks)}")
-        w = RewardWeights(*(env_kwargs.pop(f"w_{k}", getattr(DEFAULT_WEIGHTS, k))
-                            for k in ("task", "upright", "ctrl", "alive")))
-        horizon = env_kwargs.pop("horizon", max_episode_steps)
-        config = CoreConfig(task=tasks[env_id], horizon=horizon, weights=w, **env_kwargs)
+        env_kwargs.setdefault("horizon", max_episode_steps)
+        config = make_config(tasks[env_id], **env_kwargs)
         self.core = PubaCore(num_envs, config)
         self.env_id = env_id
         self.max_episode_steps = max_episode_steps

@@ -13,8 +13,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from puba_env.envs.core import (DEFAULT_WEIGHTS, CoreConfig, Push, PubaCore, RandomPush,
-                                RewardWeights)
+from puba_env.envs.core import DEFAULT_WEIGHTS, Push, PubaCore, RandomPush, make_config
 from puba_env.envs.tasks import PREVIEW
 from puba_env.pool import WRISTS
 from puba_env.skeleton import NUM_KEYPOINTS
@@ -143,12 +142,12 @@ class PubaEnv(gym.Env):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
         self.goal_obs = bool(goal_obs)
-        config = CoreConfig(task=self.task_name, dynamics=dynamics, model_path=model_path,
-                            pool_path=pool_path, pool_split=pool_split, horizon=horizon,
-                            weights=RewardWeights(w_task, w_upright, w_ctrl, w_alive),
-                            success_threshold_px=success_threshold_px,
-                            fall_threshold_px=fall_threshold_px, pushes=tuple(pushes),
-                            random_push=random_push, passive=passive)
+        config = make_config(self.task_name, dynamics=dynamics, model_path=model_path,
+                             pool_path=pool_path, pool_split=pool_split, horizon=horizon,
+                             w_task=w_task, w_upright=w_upright, w_ctrl=w_ctrl, w_alive=w_alive,
+                             success_threshold_px=success_threshold_px,
+                             fall_threshold_px=fall_threshold_px, pushes=pushes,
+                             random_push=random_push, passive=passive)
         self._init_kwargs = dict(dynamics=dynamics, model_path=model_path, pool_path=pool_path,
                                  pool_split=pool_split, w_task=w_task, w_upright=w_upright,
                                  w_ctrl=w_ctrl, w_alive=w_alive,

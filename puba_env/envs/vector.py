@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from puba_env.envs.core import DEFAULT_WEIGHTS, CoreConfig, PubaCore, RewardWeights
+from puba_env.envs.core import DEFAULT_WEIGHTS, PubaCore, make_config
 from puba_env.envs.single import PubaReachEnv, PubaTrackEnv, observation_structure
 
 
@@ -36,12 +36,12 @@ class PubaVectorEnv(VectorEnv):
                  horizon: int | None = None) -> None:
         self.max_episode_steps = max_episode_steps
         horizon = horizon if horizon is not None else (max_episode_steps or 50)
-        config = CoreConfig(task=self.task_name, dynamics=dynamics, model_path=model_path,
-                            pool_path=pool_path, pool_split=pool_split, horizon=horizon,
-                            weights=RewardWeights(w_task, w_upright, w_ctrl, w_alive),
-                            success_threshold_px=success_threshold_px,
-                            fall_threshold_px=fall_threshold_px, pushes=tuple(pushes),
-                            random_push=random_push, passive=passive)
+        config = make_config(self.task_name, dynamics=dynamics, model_path=model_path,
+                             pool_path=pool_path, pool_split=pool_split, horizon=horizon,
+                             w_task=w_task, w_upright=w_upright, w_ctrl=w_ctrl, w_alive=w_alive,
+                             success_threshold_px=success_threshold_px,
+                             fall_threshold_px=fall_threshold_px, pushes=pushes,
+                             random_push=random_push, passive=passive)
         self.core = PubaCore(num_envs, config)
         self.num_envs = num_envs
         self.render_mode = render_mode
