@@ -157,3 +157,8 @@ def test_auto_backend_switches_by_batch(tmp_path):
             np.testing.assert_allclose(dx, dxt[:, t].numpy(), atol=1e-5, rtol=0)
     with pytest.raises(ValueError, match="backend"):
         DynamicsModel.load(path, backend="jax")
+    # Resetting no env at all is a no-op, not an error.
+    empty = npm.initial_hidden(np.zeros((0, 13, 2)), np.zeros((0, 13, 2)))
+    assert empty.shape == (0, 32)
+    h, dx = npm.step(empty, np.zeros((0, 14)))
+    assert h.shape == (0, 32) and dx.shape == (0, 13, 2)
