@@ -1,0 +1,45 @@
+# PPO hyperparameters for the PUBA envs, in RL-Zoo3's format (`rl_zoo3.train` reads it too).
+# Episodes are 50 steps (the paper's horizon), so gamma 0.98 (~50-step horizon) and rollouts
+# of 64 steps x 64 envs = 4096 samples per update. The envs run as one batched
+# PubaSB3VecEnv, so n_envs costs one model call per step, not 64 processes.
+Puba-Reach-v0:
+  n_envs: 64
+  n_timesteps: 3000000
+  policy: 'MlpPolicy'
+  n_steps: 64
+  batch_size: 1024
+  gamma: 0.98
+  gae_lambda: 0.95
+  learning_rate: lin_5.0e-4
+  ent_coef: 0.0
+  clip_range: 0.2
+  n_epochs: 10
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), log_std_init=-1.0)"
+  normalize: true
+  env_kwargs: {}
+
+# Track trains with random pushes on the waist so that the policy recovers from the paper's
+# perturbation (an impulse torque on the waist, t = 20..30).
+Puba-Track-v0:
+  n_envs: 64
+  n_timesteps: 4000000
+  policy: 'MlpPolicy'
+  n_steps: 64
+  batch_size: 1024
+  gamma: 0.98
+  gae_lambda: 0.95
+  learning_rate: lin_5.0e-4
+  ent_coef: 0.0
+  clip_range: 0.2
+  n_epochs: 10
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], vf=[256, 256]), log_std_init=-1.0)"
+  normalize: true
+  env_kwargs:
+    random_push:
+      prob: 0.5
+      magnitude: [75.0, 225.0]
+      duration: [5, 15]
+      start: [5, 35]
+      joints: [waist_lateral, waist_lateral, waist_twist, waist_flex]

@@ -1,0 +1,338 @@
+"""`puba-eval`: wrist errors, success and push recovery of PUBA policies and baselines.
+
+All methods see the same test episodes (start pose, targets and push drawn from the test
+part of the start-pose pool with seeds `seed .. seed + N - 1`), batched in one core:
+
+* `ppo` (a trained or the shipped policy), `zero`, `random` act through the env, on the
+  learned model or on MuJoCo (`--dynamics`);
+* `sim3d`, the paper's 3D-simulation baseline (`puba_agents.baselines.Sim3DBaseline`),
+  always simulates the proxy agent in MuJoCo from the start keypoints alone.
+
+Metrics per episode, over the steps 1..50 and both wrists (pixels of the 256x256 canonical
+image): mean L1 (|du| + |dv|) and L2 (Euclidean) error, the same at the last step, success
+(alive and mean wrist L2 below the env's threshold at the last step) and falls. With
+`--push waist` every method is also run under the paper's perturbation (an impulse torque on
+the waist for t = 20..30, `WAIST_PUSH`), and the recovery time is the number of steps after
+the push ends until the pushed error is back within 1.2x the same episode's unpushed error
+(or below the success threshold). An episode that ends (falls) keeps its last pose, so its
+remaining steps count against it. Results go to JSON and a markdown table.
+
+    puba-eval --env Puba-Track-v0 --push waist --episodes 500 --out runs/eval
+    puba-eval --env Puba-Reach-v0 --dynamics mujoco --video runs/eval/videos
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from puba_env.pool import WRISTS
+
+#: The paper's perturbation: an impulse torque on the waist from t = 20 to t = 30, a lateral
+#: bend towards the person's right (image left: "pushed to the left"). With zero policy torque,
+#: 150 N·m moves the thorax by 33 px at t = 30 on MuJoCo (where the waist reaches its 35°
+#: range limit) and by 18 px at t = 30 (27 px at most) on the shipped learned model
+#: (benchmarks/push_displacement.py, 64 test episodes).
+WAIST_PUSH: dict[str, Any] = {"joint": "waist_lateral", "torque": -150.0, "start": 20, "end": 30}
+
+METHODS = ("ppo", "sim3d", "zero", "random")
+RECOVERY_FACTOR = 1.2
+
+
+@dataclass
+class Episodes:
+    """Trajectories of N episodes: keypoints and targets after each step (index 0 = start)."""
+
+    keypoints: np.ndarray  # (N, T+1, 13, 2) px
+    targets: np.ndarray  # (N, T+1, 2, 2) px: wrist targets the state at step t should meet
+    alive: np.ndarray  # (N, T+1) bool, False from the step an episode ended on
+
+
+def _core(env_id: str, n: int, dynamics: str, model_path, pushes, env_kwargs):
+    from puba_env.envs.core import PubaCore, make_config
+    task = {"Puba-Reach-v0": "reach", "Puba-Track-v0": "track"}[env_id]
+    kw = dict(env_kwargs or {})
+    for key in ("random_push", "pool_split", "dynamics", "model_path", "pushes"):
+        kw.pop(key, None)  # evaluation fixes these: explicit pushes, test split
+    return PubaCore(n, make_config(task, dynamics=dynamics, pool_split="test",
+                                   model_path=model_path if dynamics == "learned" else None,
+                                   pushes=tuple(pushes), **kw))
+
+
+def _all_targets(core) -> np.ndarray:
+    T = core.config.horizon
+    steps = [core.task.targets_at(core.targets, np.full(core.num_envs, t)) for t in range(T + 1)]
+    return np.stack(steps, axis=1)
+
+
+def run_controller(env_id: str, controller, episodes: int, seed: int = 0,
+                   dynamics: str = "learned", model_path=None, pushes: Sequence = (),
+                   env_kwargs: dict[str, Any] | None = None) -> tuple[Episodes, Any]:
+    """Run `controller.act(obs, core)` on `episodes` test episodes at once."""
+    core = _core(env_id, episodes, dynamics, model_path, pushes, env_kwargs)
+    core.reset(np.arange(episodes), seeds=[seed + i for i in range(episodes)])
+    T = core.config.horizon
+    kps = np.empty((episodes, T + 1) + core.x.shape[1:])
+    alive = np.ones((episodes, T + 1), dtype=bool)
+    kps[:, 0] = core.x
+    for t in range(1, T + 1):
+        actions = controller.act(core.observations(), core)
+        _, terminated = core.step(actions)
+        alive[:, t] = alive[:, t - 1] & ~terminated
+        # An ended episode keeps the pose it ended in.
+        kps[:, t] = np.where(alive[:, t - 1, None, None], core.x, kps[:, t - 1])
+    return Episodes(kps, _all_targets(core), alive), core
+
+
+def episode_metrics(ep: Episodes, threshold_px: float) -> dict[str, np.ndarray]:
+    """Per-episode metrics (arrays of N)."""
+    d = ep.keypoints[:, 1:, list(WRISTS)] - ep.targets[:, 1:]  # (N, T, 2, 2)
+    l1 = np.abs(d).sum(-1)  # (N, T, 2)
+    l2 = np.linalg.norm(d, axis=-1)
+    return {"l1": l1.mean((1, 2)), "l2": l2.mean((1, 2)), "l1_final": l1[:, -1].mean(-1),
+            "l2_final": l2[:, -1].mean(-1), "per_step_l2": l2.mean(-1),
+            "success": (l2[:, -1].mean(-1) < threshold_px) & ep.alive[:, -1],
+            "fell": ~ep.alive[:, -1]}
+
+
+def recovery_steps(pushed_l2: np.ndarray, unpushed_l2: np.ndarray, push_end: int,
+                   threshold_px: float, factor: float = RECOVERY_FACTOR) -> np.ndarray:
+    """Steps after `push_end` until the pushed error (N, T) per step is back within `factor`
+    of the unpushed error or below the threshold; NaN where it never is. Column t - 1 holds
+    the error after step t."""
+    ok = (pushed_l2 <= np.maximum(factor * unpushed_l2, threshold_px))[:, push_end - 1:]
+    first = np.argmax(ok, axis=1).astype(np.float64)
+    first[~ok.any(axis=1)] = np.nan
+    return first
+
+
+def summarize(m: dict[str, np.ndarray]) -> dict[str, float]:
+    keys = ("l1", "l2", "l1_final", "l2_final")
+    out = {k: float(np.mean(m[k])) for k in keys}
+    out["success_rate"] = float(np.mean(m["success"]))
+    out["fall_rate"] = float(np.mean(m["fell"]))
+    return out
+
+
+def load_policy(spec: str, env_id: str):
+    """`pretrained`, a model zip (VecNormalize pickle found next to it) or a run folder."""
+    from puba_agents.policy import NormalizedPolicy
+    from puba_agents.shipped import pretrained
+    if spec == "pretrained":
+        return pretrained(env_id)
+    p = Path(spec)
+    if p.is_dir():
+        zp = p / "model.zip" if (p / "model.zip").exists() else p / "best_model.zip"
+        p = zp
+    from puba_agents.train import vecnormalize_for
+    try:
+        vn = vecnormalize_for(p)
+    except FileNotFoundError:
+        vn = None
+    return NormalizedPolicy.load(p, vn, env_id=env_id)
+
+
+def evaluate(env_id: str = "Puba-Track-v0", policy: Any = "pretrained",
+             dynamics: str = "learned", model_path=None, push: str | None = "waist",
+             episodes: int = 500, seed: int = 0, methods: Sequence[str] = METHODS,
+             video_dir: str | Path | None = None, videos: int = 2,
+             env_kwargs: dict[str, Any] | None = None, push_spec: dict[str, Any] | None = None,
+             sim3d_kwargs: dict[str, Any] | None = None, log=print) -> dict[str, Any]:
+    """Evaluate `methods` on `episodes` test episodes; returns the JSON-ready results.
+
+    `policy`: "pretrained", a path (see `load_policy`) or an object with SB3's `predict`
+    taking raw observations. `push`: None or "waist" (adds the pushed condition).
+    """
+    from puba_agents.baselines import PolicyController, RandomTorque, Sim3DBaseline, ZeroTorque
+    env_id = env_id.split(":")[-1]
+    thr = float((env_kwargs or {}).get("success_threshold_px", 10.0))
+    push_spec = dict(push_spec or WAIST_PUSH)
+    if push not in (None, "none", "waist"):
+        raise ValueError(f"push must be 'waist' or None, got {push!r}")
+    conditions = {"none": ()}
+    if push == "waist":
+        conditions["waist"] = (push_spec,)
+    unknown = set(methods) - set(METHODS)
+    if unknown:
+        raise ValueError(f"unknown methods {sorted(unknown)}; known: {', '.join(METHODS)}")
+    results: dict[str, Any] = {}
+    rollouts: dict[tuple[str, str], Episodes] = {}
+    timings: dict[str, float] = {}
+    for method in methods:
+        t0 = time.time()
+        results[method] = {}
+        if method == "sim3d":
+            core = _core(env_id, episodes, "mujoco", None, (), env_kwargs)
+            core.reset(np.arange(episodes), seeds=[seed + i for i in range(episodes)])
+            targets = _all_targets(core)
+            x0 = core.x.copy()
+            # The same pool episodes on the learned backend start from the same keypoints.
+            pushes = {}
+            for cond, spec in conditions.items():
+                pt = np.zeros((episodes, core.config.horizon + 1, 14))
+                for b in range(episodes):
+                    core.set_pushes(b, spec)
+                pushes[cond] = core.push_torque.copy() if spec else None
+            base = Sim3DBaseline(**(sim3d_kwargs or {}))
+            trajs = base.rollout(x0, targets, pushes)
+            base.close()
+            for cond, kps in trajs.items():
+                alive = np.ones(kps.shape[:2], dtype=bool)
+                rollouts[method, cond] = Episodes(kps, targets, alive)
+        else:
+            if method == "ppo":
+                pol = load_policy(policy, env_id) if isinstance(policy, (str, Path)) else policy
+                ctrl = PolicyController(pol)
+            elif method == "zero":
+                ctrl = ZeroTorque()
+            else:
+                ctrl = RandomTorque(seed)
+            for cond, spec in conditions.items():
+                if method == "random":
+                    ctrl = RandomTorque(seed)  # same noise in both conditions
+                ep, _ = run_controller(env_id, ctrl, episodes, seed, dynamics, model_path,
+                                       spec, env_kwargs)
+                rollouts[method, cond] = ep
+        for cond in conditions:
+            m = episode_metrics(rollouts[method, cond], thr)
+            results[method][cond] = summarize(m)
+        if "waist" in conditions:
+            m0 = episode_metrics(rollouts[method, "none"], thr)
+            m1 = episode_metrics(rollouts[method, "waist"], thr)
+            rec = recovery_steps(m1["per_step_l2"], m0["per_step_l2"], int(push_spec["end"]), thr)
+            results[method]["waist"]["recovery_steps"] = (
+                float(np.nanmean(rec)) if np.isfinite(rec).any() else None)
+            results[method]["waist"]["recovered_frac"] = float(np.mean(np.isfinite(rec)))
+        timings[method] = time.time() - t0
+        log(f"{method}: " + "; ".join(
+            f"{c}: L1 {r['l1']:.2f} L2 {r['l2']:.2f} final L2 {r['l2_final']:.2f} "
+            f"success {100 * r['success_rate']:.1f}%" for c, r in results[method].items())
+            + f"  ({timings[method]:.0f} s)")
+    out = {"env_id": env_id, "dynamics": dynamics, "episodes": episodes, "seed": seed,
+           "pool_split": "test", "success_threshold_px": thr,
+           "push": push_spec if "waist" in conditions else None,
+           "recovery_factor": RECOVERY_FACTOR,
+           "policy": str(policy) if isinstance(policy, (str, Path)) else type(policy).__name__,
+           "notes": {"sim3d": "always simulated in MuJoCo from 2D-IK-lifted start keypoints"},
+           "results": results, "seconds": timings}
+    if video_dir is not None and videos > 0:
+        out["videos"] = [str(p) for p in write_videos(rollouts, env_id, video_dir, videos,
+                                                      push_spec)]
+    return out
+
+
+def write_videos(rollouts: dict[tuple[str, str], Episodes], env_id: str,
+                 video_dir: str | Path, n: int, push_spec: dict[str, Any]) -> list[Path]:
+    """Skeleton videos of the first `n` episodes of every method and condition."""
+    from puba_env.skeleton import KEYPOINT_INDEX
+    from puba_render.rollout_video import PushMarker, render_rollout
+    from puba_render.video import write_video
+    video_dir = Path(video_dir)
+    video_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    short = env_id.split("-")[1].lower()
+    for (method, cond), ep in rollouts.items():
+        for i in range(min(n, ep.keypoints.shape[0])):
+            targets = ep.targets[i, 0] if short == "reach" else ep.targets[i]
+            pushes = []
+            if cond == "waist":
+                sign = np.sign(push_spec["torque"])
+                pushes = [PushMarker(int(push_spec["start"]), int(push_spec["end"]),
+                                     KEYPOINT_INDEX["thorax"], (40.0 * sign, 0.0), "push")]
+            frames = render_rollout(ep.keypoints[i], targets=targets, achieved=True,
+                                    pushes=pushes, skeleton_scale=2.0,
+                                    labels=f"{method} {cond} #{i}")
+            written.append(write_video(frames, video_dir / f"{short}_{method}_{cond}_{i}.mp4"))
+    return written
+
+
+def markdown_table(res: dict[str, Any]) -> str:
+    """The results as markdown: one row per method, L1/L2 (and success) per condition."""
+    conds = list(next(iter(res["results"].values())).keys())
+    head = ["method"]
+    for c in conds:
+        label = "w/o push" if c == "none" else "w/ waist push"
+        head += [f"L1 {label}", f"L2 {label}"]
+    head += ["final L2 (w/o)", "success (w/o)", "falls (w/o)"]
+    if "waist" in conds:
+        head += ["success (w/ push)", "recovery steps", "recovered"]
+    lines = [f"{res['env_id']}, dynamics={res['dynamics']}, {res['episodes']} test episodes "
+             f"(wrist errors in px, mean over steps and both wrists)", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    names = {"ppo": "PUBA (PPO)", "sim3d": "3D simulation", "zero": "zero torque",
+             "random": "random torque"}
+    for method, by in res["results"].items():
+        row = [names.get(method, method)]
+        for c in conds:
+            row += [f"{by[c]['l1']:.2f}", f"{by[c]['l2']:.2f}"]
+        row += [f"{by['none']['l2_final']:.2f}", f"{100 * by['none']['success_rate']:.1f}%",
+                f"{100 * by['none']['fall_rate']:.1f}%"]
+        if "waist" in conds:
+            w = by["waist"]
+            rec = "-" if w.get("recovery_steps") is None else f"{w['recovery_steps']:.1f}"
+            row += [f"{100 * w['success_rate']:.1f}%", rec, f"{100 * w['recovered_frac']:.0f}%"]
+        lines.append("| " + " | ".join(row) + " |")
+    if res.get("push"):
+        p = res["push"]
+        lines += ["", f"Push: {p['torque']:+g} N·m on {p['joint']}, steps {p['start']}..{p['end']}; "
+                  f"recovery: steps after the push until the error is within "
+                  f"{res['recovery_factor']}x the unpushed error or below "
+                  f"{res['success_threshold_px']:g} px. 3D simulation always runs on MuJoCo."]
+    return "\n".join(lines) + "\n"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="puba-eval", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="Puba-Track-v0")
+    p.add_argument("--policy", default="pretrained", help="'pretrained', a model zip or a run folder")
+    p.add_argument("--dynamics", choices=("learned", "mujoco"), default="learned")
+    p.add_argument("--model-path", default=None, help="dynamics checkpoint (learned)")
+    p.add_argument("--push", choices=("none", "waist"), default="none")
+    p.add_argument("--push-torque", type=float, default=None,
+                   help=f"N·m on waist_lateral (default {WAIST_PUSH['torque']:g})")
+    p.add_argument("--episodes", type=int, default=500)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--methods", default=",".join(METHODS), help="comma list of " + ", ".join(METHODS))
+    p.add_argument("--video", default=None, metavar="DIR", help="write a few rendered episodes")
+    p.add_argument("--videos", type=int, default=2, help="episodes per method and condition")
+    p.add_argument("--out", default="runs/eval", help="folder for the JSON and markdown")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    import torch
+    torch.set_num_threads(1)
+    push_spec = dict(WAIST_PUSH)
+    if args.push_torque is not None:
+        push_spec["torque"] = float(args.push_torque)
+    try:
+        res = evaluate(args.env, policy=args.policy, dynamics=args.dynamics,
+                       model_path=args.model_path, push=None if args.push == "none" else args.push,
+                       episodes=args.episodes, seed=args.seed,
+                       methods=[m.strip() for m in args.methods.split(",") if m.strip()],
+                       video_dir=args.video, videos=args.videos, push_spec=push_spec)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"puba-eval: error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = f"eval_{res['env_id']}_{res['dynamics']}" + ("_push" if res["push"] else "")
+    (out / f"{stem}.json").write_text(json.dumps(res, indent=2))
+    md = markdown_table(res)
+    (out / f"{stem}.md").write_text(md)
+    print(md)
+    print(f"wrote {out / stem}.json and .md")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,297 @@
+"""`puba-train`: PPO on the PUBA envs, the way the shipped policies were made.
+
+One batched `PubaSB3VecEnv` (one dynamics-model call per step for all envs) behind SB3's
+`VecMonitor` and `VecNormalize` (observations and rewards); hyperparameters from an RL-Zoo3
+style YAML file (`puba_agents/configs/ppo.yml` by default); checkpoints with their
+normalisation statistics, an evaluation on the test part of the start-pose pool, TensorBoard
+logs, learning-curve plots, and resuming from any checkpoint.
+
+    puba-train --env Puba-Reach-v0 --out runs/ppo_reach
+    puba-train --env Puba-Track-v0 --timesteps 3000000 --seed 1 --out runs/ppo_track
+    puba-train --env Puba-Reach-v0 --resume runs/ppo_reach/checkpoints/rl_model_500000_steps.zip
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import re
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import yaml
+
+from puba_agents.config import TrainSpec, load_config
+
+MONITOR_KEYS = ("task_error_px", "is_success")
+
+
+@dataclass
+class TrainResult:
+    out: Path
+    model_path: Path
+    vecnormalize_path: Path | None
+    timesteps: int
+    seconds: float
+
+
+def make_venv(env_id: str, n_envs: int, seed: int | None, env_kwargs: dict[str, Any]):
+    """A `PubaSB3VecEnv`; `env_kwargs` are the env's constructor arguments."""
+    from puba_env.envs.sb3_vec import PubaSB3VecEnv
+    kwargs = dict(env_kwargs)
+    for key in ("pushes",):
+        if key in kwargs and kwargs[key] is not None:
+            kwargs[key] = tuple(kwargs[key])
+    return PubaSB3VecEnv(env_id, num_envs=n_envs, seed=seed, **kwargs)
+
+
+def file_digest(path: str | Path | None) -> str | None:
+    """First 16 hex digits of a file's SHA-256 (which dynamics model a policy was trained on)."""
+    if path is None or not Path(path).exists():
+        return None
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def dynamics_model_file(env_kwargs: dict[str, Any]) -> Path | None:
+    if env_kwargs.get("dynamics", "learned") != "learned":
+        return None
+    if env_kwargs.get("model_path") is not None:
+        return Path(env_kwargs["model_path"])
+    from puba_env.dynamics.inference import default_weights_path
+    return default_weights_path()
+
+
+def vecnormalize_for(checkpoint: Path) -> Path:
+    """The VecNormalize file saved next to a model zip by this trainer or CheckpointCallback."""
+    m = re.fullmatch(r"(.*)_(\d+)_steps\.zip", checkpoint.name)
+    candidates = []
+    if m:
+        candidates.append(checkpoint.with_name(f"{m.group(1)}_vecnormalize_{m.group(2)}_steps.pkl"))
+    candidates.append(checkpoint.with_name("vecnormalize.pkl"))
+    candidates.append(checkpoint.with_suffix("").with_name(checkpoint.stem + "_vecnormalize.pkl"))
+    for c in candidates:
+        if c.exists():
+            return c
+    raise FileNotFoundError(f"no VecNormalize statistics next to {checkpoint} (looked for "
+                            f"{', '.join(c.name for c in candidates)})")
+
+
+def train(env_id: str, config: str | Path | None = None, timesteps: int | None = None,
+          seed: int = 0, out: str | Path | None = None, resume: str | Path | None = None,
+          dynamics: str | None = None, model_path: str | Path | None = None,
+          n_envs: int | None = None, threads: int = 1, eval_freq: int = 100_000,
+          eval_episodes: int = 200, checkpoint_freq: int = 500_000, progress: bool = True,
+          verbose: int = 0, env_overrides: dict[str, Any] | None = None,
+          export: str | Path | None = None) -> TrainResult:
+    """Train (or continue training) PPO on `env_id`; returns where the results are.
+
+    `timesteps` is the total budget (default: the config's `n_timesteps`); a resumed run
+    trains the remainder. `eval_freq` and `checkpoint_freq` count env steps over all envs.
+    """
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from puba_agents.callbacks import (SaveVecNormalizeCallback, TaskErrorEvalCallback,
+                                       TqdmProgressCallback)
+
+    # Two cores: the env step and PPO's update alternate, so more torch threads mostly add
+    # contention with the batched dynamics model.
+    torch.set_num_threads(max(1, int(threads)))
+    spec: TrainSpec = load_config(config, env_id)
+    env_id = spec.env_id
+    env_kwargs = dict(spec.env_kwargs)
+    env_kwargs.update(env_overrides or {})
+    if dynamics is not None:
+        env_kwargs["dynamics"] = dynamics
+    if model_path is not None:
+        env_kwargs["model_path"] = str(model_path)
+    if env_kwargs.get("dynamics") == "mujoco":
+        env_kwargs.pop("model_path", None)
+    n_envs = int(n_envs or spec.n_envs)
+    total = int(timesteps if timesteps is not None else spec.n_timesteps)
+    resume = Path(resume) if resume is not None else None
+    if out is None:
+        out = resume.parent.parent if resume is not None and resume.parent.name == "checkpoints" \
+            else (resume.parent if resume is not None else Path("runs") / f"ppo_{env_id}_{seed}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    train_kwargs = {**env_kwargs, "pool_split": env_kwargs.get("pool_split", "train")}
+    eval_kwargs = {**env_kwargs, "pool_split": "test"}
+    venv = make_venv(env_id, n_envs, seed, train_kwargs)
+    start_steps = 0
+    if resume is not None:
+        # Peek at the checkpoint's step count so this segment's monitor log gets its own file.
+        start_steps = int(PPO.load(str(resume), device="cpu").num_timesteps)
+    venv = VecMonitor(venv, filename=str(out / f"train_from{start_steps}"),
+                      info_keywords=MONITOR_KEYS)
+    eval_env = VecMonitor(make_venv(env_id, min(n_envs, eval_episodes), seed + 10_000,
+                                    eval_kwargs))
+    if resume is not None:
+        venv = VecNormalize.load(str(vecnormalize_for(resume)), venv)
+        venv.training = True
+        model = PPO.load(str(resume), env=venv, device="cpu", tensorboard_log=str(out / "tb"))
+    else:
+        if spec.norm_kwargs is not None:
+            venv = VecNormalize(venv, **{"gamma": spec.ppo_kwargs.get("gamma", 0.99),
+                                         "norm_obs": True, "norm_reward": True,
+                                         **spec.norm_kwargs})
+        model = PPO(spec.policy, venv, seed=seed, verbose=verbose, device="cpu",
+                    tensorboard_log=str(out / "tb"), policy_kwargs=spec.policy_kwargs,
+                    **spec.ppo_kwargs)
+    if isinstance(venv, VecNormalize):
+        eval_env = VecNormalize(eval_env, training=False, norm_obs=venv.norm_obs,
+                                norm_reward=False, clip_obs=venv.clip_obs)
+    remaining = max(0, total - model.num_timesteps)
+
+    best_dir = out / "best"
+    evaluator = TaskErrorEvalCallback(
+        eval_env, n_eval_episodes=eval_episodes, eval_freq=max(1, eval_freq // n_envs),
+        log_path=str(out / "eval"), best_model_save_path=str(best_dir),
+        callback_on_new_best=SaveVecNormalizeCallback(best_dir / "vecnormalize.pkl"),
+        deterministic=True, verbose=verbose)
+    if resume is not None:
+        evaluator.restore_history(model.num_timesteps)
+    callbacks = [
+        CheckpointCallback(save_freq=max(1, checkpoint_freq // n_envs),
+                           save_path=str(out / "checkpoints"), name_prefix="rl_model",
+                           save_vecnormalize=True),
+        evaluator,
+    ]
+    if progress:
+        callbacks.append(TqdmProgressCallback(total=remaining))
+
+    _write_run_config(out, spec, env_kwargs, dict(env_id=env_id, seed=seed, total=total,
+                                                  n_envs=n_envs, resume=str(resume or "")))
+    t0 = time.time()
+    model.learn(total_timesteps=remaining, callback=CallbackList(callbacks),
+                reset_num_timesteps=resume is None, tb_log_name="PPO", progress_bar=False)
+    seconds = time.time() - t0
+    model_file = out / "model.zip"
+    model.save(str(model_file))
+    vn_file = None
+    if isinstance(venv, VecNormalize):
+        vn_file = out / "vecnormalize.pkl"
+        venv.save(str(vn_file))
+    summary = {"env_id": env_id, "timesteps": int(model.num_timesteps), "seconds": seconds,
+               "fps": remaining / max(seconds, 1e-9), "seed": seed, "n_envs": n_envs,
+               "env_kwargs": _jsonable(env_kwargs),
+               "dynamics_sha256_16": file_digest(dynamics_model_file(env_kwargs))}
+    (out / "train_summary.json").write_text(json.dumps(summary, indent=2))
+    try:
+        from puba_agents.curves import plot_learning_curves
+        plot_learning_curves(out, out / "learning_curves.png", title=env_id)
+    except Exception as exc:  # a plot must never lose a finished training run
+        print(f"warning: learning curves not drawn: {exc}", file=sys.stderr)
+    venv.close()
+    eval_env.close()
+    if export is not None:
+        export_pretrained(out, env_id, export, summary)
+    return TrainResult(out, model_file, vn_file, int(model.num_timesteps), seconds)
+
+
+def export_pretrained(run_dir: str | Path, env_id: str, dest: str | Path,
+                      summary: dict[str, Any] | None = None) -> tuple[Path, Path]:
+    """Copy a run's final model and statistics to `dest` under the names `pretrained()` uses."""
+    from puba_agents.shipped import file_names
+    run_dir, dest = Path(run_dir), Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    model_name, vn_name = file_names(env_id)
+    _save_inference_copy(run_dir / "model.zip", dest / model_name)
+    shutil.copyfile(run_dir / "vecnormalize.pkl", dest / vn_name)
+    if summary is None and (run_dir / "train_summary.json").exists():
+        summary = json.loads((run_dir / "train_summary.json").read_text())
+    info_file = dest / "info.json"
+    info = json.loads(info_file.read_text()) if info_file.exists() else {}
+    info[env_id] = summary or {}
+    info_file.write_text(json.dumps(info, indent=2, sort_keys=True))
+    return dest / model_name, dest / vn_name
+
+
+def _save_inference_copy(src: Path, dst: Path) -> None:
+    """Save a model zip whose optimizer state is fresh: Adam's moment estimates are twice the
+    size of the weights and only matter for continuing training, not for a shipped policy."""
+    from stable_baselines3 import PPO
+    model = PPO.load(str(src), device="cpu")
+    pol = model.policy
+    pol.optimizer = pol.optimizer_class(pol.parameters(), lr=model.lr_schedule(1.0),
+                                        **pol.optimizer_kwargs)
+    model.save(str(dst))
+
+
+def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
+    return json.loads(json.dumps(d, default=str))
+
+
+def _write_run_config(out: Path, spec: TrainSpec, env_kwargs: dict[str, Any],
+                      extra: dict[str, Any]) -> None:
+    section = dict(spec.raw)
+    section["env_kwargs"] = _jsonable(env_kwargs)
+    (out / "config.yml").write_text(yaml.safe_dump({spec.env_id: section, "_run": extra},
+                                                   sort_keys=False))
+
+
+def _parse_kv(items: Sequence[str]) -> dict[str, Any]:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise SystemExit(f"--env-kwarg expects KEY=VALUE (YAML value), got {item!r}")
+        k, v = item.split("=", 1)
+        out[k] = yaml.safe_load(v)
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="puba-train", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="Puba-Reach-v0", help="Puba-Reach-v0 or Puba-Track-v0")
+    p.add_argument("--config", default=None, help="RL-Zoo3 style YAML (default: shipped ppo.yml)")
+    p.add_argument("--timesteps", type=float, default=None, help="total env steps")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="run folder (default runs/ppo_<env>_<seed>)")
+    p.add_argument("--resume", default=None, help="model zip to continue from (its "
+                   "VecNormalize pickle is found next to it)")
+    p.add_argument("--dynamics", choices=("learned", "mujoco"), default=None)
+    p.add_argument("--model-path", default=None, help="dynamics checkpoint (learned)")
+    p.add_argument("--n-envs", type=int, default=None)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--eval-freq", type=int, default=100_000, help="env steps between evals")
+    p.add_argument("--eval-episodes", type=int, default=200)
+    p.add_argument("--checkpoint-freq", type=int, default=500_000)
+    p.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE",
+                   help="override an env constructor argument, e.g. w_task=0.03")
+    p.add_argument("--export", default=None, metavar="DIR",
+                   help="also copy the final policy to DIR under pretrained() names")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("-v", "--verbose", type=int, default=0)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        res = train(args.env, config=args.config,
+                    timesteps=None if args.timesteps is None else int(args.timesteps),
+                    seed=args.seed, out=args.out, resume=args.resume, dynamics=args.dynamics,
+                    model_path=args.model_path, n_envs=args.n_envs, threads=args.threads,
+                    eval_freq=args.eval_freq, eval_episodes=args.eval_episodes,
+                    checkpoint_freq=args.checkpoint_freq, progress=not args.no_progress,
+                    verbose=args.verbose, env_overrides=_parse_kv(args.env_kwarg),
+                    export=args.export)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"puba-train: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"trained {res.timesteps} steps in {res.seconds / 60:.1f} min -> {res.model_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

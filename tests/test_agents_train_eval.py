@@ -1,0 +1,172 @@
+"""puba_agents: config parsing, PPO training with checkpoints and resume, evaluation, baselines."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from puba_agents.config import default_config_path, load_config
+
+TINY = {
+    "n_envs": 8, "n_timesteps": 1024, "policy": "MlpPolicy", "n_steps": 64, "batch_size": 256,
+    "gamma": 0.98, "learning_rate": "lin_3e-4", "ent_coef": 0.0, "clip_range": 0.2,
+    "n_epochs": 1, "gae_lambda": 0.95,
+    "policy_kwargs": "dict(net_arch=dict(pi=[16], vf=[16]), activation_fn=nn.Tanh)",
+    "normalize": True, "env_kwargs": {"success_threshold_px": 12.0},
+}
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tiny_model, tmp_path_factory):
+    from puba_agents.train import train
+    root = tmp_path_factory.mktemp("ppo")
+    cfg = root / "tiny.yml"
+    cfg.write_text(yaml.safe_dump({"Puba-Reach-v0": TINY}))
+    res = train("Puba-Reach-v0", config=cfg, seed=3, out=root / "run",
+                model_path=tiny_model, eval_freq=512, eval_episodes=8, checkpoint_freq=512,
+                progress=True)
+    return res, cfg
+
+
+def test_shipped_config_parses():
+    for env_id in ("Puba-Reach-v0", "Puba-Track-v0"):
+        spec = load_config(None, env_id)
+        assert spec.policy == "MlpPolicy" and spec.n_envs >= 32
+        assert "net_arch" in spec.policy_kwargs and spec.norm_kwargs is not None
+        assert {"n_steps", "batch_size", "gamma", "learning_rate"} <= set(spec.ppo_kwargs)
+    track = load_config(default_config_path(), "puba_env:Puba-Track-v0")
+    assert "waist_lateral" in track.env_kwargs["random_push"]["joints"]
+
+
+def test_config_errors(tmp_path):
+    bad = tmp_path / "bad.yml"
+    bad.write_text(yaml.safe_dump({"Puba-Reach-v0": {"n_steps": 8, "nsteps": 8}}))
+    with pytest.raises(ValueError, match="unknown keys"):
+        load_config(bad, "Puba-Reach-v0")
+    with pytest.raises(ValueError, match="no section"):
+        load_config(bad, "Puba-Track-v0")
+    bad.write_text(yaml.safe_dump({"Puba-Reach-v0": {"policy_kwargs": "__import__('os')"}}))
+    with pytest.raises(ValueError, match="policy_kwargs"):
+        load_config(bad, "Puba-Reach-v0")
+    spec = load_config(tmp_path / "x.yml" if False else default_config_path(), "Puba-Reach-v0")
+    assert spec.env_id == "Puba-Reach-v0"
+
+
+def test_training_saves_model_stats_logs_and_curves(tiny_run):
+    res, _ = tiny_run
+    out = res.out
+    assert res.timesteps >= 1024
+    for f in ("model.zip", "vecnormalize.pkl", "config.yml", "train_summary.json",
+              "learning_curves.png", "eval/evaluations.npz", "eval/task_errors.npz",
+              "best/best_model.zip", "best/vecnormalize.pkl", "train_from0.monitor.csv"):
+        assert (out / f).exists(), f
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
+        "rl_model_1024_steps.zip", "rl_model_512_steps.zip",
+        "rl_model_vecnormalize_1024_steps.pkl", "rl_model_vecnormalize_512_steps.pkl"]
+    assert any((out / "tb").rglob("events.out.tfevents*"))
+    summary = json.loads((out / "train_summary.json").read_text())
+    assert summary["env_kwargs"]["success_threshold_px"] == 12.0
+    errs = np.load(out / "eval" / "task_errors.npz")
+    assert errs["timesteps"].tolist() == [512, 1024] and np.isfinite(errs["mean_errors"]).all()
+
+
+def test_resume_continues_model_and_normalisation(tiny_run, tiny_model):
+    import pickle
+
+    from puba_agents.train import main
+    res, cfg = tiny_run
+    ckpt = res.out / "checkpoints" / "rl_model_512_steps.zip"
+    with open(res.out / "checkpoints" / "rl_model_vecnormalize_512_steps.pkl", "rb") as fh:
+        count_before = pickle.load(fh).obs_rms.count
+    out = res.out.parent / "resumed"
+    rc = main(["--env", "Puba-Reach-v0", "--config", str(cfg), "--timesteps", "1536",
+               "--resume", str(ckpt), "--out", str(out), "--model-path", str(tiny_model),
+               "--eval-freq", "512", "--eval-episodes", "8", "--no-progress"])
+    assert rc == 0
+    assert json.loads((out / "train_summary.json").read_text())["timesteps"] == 1536
+    with open(out / "vecnormalize.pkl", "rb") as fh:
+        vn = pickle.load(fh)
+    # 1024 more env steps (plus the 8 reset observations) on top of the checkpoint's statistics
+    assert vn.obs_rms.count == pytest.approx(count_before + 1024 + 8, abs=1)
+    assert (out / "train_from512.monitor.csv").exists()
+
+
+def test_normalized_policy_equals_manual(tiny_run):
+    from stable_baselines3 import PPO
+
+    from puba_agents.policy import NormalizedPolicy
+    res, _ = tiny_run
+    pol = NormalizedPolicy.load(res.model_path, res.vecnormalize_path)
+    model = PPO.load(res.model_path, device="cpu")
+    import pickle
+    with open(res.vecnormalize_path, "rb") as fh:
+        vn = pickle.load(fh)
+    obs = np.random.default_rng(0).normal(size=(5, 56)).astype(np.float32)
+    manual = np.clip((obs - vn.obs_rms.mean) / np.sqrt(vn.obs_rms.var + vn.epsilon),
+                     -vn.clip_obs, vn.clip_obs).astype(np.float32)
+    want, _ = model.predict(manual, deterministic=True)
+    got, state = pol.predict(obs, deterministic=True)
+    assert state is None and np.allclose(got, want, atol=1e-6)
+    single, _ = pol.predict(obs[0])
+    assert single.shape == (14,) and np.allclose(single, want[0], atol=1e-6)
+    with pytest.raises(ValueError, match="shape"):
+        pol.predict(np.zeros(55))
+
+
+def test_evaluation_cli_reports(tiny_run, tiny_model, tmp_path):
+    from puba_agents.evaluate import main
+    res, _ = tiny_run
+    rc = main(["--env", "Puba-Reach-v0", "--policy", str(res.out), "--model-path",
+               str(tiny_model), "--push", "waist", "--episodes", "3", "--out", str(tmp_path),
+               "--video", str(tmp_path / "videos"), "--videos", "1"])
+    assert rc == 0
+    data = json.loads((tmp_path / "eval_Puba-Reach-v0_learned_push.json").read_text())
+    assert set(data["results"]) == {"ppo", "sim3d", "zero", "random"}
+    for method, by in data["results"].items():
+        assert set(by) == {"none", "waist"}
+        for cond, r in by.items():
+            for k in ("l1", "l2", "l1_final", "l2_final", "success_rate", "fall_rate"):
+                assert math.isfinite(r[k]), (method, cond, k)
+            assert r["l1"] >= r["l2"] - 1e-9  # |du| + |dv| >= sqrt(du² + dv²)
+        assert 0.0 <= by["waist"]["recovered_frac"] <= 1.0
+    md = (tmp_path / "eval_Puba-Reach-v0_learned_push.md").read_text()
+    assert "3D simulation" in md and "L2 w/ waist push" in md
+    assert len(list((tmp_path / "videos").glob("*.mp4"))) + \
+        len(list((tmp_path / "videos").glob("*.webm"))) == 8
+
+
+def test_metrics_and_recovery_by_hand():
+    from puba_agents.evaluate import Episodes, episode_metrics, recovery_steps
+    T = 4
+    kp = np.zeros((1, T + 1, 13, 2))
+    tg = np.zeros((1, T + 1, 2, 2))
+    kp[0, 1:, 12] = [3.0, 4.0]  # right wrist off by (3, 4) after every step: L1 7, L2 5
+    m = episode_metrics(Episodes(kp, tg, np.ones((1, T + 1), bool)), threshold_px=10.0)
+    assert m["l1"][0] == pytest.approx(3.5) and m["l2"][0] == pytest.approx(2.5)
+    assert m["success"][0]
+    unpushed = np.full((2, 6), 4.0)
+    pushed = np.array([[4, 4, 30, 20, 4.5, 9], [4, 4, 30, 30, 30, 30]], float)
+    rec = recovery_steps(pushed, unpushed, push_end=3, threshold_px=1.0)
+    assert rec[0] == 2 and np.isnan(rec[1])
+
+
+def test_baselines_on_physics():
+    from puba_agents.baselines import RandomTorque, Sim3DBaseline, ZeroTorque
+    from puba_agents.evaluate import Episodes, _all_targets, _core, episode_metrics, run_controller
+    n = 3
+    zero, _ = run_controller("Puba-Reach-v0", ZeroTorque(), n, seed=5, dynamics="mujoco")
+    rand, _ = run_controller("Puba-Reach-v0", RandomTorque(0), n, seed=5, dynamics="mujoco")
+    core = _core("Puba-Reach-v0", n, "mujoco", None, (), None)
+    core.reset(np.arange(n), seeds=[5 + i for i in range(n)])
+    tg = _all_targets(core)
+    base = Sim3DBaseline()
+    trajs = base.rollout(core.x.copy(), tg, {"none": None})
+    base.close()
+    sim = Episodes(trajs["none"], tg, np.ones(trajs["none"].shape[:2], bool))
+    e = {k: episode_metrics(v, 10.0)["l2_final"].mean()
+         for k, v in (("zero", zero), ("random", rand), ("sim3d", sim))}
+    assert np.allclose(zero.keypoints[:, 0], sim.keypoints[:, 0], atol=1.0)  # same starts
+    assert e["sim3d"] < 0.5 * e["zero"], e
