@@ -304,7 +304,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", default=None, metavar="DIR", help="write a few rendered episodes")
     p.add_argument("--videos", type=int, default=2, help="episodes per method and condition")
     p.add_argument("--out", default="runs/eval", help="folder for the JSON and markdown")
+    p.add_argument("--reuse", default=None, metavar="JSON",
+                   help="take the methods not run now from an earlier result file of the same "
+                        "episodes (e.g. the slow sim3d baseline)")
     return p
+
+
+def merge_results(res: dict[str, Any], earlier: dict[str, Any]) -> dict[str, Any]:
+    """Add to `res` the methods of `earlier` it lacks, if both used the same episodes.
+
+    sim3d does not depend on `dynamics`; the other methods are only taken from a result of
+    the same backend.
+    """
+    for key in ("env_id", "episodes", "seed", "push", "success_threshold_px"):
+        if res.get(key) != earlier.get(key):
+            raise ValueError(f"cannot reuse results: {key} differs ({earlier.get(key)!r} vs "
+                             f"{res.get(key)!r})")
+    for method, by in earlier["results"].items():
+        if method in res["results"]:
+            continue
+        if method != "sim3d" and earlier["dynamics"] != res["dynamics"]:
+            continue
+        res["results"][method] = by
+        res["seconds"][method] = earlier.get("seconds", {}).get(method)
+    order = [m for m in METHODS if m in res["results"]]
+    res["results"] = {m: res["results"][m] for m in order}
+    return res
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -323,6 +348,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"puba-eval: error: {exc}", file=sys.stderr)
         return 2
+    if args.reuse is not None:
+        try:
+            res = merge_results(res, json.loads(Path(args.reuse).read_text()))
+        except (OSError, ValueError, KeyError) as exc:
+            print(f"puba-eval: error: --reuse {args.reuse}: {exc}", file=sys.stderr)
+            return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = f"eval_{res['env_id']}_{res['dynamics']}" + ("_push" if res["push"] else "")

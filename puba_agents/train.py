@@ -88,7 +88,7 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
           n_envs: int | None = None, threads: int = 1, eval_freq: int = 100_000,
           eval_episodes: int = 200, checkpoint_freq: int = 500_000, progress: bool = True,
           verbose: int = 0, env_overrides: dict[str, Any] | None = None,
-          export: str | Path | None = None) -> TrainResult:
+          export: str | Path | None = None, command: str | None = None) -> TrainResult:
     """Train (or continue training) PPO on `env_id`; returns where the results are.
 
     `timesteps` is the total budget (default: the config's `n_timesteps`); a resumed run
@@ -184,7 +184,8 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
     summary = {"env_id": env_id, "timesteps": int(model.num_timesteps), "seconds": seconds,
                "fps": remaining / max(seconds, 1e-9), "seed": seed, "n_envs": n_envs,
                "env_kwargs": _jsonable(env_kwargs),
-               "dynamics_sha256_16": file_digest(dynamics_model_file(env_kwargs))}
+               "dynamics_sha256_16": file_digest(dynamics_model_file(env_kwargs)),
+               "command": command}
     (out / "train_summary.json").write_text(json.dumps(summary, indent=2))
     try:
         from puba_agents.curves import plot_learning_curves
@@ -285,7 +286,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     eval_freq=args.eval_freq, eval_episodes=args.eval_episodes,
                     checkpoint_freq=args.checkpoint_freq, progress=not args.no_progress,
                     verbose=args.verbose, env_overrides=_parse_kv(args.env_kwarg),
-                    export=args.export)
+                    export=args.export,
+                    command=" ".join(["puba-train", *(argv if argv is not None else sys.argv[1:])]))
     except (ValueError, FileNotFoundError) as exc:
         print(f"puba-train: error: {exc}", file=sys.stderr)
         return 2

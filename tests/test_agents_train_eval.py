@@ -170,3 +170,16 @@ def test_baselines_on_physics():
          for k, v in (("zero", zero), ("random", rand), ("sim3d", sim))}
     assert np.allclose(zero.keypoints[:, 0], sim.keypoints[:, 0], atol=1.0)  # same starts
     assert e["sim3d"] < 0.5 * e["zero"], e
+
+
+def test_reuse_merges_only_matching_results():
+    from puba_agents.evaluate import merge_results
+    base = {"env_id": "Puba-Track-v0", "episodes": 5, "seed": 0, "push": None,
+            "success_threshold_px": 10.0, "dynamics": "learned"}
+    now = {**base, "dynamics": "mujoco", "results": {"ppo": {"none": {}}}, "seconds": {}}
+    earlier = {**base, "results": {"sim3d": {"none": {"l2": 1}}, "zero": {"none": {}}},
+               "seconds": {"sim3d": 3.0}}
+    merged = merge_results(now, earlier)
+    assert list(merged["results"]) == ["ppo", "sim3d"]  # zero was on another backend
+    with pytest.raises(ValueError, match="episodes"):
+        merge_results({**now, "episodes": 6}, earlier)

@@ -20,7 +20,10 @@ Puba-Reach-v0:
   env_kwargs: {}
 
 # Track trains with random pushes on the waist so that the policy recovers from the paper's
-# perturbation (an impulse torque on the waist, t = 20..30).
+# perturbation (an impulse torque on the waist, t = 20..30). Task and control weights are
+# 0.01 each (env defaults 0.005 and 0.02): tracking is judged in pixels, and with the default
+# ratio the policy trades a pixel of error for half a unit of action norm; at 400k steps this
+# variant tracked to 8.5 px where the defaults were at 12.9 px.
 Puba-Track-v0:
   n_envs: 64
   n_timesteps: 4000000
@@ -37,6 +40,8 @@ Puba-Track-v0:
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], vf=[256, 256]), log_std_init=-1.0)"
   normalize: true
   env_kwargs:
+    w_task: 0.01
+    w_ctrl: 0.01
     random_push:
       prob: 0.5
       magnitude: [75.0, 225.0]
