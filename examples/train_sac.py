@@ -2,7 +2,9 @@
 
 PUBA's shipped agents use PPO (`puba-train`); the envs are plain Gymnasium envs, so any
 library works on them. This is the shortest useful SAC run. The default budget is tiny so
-the script finishes in seconds; `--timesteps 300000` learns Reach to a few pixels.
+the script finishes in well under a minute and does not learn yet; learning takes hundreds of
+thousands of steps (`--timesteps 300000`; SAC takes a gradient step per env step, so that is
+an hour or more on a small CPU).
 
     python examples/train_sac.py [--env Puba-Reach-v0] [--timesteps 2000] [--out runs/sac_reach]
 """

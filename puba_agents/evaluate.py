@@ -14,7 +14,8 @@ image): mean L1 (|du| + |dv|) and L2 (Euclidean) error, the same at the last ste
 `--push waist` every method is also run under the paper's perturbation (an impulse torque on
 the waist for t = 20..30, `WAIST_PUSH`), and the recovery time is the number of steps after
 the push ends until the pushed error is back within 1.2x the same episode's unpushed error
-(or below the success threshold). An episode that ends (falls) keeps its last pose, so its
+(or below the success threshold); the peak extra error is the largest increase of the wrist
+L2 error over the unpushed run from the push's start on. An episode that ends (falls) keeps its last pose, so its
 remaining steps count against it. Results go to JSON and a markdown table.
 
     puba-eval --env Puba-Track-v0 --push waist --episodes 500 --out runs/eval
@@ -210,6 +211,9 @@ def evaluate(env_id: str = "Puba-Track-v0", policy: Any = "pretrained",
             results[method]["waist"]["recovery_steps"] = (
                 float(np.nanmean(rec)) if np.isfinite(rec).any() else None)
             results[method]["waist"]["recovered_frac"] = float(np.mean(np.isfinite(rec)))
+            start = int(push_spec["start"])
+            extra = (m1["per_step_l2"] - m0["per_step_l2"])[:, start:]
+            results[method]["waist"]["push_peak_extra_l2"] = float(np.mean(extra.max(axis=1)))
         timings[method] = time.time() - t0
         log(f"{method}: " + "; ".join(
             f"{c}: L1 {r['l1']:.2f} L2 {r['l2']:.2f} final L2 {r['l2_final']:.2f} "
@@ -262,7 +266,7 @@ def markdown_table(res: dict[str, Any]) -> str:
         head += [f"L1 {label}", f"L2 {label}"]
     head += ["final L2 (w/o)", "success (w/o)", "falls (w/o)"]
     if "waist" in conds:
-        head += ["success (w/ push)", "recovery steps", "recovered"]
+        head += ["success (w/ push)", "peak extra L2 from push", "recovery steps", "recovered"]
     lines = [f"{res['env_id']}, dynamics={res['dynamics']}, {res['episodes']} test episodes "
              f"(wrist errors in px, mean over steps and both wrists)", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -277,7 +281,9 @@ def markdown_table(res: dict[str, Any]) -> str:
         if "waist" in conds:
             w = by["waist"]
             rec = "-" if w.get("recovery_steps") is None else f"{w['recovery_steps']:.1f}"
-            row += [f"{100 * w['success_rate']:.1f}%", rec, f"{100 * w['recovered_frac']:.0f}%"]
+            peak = w.get("push_peak_extra_l2")
+            row += [f"{100 * w['success_rate']:.1f}%", "-" if peak is None else f"{peak:.2f}",
+                    rec, f"{100 * w['recovered_frac']:.0f}%"]
         lines.append("| " + " | ".join(row) + " |")
     if res.get("push"):
         p = res["push"]

@@ -132,6 +132,7 @@ def test_evaluation_cli_reports(tiny_run, tiny_model, tmp_path):
                 assert math.isfinite(r[k]), (method, cond, k)
             assert r["l1"] >= r["l2"] - 1e-9  # |du| + |dv| >= sqrt(du² + dv²)
         assert 0.0 <= by["waist"]["recovered_frac"] <= 1.0
+        assert math.isfinite(by["waist"]["push_peak_extra_l2"])
     md = (tmp_path / "eval_Puba-Reach-v0_learned_push.md").read_text()
     assert "3D simulation" in md and "L2 w/ waist push" in md
     assert len(list((tmp_path / "videos").glob("*.mp4"))) + \
