@@ -1,7 +1,7 @@
 """How far the paper's waist push moves the person, with zero policy torque.
 
 The evaluation's perturbation (an impulse torque on waist_lateral for t = 20..30,
-`puba_agents.evaluate.WAIST_PUSH`) should visibly move the person on both backends. This runs
+`puba_env.envs.core.PAPER_PUSH`) should visibly move the person on both backends. This runs
 passive test episodes with and without a push of each magnitude and reports the thorax and
 wrist displacement (pushed minus unpushed, pixels of the 256x256 canonical image):
 

@@ -29,6 +29,6 @@ for t in range(50):
     if terminated or truncated:
         break
 print(f"{t + 1} steps, return {total:.2f}, final wrist error {info['task_error_px']:.1f} px")
-print(f"reward terms of the last step: " + ", ".join(
+print("reward terms of the last step: " + ", ".join(
     f"{k} {info[k]:+.3f}" for k in ("reward_task", "reward_upright", "reward_ctrl", "reward_alive")))
 print(f"video: {write_video(frames, args.out, fps=50)}")

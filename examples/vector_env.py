@@ -6,7 +6,6 @@
 import time
 
 import gymnasium as gym
-import numpy as np
 
 import puba_env  # noqa: F401
 

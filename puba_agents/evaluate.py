@@ -12,7 +12,7 @@ Metrics per episode, over the steps 1..50 and both wrists (pixels of the 256x256
 image): mean L1 (|du| + |dv|) and L2 (Euclidean) error, the same at the last step, success
 (alive and mean wrist L2 below the env's threshold at the last step) and falls. With
 `--push waist` every method is also run under the paper's perturbation (an impulse torque on
-the waist for t = 20..30, `WAIST_PUSH`), and the recovery time is the number of steps after
+the waist for t = 20..30, `PAPER_PUSH`), and the recovery time is the number of steps after
 the push ends until the pushed error is back within 1.2x the same episode's unpushed error
 (or below the success threshold); the peak extra error is the largest increase of the wrist
 L2 error over the unpushed run from the push's start on. An episode that ends (falls) keeps its last pose, so its
@@ -34,14 +34,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from puba_env.envs.core import PAPER_PUSH
 from puba_env.pool import WRISTS
-
-#: The paper's perturbation: an impulse torque on the waist from t = 20 to t = 30, a lateral
-#: bend towards the person's right (image left: "pushed to the left"). With zero policy torque,
-#: 150 N·m moves the thorax by 33 px at t = 30 on MuJoCo (where the waist reaches its 35°
-#: range limit) and by 18 px at t = 30 (27 px at most) on the shipped learned model
-#: (benchmarks/push_displacement.py, 64 test episodes).
-WAIST_PUSH: dict[str, Any] = {"joint": "waist_lateral", "torque": -150.0, "start": 20, "end": 30}
 
 METHODS = ("ppo", "sim3d", "zero", "random")
 RECOVERY_FACTOR = 1.2
@@ -154,7 +148,7 @@ def evaluate(env_id: str = "Puba-Track-v0", policy: Any = "pretrained",
     from puba_agents.baselines import PolicyController, RandomTorque, Sim3DBaseline, ZeroTorque
     env_id = env_id.split(":")[-1]
     thr = float((env_kwargs or {}).get("success_threshold_px", 10.0))
-    push_spec = dict(push_spec or WAIST_PUSH)
+    push_spec = dict(push_spec or PAPER_PUSH)
     if push not in (None, "none", "waist"):
         raise ValueError(f"push must be 'waist' or None, got {push!r}")
     conditions = {"none": ()}
@@ -177,7 +171,6 @@ def evaluate(env_id: str = "Puba-Track-v0", policy: Any = "pretrained",
             # The same pool episodes on the learned backend start from the same keypoints.
             pushes = {}
             for cond, spec in conditions.items():
-                pt = np.zeros((episodes, core.config.horizon + 1, 14))
                 for b in range(episodes):
                     core.set_pushes(b, spec)
                 pushes[cond] = core.push_torque.copy() if spec else None
@@ -303,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model-path", default=None, help="dynamics checkpoint (learned)")
     p.add_argument("--push", choices=("none", "waist"), default="none")
     p.add_argument("--push-torque", type=float, default=None,
-                   help=f"N·m on waist_lateral (default {WAIST_PUSH['torque']:g})")
+                   help=f"N·m on waist_lateral (default {PAPER_PUSH['torque']:g})")
     p.add_argument("--episodes", type=int, default=500)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--methods", default=",".join(METHODS), help="comma list of " + ", ".join(METHODS))
@@ -342,7 +335,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import torch
     torch.set_num_threads(1)
-    push_spec = dict(WAIST_PUSH)
+    push_spec = dict(PAPER_PUSH)
     if args.push_torque is not None:
         push_spec["torque"] = float(args.push_torque)
     try:

@@ -91,12 +91,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help='a push: "joint=waist_lateral,start=20,end=30,torque=150" (N·m, steps); repeatable')
     mot.add_argument("--policy", default="pretrained", help="'pretrained' or a saved policy path")
     mot.add_argument("--dynamics-model", type=Path, help="dynamics checkpoint (default: the shipped one)")
-    mot.add_argument("--steps", type=int, default=100, help="steps to animate (50 per second; default 100)")
+    mot.add_argument("--steps", type=int, default=50,
+                     help="steps to animate, 50 per second (default 50, the policies' horizon)")
     out = p.add_argument_group("output")
     out.add_argument("-o", "--out", type=Path, default=None,
                      help=".mp4, .gif, .webm or .avi (default puba_animation.mp4); with --demo a "
                           "directory (default puba_demo)")
-    out.add_argument("--fps", type=float, default=50.0, help="frames per second (the model runs at 50)")
+    out.add_argument("--fps", type=float, default=50.0,
+                     help="video frames per second (default 50: real time; 25 plays at half speed)")
     out.add_argument("--side-by-side", action="store_true", help="photo next to the skeleton")
     out.add_argument("--skeleton-only", action="store_true", help="draw the skeleton on the canonical image only")
     out.add_argument("--no-smooth", action="store_true", help="skip the window-11 moving average")
@@ -191,15 +193,18 @@ def _video(rollout, photo, kp, mapping, out: Path, args, label: str) -> tuple[Pa
 
 def _demo_scenes(start: np.ndarray, steps: int) -> list[dict]:
     """The demo's four scenes, defined relative to the start pose (canonical pixels)."""
+    from puba_env.envs.core import PAPER_PUSH
     from puba_env.skeleton import KEYPOINT_INDEX as K
     wr, wl = start[K["r_wrist"]], start[K["l_wrist"]]
     s = np.linspace(0.0, 1.0, steps + 1)[:, None]
-    track = np.stack([wr + np.hstack([-40 * s, -75 * s + 12 * np.sin(2 * np.pi * s)]),
-                      wl + np.hstack([25 * np.sin(np.pi * s), -55 * s])], axis=1)
+    arc = np.pi * s
+    # Both hands sweep out and up along half circles, mirrored.
+    track = np.stack([wr + np.hstack([-30 * np.sin(arc), -17.5 * (1 - np.cos(arc))]),
+                      wl + np.hstack([30 * np.sin(arc), -17.5 * (1 - np.cos(arc))])], axis=1)
     reach = np.stack([start[K["r_shoulder"]] + [-35.0, -40.0],
                       start[K["thorax"]] + [18.0, 12.0]])
-    up = np.stack([start[K["r_shoulder"]] + [-20.0, -55.0], start[K["l_shoulder"]] + [20.0, -55.0]])
-    from puba_env.envs.core import PAPER_PUSH
+    sideways = np.stack([start[K["r_shoulder"]] + [-50.0, 0.0],
+                         start[K["l_shoulder"]] + [50.0, 0.0]])
     push = ",".join(f"{k}={v}" for k, v in PAPER_PUSH.items())
     return [
         dict(name="reach", task="reach", targets=reach, pushes=[], passive_from=None,
@@ -207,9 +212,9 @@ def _demo_scenes(start: np.ndarray, steps: int) -> list[dict]:
         dict(name="track", task="track", targets=track, pushes=[], passive_from=None,
              label="track"),
         dict(name="push", task="track", targets=track, pushes=[push], passive_from=None,
-             label="track + push at t=20-30"),
-        dict(name="passive", task="reach", targets=up, pushes=[], passive_from=steps // 2,
-             label="raise arms, then let go"),
+             label="track, pushed at t=20-30"),
+        dict(name="passive", task="reach", targets=sideways, pushes=[],
+             passive_from=steps // 2, label="arms out, then let go"),
     ]
 
 

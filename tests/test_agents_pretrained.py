@@ -39,8 +39,9 @@ def test_raw_obs_equals_manual_normalisation(env_id):
 @pytest.mark.parametrize("env_id", IDS)
 def test_pretrained_beats_zero_torque(env_id):
     from puba_agents.baselines import PolicyController, ZeroTorque
-    from puba_agents.evaluate import WAIST_PUSH, episode_metrics, run_controller
-    pushes = (WAIST_PUSH,) if "Track" in env_id else ()
+    from puba_agents.evaluate import episode_metrics, run_controller
+    from puba_env.envs.core import PAPER_PUSH
+    pushes = (PAPER_PUSH,) if "Track" in env_id else ()
     ctrl = PolicyController(puba_agents.pretrained(env_id))
     ppo, _ = run_controller(env_id, ctrl, 10, seed=100, pushes=pushes)
     zero, _ = run_controller(env_id, ZeroTorque(), 10, seed=100, pushes=pushes)

@@ -22,10 +22,12 @@ from puba_env.skeleton import HEAD, NECK, NUM_KEYPOINTS
 
 NUM_DOFS = 14
 
-#: The paper's perturbation: an impulse torque on the waist from t = 20 to t = 30. The
-#: magnitude (N·m, sideways bend towards the person's left) is large enough to move the person
-#: visibly; see the README for the displacement it causes.
-PAPER_PUSH = {"joint": "waist_lateral", "start": 20, "end": 30, "torque": 150.0}
+#: The paper's perturbation: an impulse torque on the waist from t = 20 to t = 30, a lateral
+#: bend towards the person's right (image left: "pushed to the left"). With zero policy torque,
+#: 150 N·m moves the thorax by 33 px at t = 30 on MuJoCo (where the waist reaches its 35°
+#: range limit) and by 18 px at t = 30 (27 px at most) on the shipped learned model
+#: (benchmarks/push_displacement.py, 64 test episodes).
+PAPER_PUSH: dict[str, Any] = {"joint": "waist_lateral", "torque": -150.0, "start": 20, "end": 30}
 
 
 @dataclass(frozen=True)
