@@ -79,3 +79,28 @@ def test_bad_inputs_fail_cleanly(tmp_path, person, capsys):
         assert message in err, (argv, err)
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.suffix in (".mp4", ".tmp")]
+
+
+def test_demo_runs_end_to_end(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["--demo", "--steps", "6", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    for name in ("reach", "track", "push", "passive"):
+        frames, fps = read_video(out / f"{name}.mp4")
+        assert frames.shape == (7, 256, 256, 3) and fps == 50
+        assert str(out / f"{name}.mp4") in printed
+    # The reach scene brings the wrists closer to their targets.
+    line = next(l for l in printed.splitlines() if l.startswith("reach"))
+    start_err, end_err = [float(v.split()[0]) for v in line.split("error ")[1].split(", ")]
+    assert end_err < start_err
+
+
+def test_reach_with_the_shipped_policy(tmp_path, person):
+    photo, kpf, kp = person
+    out = tmp_path / "reach.gif"
+    target = f"{kp[12, 0] - 30:.0f},{kp[12, 1] - 60:.0f}"
+    assert main([str(photo), "--keypoints", str(kpf), "--reach", target,
+                 f"{kp[9, 0]:.0f},{kp[9, 1]:.0f}", "--steps", "20", "-o", str(out),
+                 "--fps", "25"]) == 0
+    frames, fps = read_video(out)
+    assert frames.shape[0] == 21 and fps == 25
