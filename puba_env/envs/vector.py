@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from puba_env.envs.core import DEFAULT_WEIGHTS, PubaCore, make_config
+from puba_env.envs.core import PubaCore, make_config
 from puba_env.envs.single import PubaReachEnv, PubaTrackEnv, observation_structure
 
 
@@ -27,21 +27,12 @@ class PubaVectorEnv(VectorEnv):
     single_env_class: type = PubaReachEnv
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = 50,
-                 dynamics: str = "learned", model_path=None, pool_path=None,
-                 pool_split: str = "train", w_task: float = DEFAULT_WEIGHTS.task,
-                 w_upright: float = DEFAULT_WEIGHTS.upright, w_ctrl: float = DEFAULT_WEIGHTS.ctrl,
-                 w_alive: float = DEFAULT_WEIGHTS.alive, success_threshold_px: float = 10.0,
-                 fall_threshold_px: float = 40.0, pushes=(), random_push=None,
-                 passive: bool = False, render_mode: str | None = None,
-                 horizon: int | None = None) -> None:
+                 render_mode: str | None = None, horizon: int | None = None,
+                 **env_kwargs: Any) -> None:
+        """`env_kwargs` are those of the single env (see its docstring), except `goal_obs`."""
         self.max_episode_steps = max_episode_steps
         horizon = horizon if horizon is not None else (max_episode_steps or 50)
-        config = make_config(self.task_name, dynamics=dynamics, model_path=model_path,
-                             pool_path=pool_path, pool_split=pool_split, horizon=horizon,
-                             w_task=w_task, w_upright=w_upright, w_ctrl=w_ctrl, w_alive=w_alive,
-                             success_threshold_px=success_threshold_px,
-                             fall_threshold_px=fall_threshold_px, pushes=pushes,
-                             random_push=random_push, passive=passive)
+        config = make_config(self.task_name, horizon=horizon, **env_kwargs)
         self.core = PubaCore(num_envs, config)
         self.num_envs = num_envs
         self.render_mode = render_mode
