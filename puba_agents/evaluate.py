@@ -52,7 +52,10 @@ class Episodes:
 
 def _core(env_id: str, n: int, dynamics: str, model_path, pushes, env_kwargs):
     from puba_env.envs.core import PubaCore, make_config
-    task = {"Puba-Reach-v0": "reach", "Puba-Track-v0": "track"}[env_id]
+    tasks = {"Puba-Reach-v0": "reach", "Puba-Track-v0": "track"}
+    if env_id not in tasks:
+        raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(tasks)}")
+    task = tasks[env_id]
     kw = dict(env_kwargs or {})
     for key in ("random_push", "pool_split", "dynamics", "model_path", "pushes"):
         kw.pop(key, None)  # evaluation fixes these: explicit pushes, test split
@@ -130,6 +133,10 @@ def load_policy(spec: str, env_id: str):
     try:
         vn = vecnormalize_for(p)
     except FileNotFoundError:
+        import warnings
+        warnings.warn(f"{p}: no VecNormalize statistics found next to it; the policy gets raw "
+                      f"observations, which is right only if it was trained without "
+                      f"normalisation", stacklevel=2)
         vn = None
     return NormalizedPolicy.load(p, vn, env_id=env_id)
 

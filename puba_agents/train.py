@@ -287,7 +287,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     verbose=args.verbose, env_overrides=_parse_kv(args.env_kwarg),
                     export=args.export,
                     command=" ".join(["puba-train", *(argv if argv is not None else sys.argv[1:])]))
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, FileNotFoundError) as exc:
         print(f"puba-train: error: {exc}", file=sys.stderr)
         return 2
     print(f"trained {res.timesteps} steps in {res.seconds / 60:.1f} min -> {res.model_path}")

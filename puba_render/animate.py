@@ -37,25 +37,12 @@ class Rollout:
 
 
 def load_policy(task: str, policy: str | Path = "pretrained"):
-    """A policy with SB3's `predict(obs, deterministic=True)` taking raw observations.
-
-    `policy`: "pretrained" (the shipped one), a directory laid out like the shipped policies,
-    or a PPO .zip (its VecNormalize statistics are read from `vecnormalize.pkl` or
-    `<name>_vecnormalize.pkl` next to it when present).
-    """
-    from puba_agents import NormalizedPolicy, pretrained
-    env_id = ENV_IDS[task]
-    if str(policy) == "pretrained":
-        return pretrained(env_id)
-    path = Path(policy)
-    if path.is_dir():
-        return pretrained(env_id, directory=path)
-    if not path.is_file():
-        raise FileNotFoundError(f"--policy {path}: no such file or directory")
-    candidates = [path.with_name("vecnormalize.pkl"),
-                  path.with_name(path.stem.replace("_ppo", "") + "_vecnormalize.pkl")]
-    vn = next((c for c in candidates if c.is_file()), None)
-    return NormalizedPolicy.load(path, vn, env_id=env_id)
+    """A policy with SB3's `predict(obs, deterministic=True)` taking raw observations:
+    "pretrained" (the shipped one), a PPO .zip or a `puba-train` run folder."""
+    from puba_agents.evaluate import load_policy as load
+    if str(policy) != "pretrained" and not Path(policy).exists():
+        raise FileNotFoundError(f"--policy {policy}: no such file or directory")
+    return load(str(policy), ENV_IDS[task])
 
 
 def parse_push(spec: str) -> Push:
@@ -98,8 +85,12 @@ def run_task(start: np.ndarray, task: str, targets: np.ndarray | None = None,
     if task not in ENV_IDS:
         raise ValueError(f"task must be 'reach' or 'track', got {task!r}")
     if passive_from is not None and 0 < passive_from < steps:
-        first = run_task(start, task, targets, passive_from, pushes, None, policy, model_path,
-                         seed)
+        first_targets = targets
+        if task == "track" and targets is not None:
+            tr = np.asarray(targets, dtype=np.float64)
+            first_targets = tr[:passive_from + 1] if len(tr) == steps + 1 else tr[:passive_from]
+        first = run_task(start, task, first_targets, passive_from, pushes, None, policy,
+                         model_path, seed)
         later = [Push(p.torques, p.start - passive_from, p.end - passive_from)
                  for p in pushes if p.end > passive_from]
         later = [Push(p.torques, max(0, p.start), p.end) for p in later]

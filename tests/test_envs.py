@@ -111,7 +111,9 @@ def test_vector_env_equals_single_envs(env_id, tiny_model):
     venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kw)
     assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
     singles = [gym.make(env_id, **kw) for _ in range(n)]
+    listed, _ = venv.reset(seed=[100 + i for i in range(n)])
     vo, _ = venv.reset(seed=100)
+    np.testing.assert_array_equal(listed, vo)
     so = [e.reset(seed=100 + i)[0] for i, e in enumerate(singles)]
     np.testing.assert_allclose(vo, np.stack(so), atol=1e-5)
     rng = np.random.default_rng(0)
@@ -152,6 +154,7 @@ def test_pickle_round_trip(tiny_model):
     for _ in range(5):
         env.step(np.full(14, 0.1, np.float32))
     clone = pickle.loads(pickle.dumps(env))
+    assert clone._info()["task_error_px"] == env._info()["task_error_px"] > 0
     a = np.linspace(-1, 1, 14).astype(np.float32)
     o1, r1, *_ = env.step(a)
     o2, r2, *_ = clone.step(a)
@@ -253,6 +256,11 @@ def test_goal_env_with_her(tiny_model, tmp_path):
     env = gym.make("Puba-Reach-v0", model_path=str(tiny_model), goal_obs=True)
     obs, info = env.reset(seed=0)
     assert set(obs) == {"observation", "achieved_goal", "desired_goal"}
+    assert obs["observation"].shape == (52,)  # the goal is only in desired_goal
+    np.testing.assert_allclose(obs["achieved_goal"] * 128 + 128,
+                               info["keypoints"][[R_WRIST, L_WRIST]].reshape(4), atol=1e-3)
+    with pytest.raises(ValueError, match="Reach"):
+        gym.make("Puba-Track-v0", model_path=str(tiny_model), goal_obs=True)
     _, r, _, _, info = env.step(np.zeros(14, np.float32))
     obs = env.unwrapped._obs()
     again = env.unwrapped.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)

@@ -31,11 +31,12 @@ def _generate(args: argparse.Namespace) -> int:
     if args.h36m is not None and not Path(args.h36m).is_file():
         print(f"error: --h36m {args.h36m}: no such file", file=sys.stderr)
         return 2
-    if args.frames <= 0:
-        print(f"error: --frames must be positive, got {args.frames}", file=sys.stderr)
+    try:
+        config = GenerateConfig(frames=args.frames, seed=args.seed, bvh_files=bvh_files,
+                                h36m_file=args.h36m, frames_per_shard=args.frames_per_shard)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return 2
-    config = GenerateConfig(frames=args.frames, seed=args.seed, bvh_files=bvh_files,
-                            h36m_file=args.h36m, frames_per_shard=args.frames_per_shard)
     try:
         stats_path = generate(args.out, config, progress=not args.quiet)
     except (DatasetError, ValueError, OSError) as exc:
@@ -106,7 +107,11 @@ def _inspect(args: argparse.Namespace) -> int:
                for c in np.unique(ds["family"])}
     print("frames per motion family:", ", ".join(f"{k} {v}" for k, v in per_fam.items()))
     sheet = Path(args.sheet) if args.sheet else Path(args.dir) / "contact_sheet.png"
-    print(f"contact sheet: {contact_sheet(ds, sheet).resolve()}")
+    try:
+        print(f"contact sheet: {contact_sheet(ds, sheet).resolve()}")
+    except (DatasetError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 

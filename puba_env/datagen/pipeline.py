@@ -53,6 +53,11 @@ class GenerateConfig:
     h36m_file: str | None = None
     version: int = FORMAT_VERSION
 
+    def __post_init__(self) -> None:
+        for name in ("frames", "frames_per_shard", "window"):
+            if int(getattr(self, name)) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+
     @property
     def procedural_shards(self) -> int:
         return max(1, -(-self.frames // self.frames_per_shard))

@@ -24,6 +24,12 @@ from puba_env.dynamics.model import ARCHS, count_parameters
 def _train(args: argparse.Namespace) -> int:
     from puba_env.dynamics.train import TrainConfig, train
 
+    for name in ("batch", "window", "epochs", "hidden"):
+        if getattr(args, name) <= 0:
+            print(f"puba-dynamics: error: --{name} must be positive, got {getattr(args, name)}",
+                  file=sys.stderr)
+            return 2
+
     cfg = TrainConfig(data=args.data, out=args.out, arch=args.arch, hidden=args.hidden,
                       layers=args.layers, mlp_hidden=args.mlp_hidden,
                       mlp_layers=args.mlp_layers, window=args.window, batch=args.batch,

@@ -206,7 +206,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
             from torch.utils.tensorboard import SummaryWriter
         except ImportError as exc:
             raise RuntimeError("--tensorboard needs the tensorboard package "
-                               "(pip install 'puba[tensorboard]')") from exc
+                               "(pip install tensorboard)") from exc
         writer = SummaryWriter(str(out / "tb"))
 
     train_meta = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}

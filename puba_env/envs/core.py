@@ -77,6 +77,10 @@ class RandomPush:
             return spec
         if not isinstance(spec, Mapping):
             raise ValueError(f"random_push must be a dict, got {type(spec).__name__}")
+        unknown = set(spec) - set(RandomPush.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown random_push keys {sorted(unknown)}; known: "
+                             f"{', '.join(RandomPush.__dataclass_fields__)}")
         rp = RandomPush(**{k: (tuple(v) if isinstance(v, (list, tuple)) else v)
                            for k, v in spec.items()})
         if not 0.0 <= rp.prob <= 1.0:

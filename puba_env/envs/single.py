@@ -105,7 +105,7 @@ _COMMON_DOC = """
     | `pushes` | () | fixed pushes every episode: dicts `joint`, `torque` (N·m), `start`, `end` (steps) |
     | `random_push` | None | dict of `puba_env.envs.core.RandomPush` fields (prob, magnitude, duration, start, joints) |
     | `passive` | False | ignore the policy: zero policy torque (the paper's force control) |
-    | `goal_obs` | False | dict observation (observation, achieved_goal, desired_goal) for HER |
+    | `goal_obs` | False | Reach only: dict observation for HER — `observation` (keypoints and offsets, 52), `achieved_goal` (wrists, 4), `desired_goal` (targets, 4), all / (W/2) |
     | `render_mode` | None | "rgb_array": the canonical image with skeleton, targets, pushes |
     | `horizon` | 50 | steps the targets cover (match `max_episode_steps`) |
 
@@ -127,6 +127,10 @@ class PubaEnv(gym.Env):
         # Only the goal-dict variant has compute_reward: SB3 treats any env that has one as a
         # goal env and then insists on a Dict observation space.
         if goal_obs and not issubclass(cls, _GoalEnvMixin):
+            if cls.task_name != "reach":
+                # A goal that moves every step cannot be relabelled by HER.
+                raise ValueError("goal_obs=True is for Puba-Reach-v0; Track's goal changes "
+                                 "every step")
             cls = _goal_variant(cls)
         return super().__new__(cls)
 
@@ -161,7 +165,8 @@ class PubaEnv(gym.Env):
         flat = spaces.Box(-np.inf, np.inf, (self.core.obs_dim,), np.float32)
         if self.goal_obs:
             g = spaces.Box(-np.inf, np.inf, (4,), np.float32)
-            self.observation_space = spaces.Dict({"observation": flat, "achieved_goal": g,
+            state = spaces.Box(-np.inf, np.inf, (4 * NUM_KEYPOINTS,), np.float32)
+            self.observation_space = spaces.Dict({"observation": state, "achieved_goal": g,
                                                   "desired_goal": g})
         else:
             self.observation_space = flat
@@ -170,16 +175,19 @@ class PubaEnv(gym.Env):
     # Pickling rebuilds the env from its arguments and restores its per-episode state.
     def __getstate__(self) -> dict:
         c = self.core
+        arrays = {k: getattr(c, k).copy() for k in _CORE_STATE}
         return {"kwargs": self._init_kwargs, "rng": c.rngs[0].bit_generator.state,
-                "ready": self._ready, "x": c.x, "dx": c.dx, "t": c.t, "targets": c.targets,
-                "push": c.push_torque, "backend": _backend_state(c.backend)}
+                "ready": self._ready, "arrays": arrays,
+                "terms": {k: v.copy() for k, v in c._last_terms.items()},
+                "backend": _backend_state(c.backend)}
 
     def __setstate__(self, state: dict) -> None:
         self.__init__(**state["kwargs"])
         c = self.core
         c.rngs[0].bit_generator.state = state["rng"]
-        c.x, c.dx, c.t = state["x"].copy(), state["dx"].copy(), state["t"].copy()
-        c.targets, c.push_torque = state["targets"].copy(), state["push"].copy()
+        for k, v in state["arrays"].items():
+            setattr(c, k, v.copy())
+        c._last_terms = {k: v.copy() for k, v in state["terms"].items()}
         _set_backend_state(c.backend, state["backend"])
         self._ready = state["ready"]
 
@@ -187,11 +195,13 @@ class PubaEnv(gym.Env):
         flat = self.core.observations()[0]
         if not self.goal_obs:
             return flat
-        info = self.core.infos()
-        half = self.core.half
-        ach = ((info["keypoints"][0][list(WRISTS)] - half) / half).reshape(4).astype(np.float32)
-        des = ((info["targets"][0] - half) / half).reshape(4).astype(np.float32)
-        return {"observation": flat, "achieved_goal": ach, "desired_goal": des}
+        c = self.core
+        half = c.half
+        ach = ((c.x[0][list(WRISTS)] - half) / half).reshape(4).astype(np.float32)
+        des = ((c.targets[0] - half) / half).reshape(4).astype(np.float32)
+        # The goal lives in desired_goal only, so that HER's relabelling changes all of it.
+        return {"observation": flat[:4 * NUM_KEYPOINTS], "achieved_goal": ach,
+                "desired_goal": des}
 
     def _info(self) -> dict[str, Any]:
         c = self.core
@@ -256,7 +266,7 @@ class _GoalEnvMixin:
 
 
 def _goal_variant(cls: type) -> type:
-    return {PubaReachEnv: PubaReachGoalEnv, PubaTrackEnv: PubaTrackGoalEnv}[cls]
+    return {PubaReachEnv: PubaReachGoalEnv}[cls]
 
 
 def observation_structure(goal_dim: int) -> dict[str, slice]:
@@ -265,6 +275,11 @@ def observation_structure(goal_dim: int) -> dict[str, slice]:
     if goal_dim > 4:
         s["preview"] = slice(2 * k + 4, 2 * k + goal_dim)
     return s
+
+
+#: Per-episode arrays of the core that a pickled env must carry.
+_CORE_STATE = ("x", "dx", "t", "targets", "push_torque", "external_torque", "last_push",
+               "push_arrow", "task_error", "q_estimate")
 
 
 def _backend_state(backend) -> dict:
@@ -295,5 +310,3 @@ class PubaReachGoalEnv(_GoalEnvMixin, PubaReachEnv):
     """`Puba-Reach-v0` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
 
 
-class PubaTrackGoalEnv(_GoalEnvMixin, PubaTrackEnv):
-    """`Puba-Track-v0` with `goal_obs=True`: dict observations and `compute_reward` for HER."""

@@ -48,7 +48,7 @@ class PubaVectorEnv(VectorEnv):
 
     def reset(self, *, seed: int | list[int | None] | None = None,
               options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=seed if isinstance(seed, int) else None)
         n = self.num_envs
         if seed is None:
             seeds = [None] * n
