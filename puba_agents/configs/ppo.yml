@@ -20,10 +20,12 @@ Puba-Reach-v0:
   env_kwargs: {}
 
 # Track trains with random pushes on the waist so that the policy recovers from the paper's
-# perturbation (an impulse torque on the waist, t = 20..30). Task and control weights are
-# 0.01 each (env defaults 0.005 and 0.02): tracking is judged in pixels, and with the default
-# ratio the policy trades a pixel of error for half a unit of action norm; at 400k steps this
-# variant tracked to 8.5 px where the defaults were at 12.9 px.
+# perturbation (an impulse torque on the waist, t = 20..30). The task weight is 0.01 (env
+# default 0.005): tracking is judged in pixels, and at 400k steps this tracked to 8.5 px where
+# the defaults were at 12.9 px. The control weight is 0.04 (default 0.02): with 0.01 the policy
+# used large neck torques that the learned model answers by letting the nose drift from the
+# head (median change of the nose-head distance over 50 steps 6.7 px; 2.8 px with 0.04, for a
+# wrist error of 3.20 instead of 2.89 px).
 Puba-Track-v0:
   n_envs: 64
   n_timesteps: 4000000
@@ -41,7 +43,7 @@ Puba-Track-v0:
   normalize: true
   env_kwargs:
     w_task: 0.01
-    w_ctrl: 0.01
+    w_ctrl: 0.04
     random_push:
       prob: 0.5
       magnitude: [75.0, 225.0]
