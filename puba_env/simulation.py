@@ -72,11 +72,13 @@ class Simulator:
         """One 20 ms step for a batch: (B, nq) arrays in, next (qpos, qvel) out."""
         qpos, qvel, torque = self._check(qpos, qvel, torque)
         single = qpos.ndim == 1
-        qpos, qvel, torque = np.atleast_2d(qpos), np.atleast_2d(qvel), np.atleast_2d(torque)
-        ctrl = np.clip(torque / self.agent.torque_limit, -1.0, 1.0)
-        nq, nv = self._rollout_step(qpos, qvel, ctrl)
-        nq, nv = self._project_to_range(nq, nv)
+        nq, nv = self._advance(np.atleast_2d(qpos), np.atleast_2d(qvel), np.atleast_2d(torque))
         return (nq[0], nv[0]) if single else (nq, nv)
+
+    def _advance(self, qpos: np.ndarray, qvel: np.ndarray, torque: np.ndarray):
+        """One step of checked (B, nq) arrays: saturate, simulate, project into the ranges."""
+        ctrl = np.clip(torque / self.agent.torque_limit, -1.0, 1.0)
+        return self._project_to_range(*self._rollout_step(qpos, qvel, ctrl))
 
     def simulate(self, qpos0: np.ndarray, qvel0: np.ndarray, torques: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
@@ -98,7 +100,8 @@ class Simulator:
         vs = np.empty_like(qs)
         qs[:, 0], vs[:, 0] = qpos0, qvel0
         for t in range(T):
-            qs[:, t + 1], vs[:, t + 1] = self.step(qs[:, t], vs[:, t], torques[:, t])
+            # Inputs were checked once above; the loop needs no per-step checks.
+            qs[:, t + 1], vs[:, t + 1] = self._advance(qs[:, t], vs[:, t], torques[:, t])
         return (qs[0], vs[0]) if single else (qs, vs)
 
     def _rollout_step(self, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray):

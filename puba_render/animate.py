@@ -91,9 +91,9 @@ def run_task(start: np.ndarray, task: str, targets: np.ndarray | None = None,
             first_targets = tr[:passive_from + 1] if len(tr) == steps + 1 else tr[:passive_from]
         first = run_task(start, task, first_targets, passive_from, pushes, None, policy,
                          model_path, seed)
-        later = [Push(p.torques, p.start - passive_from, p.end - passive_from)
+        # Pushes still running after the release, in the second episode's step numbers.
+        later = [Push(p.torques, max(0, p.start - passive_from), p.end - passive_from)
                  for p in pushes if p.end > passive_from]
-        later = [Push(p.torques, max(0, p.start), p.end) for p in later]
         rest_targets = first.targets if task == "reach" else None
         second = run_task(first.keypoints[-1], task, rest_targets, steps - passive_from, later,
                           0, None, model_path, seed)
