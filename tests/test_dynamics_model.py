@@ -116,7 +116,8 @@ def test_numpy_inference_matches_torch(tmp_path, arch, layers):
     x0, dx0, a = _inputs(rng, B=4, T=50)
     with torch.no_grad():
         xt, dxt = m.rollout(x0, dx0, a)
-    for dtype, backend in itertools.product((np.float64, np.float32), ("numpy", "torch")):
+    for dtype, backend in itertools.product((np.float64, np.float32),
+                                            ("numba", "numpy", "torch")):
         tol = 1e-5
         npm = DynamicsModel.load(path, dtype=dtype, backend=backend)
         h = npm.initial_hidden(x0.numpy(), dx0.numpy())
@@ -146,7 +147,8 @@ def test_auto_backend_switches_by_batch(tmp_path):
     npm = DynamicsModel.load(path)
     assert npm.backend == "auto" and npm.hidden_shape == (32,)
     rng = np.random.default_rng(7)
-    for B in (1, npm.torch_min_batch + 3):
+    for B in (1, npm.blas_min_batch + 3):
+        assert npm.route(B) == ("numba" if B < npm.blas_min_batch else "numpy")
         x0, dx0, a = _inputs(rng, B=B, T=3)
         with torch.no_grad():
             _, dxt = m.rollout(x0, dx0, a)

@@ -24,6 +24,10 @@ from puba_env.dynamics.model import ARCHS, count_parameters
 def _train(args: argparse.Namespace) -> int:
     from puba_env.dynamics.train import TrainConfig, train
 
+    if args.action_size < 0:
+        print(f"puba-dynamics: error: --action-size must be >= 0, got {args.action_size}",
+              file=sys.stderr)
+        return 2
     for name in ("batch", "window", "epochs", "hidden"):
         if getattr(args, name) <= 0:
             print(f"puba-dynamics: error: --{name} must be positive, got {getattr(args, name)}",
@@ -31,6 +35,7 @@ def _train(args: argparse.Namespace) -> int:
             return 2
 
     cfg = TrainConfig(data=args.data, out=args.out, arch=args.arch, hidden=args.hidden,
+                      action_size=args.action_size,
                       layers=args.layers, mlp_hidden=args.mlp_hidden,
                       mlp_layers=args.mlp_layers, window=args.window, batch=args.batch,
                       lr=args.lr, epochs=args.epochs, epoch_windows=args.epoch_windows,
@@ -92,6 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gru: the paper's model; mlp: the single-step ablation")
     t.add_argument("--epochs", type=int, default=200)
     t.add_argument("--hidden", type=int, default=256, help="GRU hidden size")
+    t.add_argument("--action-size", type=int, default=0,
+                   help="width of the torque embedding (0: same as --hidden)")
     t.add_argument("--layers", type=int, default=1, help="GRU layers")
     t.add_argument("--mlp-hidden", type=int, default=512)
     t.add_argument("--mlp-layers", type=int, default=3)

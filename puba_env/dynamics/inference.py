@@ -10,9 +10,11 @@ GRU cell is written out (same gate equations and layout as `torch.nn.GRU`):
     h' = (1 - z) * n + z * h
 
 The torque normalisation (a - mean) / std is folded into FC_a, and dx_scale into FC_dx's
-output, so a step is a handful of matrix products. From `torch_min_batch` envs on (default
-32) the step switches to torch's fused GRU, which is faster for big batches; both give the
-same numbers to float rounding. Usage:
+output, so a step is a handful of matrix products. Below `blas_min_batch` envs (default 64) a
+one-layer GRU steps through a numba-compiled kernel (`kernels.gru_step`, one call per step
+instead of some twenty numpy calls); from there on through numpy's BLAS matrix products, which
+win once the arithmetic outweighs the dispatch. Both give the same numbers to float rounding,
+and so does torch's fused GRU (backend "torch", kept as the reference). Usage:
 
     model = DynamicsModel.load()                  # shipped default weights
     h = model.initial_hidden(x0, dx0)             # (B, 13, 2) px each -> (B, H)
@@ -35,7 +37,7 @@ from puba_env.dynamics.checkpoint import Checkpoint, load_checkpoint
 from puba_env.dynamics.model import GRUDynamics, MLPDynamics
 
 DEFAULT_WEIGHTS = "dynamics_default.pt"
-BACKENDS: tuple[str, ...] = ("auto", "numpy", "torch")
+BACKENDS: tuple[str, ...] = ("auto", "numba", "numpy", "torch")
 
 
 def default_weights_path() -> Path:
@@ -52,11 +54,11 @@ class DynamicsModel:
     """A trained dynamics model as numpy arrays: batched, stateless, float32 or float64."""
 
     def __init__(self, checkpoint: Checkpoint, dtype: type | np.dtype = np.float32,
-                 backend: str = "auto", torch_min_batch: int = 32) -> None:
+                 backend: str = "auto", blas_min_batch: int = 64) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         self.backend = backend
-        self.torch_min_batch = int(torch_min_batch)
+        self.blas_min_batch = int(blas_min_batch)
         self._torch_net = None
         self.checkpoint = checkpoint
         self.path = checkpoint.path
@@ -94,6 +96,11 @@ class DynamicsModel:
             self._bhh = [sd[f"gru.bias_hh_l{i}"].astype(f) for i in range(self.num_layers)]
             self._Wdx = sd["fc_dx.weight"].T.astype(f)
             self._bdx = sd["fc_dx.bias"].astype(f)
+            # Transposes come out column-major; the kernel's inner loops want rows contiguous.
+            for name in ("_Wh", "_Wa", "_Wdx"):
+                setattr(self, name, np.ascontiguousarray(getattr(self, name)))
+            self._Wih = [np.ascontiguousarray(w) for w in self._Wih]
+            self._Whh = [np.ascontiguousarray(w) for w in self._Whh]
         elif isinstance(net, MLPDynamics):
             self.hidden_size = 4 * K
             lin = [m for m in net.net if hasattr(m, "weight")]
@@ -109,9 +116,9 @@ class DynamicsModel:
              backend: str = "auto") -> "DynamicsModel":
         """Load a checkpoint (None: the shipped default weights).
 
-        backend: "numpy" always uses the numpy GRU cell, "torch" always torch, "auto" (the
-        default) numpy below `torch_min_batch` envs and torch from there on, where torch's
-        fused GRU kernel beats numpy's one-ufunc-at-a-time evaluation.
+        backend: "numba" always uses the compiled kernel (one-layer GRUs; others fall back to
+        numpy), "numpy" always numpy's BLAS products, "torch" torch's fused GRU; "auto" (the
+        default) the kernel below `blas_min_batch` envs and BLAS from there on.
         """
         if path is None:
             path = default_weights_path()
@@ -159,29 +166,69 @@ class DynamicsModel:
         h = self._as(h, self.hidden_shape, "h")
         if len(h) != len(torque):
             raise ValueError(f"batch sizes differ: h has {len(h)}, torque {len(torque)}")
-        if self.arch == "gru" and (self.backend == "torch" or (
-                self.backend == "auto" and len(h) >= self.torch_min_batch)):
-            return self._step_torch(h, torque)
-        a = np.clip(torque, -self._limit, self._limit)
+        h = np.array(h, dtype=self.dtype, order="C")  # the caller's array stays as it was
+        dx = np.empty((len(h), 2 * self.num_keypoints), dtype=self.dtype)
+        self.advance(h, torque, dx)
+        return h, dx.reshape(len(h), self.num_keypoints, 2)
+
+    def route(self, batch: int) -> str:
+        """Which implementation steps a batch of this size: numba, numpy, torch or mlp."""
         if self.arch == "mlp":
-            return self._step_mlp(h, a)
+            return "mlp"
+        if self.backend == "torch":
+            return "torch"
+        if self.num_layers == 1 and (self.backend == "numba" or (
+                self.backend == "auto" and batch < self.blas_min_batch)):
+            return "numba"
+        return "numpy"
+
+    def advance(self, h: np.ndarray, torque: np.ndarray, dx_out: np.ndarray) -> None:
+        """`step` in place and unchecked, for callers that own their buffers (the envs).
+
+        h: (B, *hidden_shape) C-contiguous array of the model's dtype, overwritten with the
+        new hidden state; torque: (B, D) N·m; dx_out: (B, 2K) array receiving dx in pixels.
+        """
+        route = self.route(len(h))
+        if route == "numba":
+            from puba_env.dynamics.kernels import gru_step
+            gru_step(h, torque, self._limit, self._Wa, self._ba, self._Wih[0], self._bih[0],
+                     self._Whh[0], self._bhh[0], self._Wdx, self._bdx, self._dx_scale_flat,
+                     dx_out)
+            return
+        if route == "torch":
+            h[...], dx = self._step_torch(h, torque)
+            dx_out[...] = dx.reshape(dx_out.shape)
+            return
+        a = np.clip(torque, -self._limit, self._limit).astype(self.dtype, copy=False)
+        if route == "mlp":
+            h[...], dx_out[...] = self._step_mlp(h, a)
+            return
         H = self.hidden_size
         inp = np.tanh(a @ self._Wa + self._ba)
         layers = [h] if self.num_layers == 1 else [h[:, i] for i in range(self.num_layers)]
-        new = []
         for i, hl in enumerate(layers):
-            gi = inp @ self._Wih[i] + self._bih[i]
-            gh = hl @ self._Whh[i] + self._bhh[i]
-            # r and z in one ufunc pass: at batch 1 the cost is the number of numpy calls.
-            rz = _sigmoid(gi[:, :2 * H] + gh[:, :2 * H])
+            gi = inp @ self._Wih[i]
+            gi += self._bih[i]
+            gh = hl @ self._Whh[i]
+            gh += self._bhh[i]
+            # In place where possible: at large batches every pass over memory counts.
+            rz = gi[:, :2 * H]
+            rz += gh[:, :2 * H]
+            rz = _sigmoid(rz)
             r, z = rz[:, :H], rz[:, H:]
-            nn_ = np.tanh(gi[:, 2 * H:] + r * gh[:, 2 * H:])
-            hl = nn_ + z * (hl - nn_)
-            new.append(hl)
+            n = gh[:, 2 * H:]
+            n *= r
+            n += gi[:, 2 * H:]
+            np.tanh(n, out=n)
+            hl -= n
+            hl *= z
+            hl += n  # h' = n + z (h - n), written into the caller's buffer
             inp = hl
-        dx = np.tanh(inp @ self._Wdx + self._bdx) * self._dx_scale_flat
-        h_new = new[0] if self.num_layers == 1 else np.stack(new, axis=1)
-        return h_new, dx.reshape(len(dx), self.num_keypoints, 2)
+        out = inp @ self._Wdx
+        out += self._bdx
+        np.tanh(out, out=out)
+        out *= self._dx_scale_flat
+        dx_out[...] = out
 
     def _step_torch(self, h: np.ndarray, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         import torch
@@ -193,7 +240,8 @@ class DynamicsModel:
         with torch.no_grad():
             ht = torch.from_numpy(np.ascontiguousarray(h))
             ht = ht[None] if self.num_layers == 1 else ht.transpose(0, 1).contiguous()
-            dxn, h_last = net.rollout_normalized(ht, torch.from_numpy(torque)[:, None])
+            a = torch.from_numpy(np.ascontiguousarray(torque, dtype=self.dtype))
+            dxn, h_last = net.rollout_normalized(ht, a[:, None])
             dx = (dxn[:, 0] * net.norm.dx_scale).numpy()
             h_new = h_last[0] if self.num_layers == 1 else h_last.transpose(0, 1)
             return np.ascontiguousarray(h_new.numpy()), dx
@@ -208,8 +256,7 @@ class DynamicsModel:
             if i < len(self._mlp) - 1:
                 v = np.tanh(v)
         dx_new = np.tanh(v) * self._dx_scale_flat
-        return (np.concatenate([x + dx_new, dx_new], axis=1),
-                dx_new.reshape(len(dx_new), self.num_keypoints, 2))
+        return np.concatenate([x + dx_new, dx_new], axis=1), dx_new
 
     def rollout(self, x0: np.ndarray, dx0: np.ndarray, torque: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:

@@ -39,6 +39,8 @@ class TrainConfig:
     out: str
     arch: str = "gru"
     hidden: int = 256
+    #: Width of the torque embedding tanh(W_a a + b_a); 0 means "same as hidden".
+    action_size: int = 0
     layers: int = 1
     mlp_hidden: int = 512
     mlp_layers: int = 3
@@ -171,6 +173,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
 
     mcfg = ModelConfig(arch=cfg.arch, num_keypoints=ds["keypoints"].shape[1],
                        num_dofs=agent.num_dofs, hidden_size=cfg.hidden, num_layers=cfg.layers,
+                       action_size=cfg.action_size,
                        mlp_hidden=cfg.mlp_hidden, mlp_layers=cfg.mlp_layers)
     norm = NormStats.from_stats(ds.stats, agent.torque_limit,
                                 image_size=(agent.camera.width, agent.camera.height))

@@ -39,18 +39,21 @@ class LearnedBackend:
         from puba_env.dynamics.inference import DynamicsModel
         self.model = DynamicsModel.load(model_path)
         self.h: np.ndarray | None = None
+        self._dx: np.ndarray | None = None
 
     def allocate(self, num_envs: int) -> None:
-        probe = self.model.initial_hidden(np.zeros((1, 13, 2)), np.zeros((1, 13, 2)))
-        self.h = np.zeros((num_envs,) + probe.shape[1:], dtype=probe.dtype)
+        m = self.model
+        self.h = np.zeros((num_envs,) + m.hidden_shape, dtype=m.dtype)
+        self._dx = np.zeros((num_envs, 2 * m.num_keypoints), dtype=m.dtype)
 
     def reset(self, idx, x0, dx0, qpos0, qvel0):
         self.h[idx] = self.model.initial_hidden(x0, dx0)
         return np.asarray(x0, dtype=np.float64)
 
     def step(self, x, torque):
-        self.h, dx = self.model.step(self.h, torque)
-        return x + dx
+        # In place on the env's own buffers: the model's checked `step` would copy them.
+        self.model.advance(self.h, torque, self._dx)
+        return x + self._dx.reshape(x.shape)
 
 
 class MujocoBackend:

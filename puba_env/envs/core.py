@@ -3,7 +3,8 @@
 One object holds, for B envs at once, the dynamics backend's state, the keypoints, the targets,
 the step counters, the push schedules and one random generator per env. `reset(idx, ...)` and
 `step(actions)` work on arrays; the Gymnasium env (B = 1), the native vector env and the SB3
-adapter are thin layers over it, so all three compute exactly the same thing.
+adapter are thin layers over it, so all three compute exactly the same thing. The per-step
+arithmetic itself is in the compiled `kernels` module.
 """
 
 from __future__ import annotations
@@ -15,9 +16,10 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from puba_env.agent import ProxyAgent
+from puba_env.envs import kernels
 from puba_env.envs.backends import make_backend
 from puba_env.envs.tasks import make_task
-from puba_env.pool import WRISTS, load_pool
+from puba_env.pool import load_pool
 from puba_env.skeleton import HEAD, NECK, NUM_KEYPOINTS
 
 NUM_DOFS = 14
@@ -174,12 +176,23 @@ class PubaCore:
         self._ik = None
         self.obs_dim = 4 * NUM_KEYPOINTS + self.task.goal_dim
         self.task_error = np.zeros(B)  # mean wrist-to-target distance, px
-        self._rows = np.arange(B)
-        self._image_size = np.array([float(self.width), float(self.height)])
-        self._fall_neck = self.h_neck + config.fall_threshold_px
-        self._fall_head = self.h_head + config.fall_threshold_px
-        self._last_terms = {k: np.zeros(B) for k in ("reward_task", "reward_upright",
-                                                      "reward_ctrl", "reward_alive")}
+        self.target_now = np.zeros((B, 2, 2))  # the targets the current state is scored on
+        #: The last step's weighted reward terms, rows in the order of `kernels.TERMS`.
+        self.terms = np.zeros((len(kernels.TERMS), B))
+        self._all = np.arange(B)
+        # Step scratch, so that a step allocates only what it hands out.
+        self._a = np.zeros((B, NUM_DOFS))
+        self._torque = np.zeros((B, NUM_DOFS))
+        self._reward = np.zeros(B)
+        self._terminated = np.zeros(B, dtype=bool)
+        w = config.weights
+        values = {"width": self.width, "height": self.height,
+                  "fall_neck": self.h_neck + config.fall_threshold_px,
+                  "fall_head": self.h_head + config.fall_threshold_px,
+                  "h_neck": self.h_neck, "h_head": self.h_head, "w_task": w.task,
+                  "w_upright": w.upright, "w_ctrl": w.ctrl, "w_alive": w.alive}
+        # Fixed at construction: the reward weights are constructor arguments.
+        self._params = np.array([float(values[k]) for k in kernels.PARAMS])
 
     # -- pushes ---------------------------------------------------------------------------
     def _dof(self, name: str) -> int:
@@ -294,9 +307,9 @@ class PubaCore:
         self.external_torque[idx] = 0.0
         self.last_push[idx] = 0.0
         self.push_arrow[idx] = np.nan
-        for v in self._last_terms.values():
-            v[idx] = 0.0
-        self._update_error(idx)
+        self.terms[:, idx] = 0.0
+        kernels.update_targets(self.x, self._target_points(), self.t, idx, self.target_now,
+                               self.task_error)
 
     def joint_angles(self, b: int) -> np.ndarray:
         """The proxy agent's joint angles for env b's current keypoints.
@@ -317,74 +330,57 @@ class PubaCore:
         return q
 
     # -- step -----------------------------------------------------------------------------
+    def _target_points(self) -> np.ndarray:
+        """The targets as (B, n_t, 2, 2) points, the layout of the compiled step."""
+        return self.targets.reshape(self.num_envs, -1, 2, 2)
+
     def check_actions(self, actions) -> np.ndarray:
-        a = np.asarray(actions, dtype=np.float64)
+        """Actions as a (B, 14) float array; non-finite entries raise, naming them."""
+        a = np.asarray(actions)
+        if a.dtype.kind != "f":
+            a = a.astype(np.float64)
         if a.shape != (self.num_envs, NUM_DOFS):
             want = (NUM_DOFS,) if self.num_envs == 1 else (self.num_envs, NUM_DOFS)
             if not (self.num_envs == 1 and a.shape == (NUM_DOFS,)):
                 raise ValueError(f"actions must have shape {want}, got {a.shape}")
             a = a.reshape(1, NUM_DOFS)
-        if not np.isfinite(a).all():
+        if kernels.first_nonfinite(a) >= 0:
             bad = np.argwhere(~np.isfinite(a))
             where = [f"{self.dof_names[j]} (index {j})" if self.num_envs == 1
                      else f"env {i} {self.dof_names[j]} (index {j})" for i, j in bad[:6]]
             raise ValueError(f"non-finite action entries: {', '.join(where)}")
-        return np.clip(a, -1.0, 1.0)
+        return a
 
     def step(self, actions) -> tuple[np.ndarray, np.ndarray]:
-        """Advance all envs one step; returns (reward, terminated)."""
+        """Advance all envs one step; returns (reward, terminated), fresh arrays."""
         a = self.check_actions(actions)
-        if self.passive:
-            a[:] = 0.0
-        push = self.push_torque[self._rows, np.minimum(self.t, self.config.horizon)]
-        self.last_push = push + self.external_torque
-        self.external_torque[:] = 0.0
-        x_new = self.backend.step(self.x, a * self.torque_limit + self.last_push)
-        finite = np.isfinite(x_new).all(axis=(1, 2))
-        if not finite.all():
-            x_new = np.nan_to_num(x_new, nan=0.0, posinf=0.0, neginf=0.0)
-        inside = ((x_new >= 0.0) & (x_new < self._image_size)).all(axis=(1, 2))
-        standing = (x_new[:, NECK, 1] < self._fall_neck) & (x_new[:, HEAD, 1] < self._fall_head)
-        alive = (inside & standing & finite).astype(np.float64)
-        np.clip(x_new, self.kp_min, self.kp_max, out=x_new)
-        self.dx = x_new - self.x
-        self.x = x_new
-        self.t += 1
-        d = x_new[:, WRISTS] - self.task.targets_at(self.targets, self.t)
-        dist = np.hypot(d[..., 0], d[..., 1])  # (B, 2)
-        self.task_error = 0.5 * (dist[:, 0] + dist[:, 1])
-        r_up = (np.maximum(0.0, x_new[:, NECK, 1] - self.h_neck)
-                + np.maximum(0.0, x_new[:, HEAD, 1] - self.h_head))
-        wts = self.config.weights
-        terms = self._last_terms
-        terms["reward_task"] = -wts.task * (dist[:, 0] + dist[:, 1])
-        terms["reward_upright"] = -wts.upright * r_up
-        terms["reward_ctrl"] = -wts.ctrl * np.sqrt(np.einsum("ij,ij->i", a, a))
-        terms["reward_alive"] = wts.alive * alive
-        reward = (terms["reward_task"] + terms["reward_upright"] + terms["reward_ctrl"]
-                  + terms["reward_alive"])
-        return reward, alive == 0.0
+        kernels.prepare_torque(a, self.passive, self.torque_limit, self.push_torque, self.t,
+                               self.external_torque, self._a, self._torque, self.last_push)
+        x_new = self.backend.step(self.x, self._torque)
+        kernels.score_step(self.x, self.dx, x_new, self._target_points(), self.t, self._a,
+                           self._params, self.kp_min, self.kp_max, self.terms, self._reward,
+                           self._terminated, self.target_now, self.task_error)
+        return self._reward.copy(), self._terminated.copy()
 
     # -- views ----------------------------------------------------------------------------
-    def observations(self, idx: np.ndarray | slice = slice(None)) -> np.ndarray:
-        x, dx, t = self.x[idx], self.dx[idx], self.t[idx]
-        n = x.shape[0]
-        goal = self.task.goal(x, self.targets[idx], t, self.half)
-        obs = np.concatenate([((x - self.half) / self.half).reshape(n, -1),
-                              (dx / self.dx_scale).reshape(n, -1), goal], axis=1)
-        return obs.astype(np.float32)
+    def _indices(self, idx: np.ndarray | slice) -> np.ndarray:
+        if isinstance(idx, slice):
+            return self._all[idx]
+        return np.asarray(idx, dtype=np.int64).reshape(-1)
 
-    def _update_error(self, idx: np.ndarray) -> None:
-        d = self.x[idx][:, WRISTS] - self.task.targets_at(self.targets[idx], self.t[idx])
-        self.task_error[idx] = np.hypot(d[..., 0], d[..., 1]).mean(axis=1)
+    def observations(self, idx: np.ndarray | slice = slice(None)) -> np.ndarray:
+        rows = self._indices(idx)
+        obs = np.empty((rows.size, self.obs_dim), dtype=np.float32)
+        kernels.write_observations(self.x, self.dx, self._target_points(), self.t, rows,
+                                   self.half, self.dx_scale, self.task.n_goal, obs)
+        return obs
 
     def infos(self, idx: np.ndarray | slice = slice(None)) -> dict[str, np.ndarray]:
-        tgt = self.task.targets_at(self.targets[idx], self.t[idx])
-        x = self.x[idx]
         err = self.task_error[idx]
-        info = {"keypoints": x.astype(np.float32), "targets": tgt.astype(np.float32),
-                "task_error_px": err, "is_success": err < self.config.success_threshold_px,
+        info = {"keypoints": self.x[idx].astype(np.float32),
+                "targets": self.target_now[idx].astype(np.float32),
+                "task_error_px": err.copy(), "is_success": err < self.config.success_threshold_px,
                 "step": self.t[idx].copy(), "push_torque": self.last_push[idx].copy()}
-        for k, v in self._last_terms.items():
-            info[k] = v[idx].copy()
+        for name, row in zip(kernels.TERMS, self.terms):
+            info[name] = row[idx].copy()
         return info

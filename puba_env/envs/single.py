@@ -177,17 +177,14 @@ class PubaEnv(gym.Env):
         c = self.core
         arrays = {k: getattr(c, k).copy() for k in _CORE_STATE}
         return {"kwargs": self._init_kwargs, "rng": c.rngs[0].bit_generator.state,
-                "ready": self._ready, "arrays": arrays,
-                "terms": {k: v.copy() for k, v in c._last_terms.items()},
-                "backend": _backend_state(c.backend)}
+                "ready": self._ready, "arrays": arrays, "backend": _backend_state(c.backend)}
 
     def __setstate__(self, state: dict) -> None:
         self.__init__(**state["kwargs"])
         c = self.core
         c.rngs[0].bit_generator.state = state["rng"]
         for k, v in state["arrays"].items():
-            setattr(c, k, v.copy())
-        c._last_terms = {k: v.copy() for k, v in state["terms"].items()}
+            getattr(c, k)[...] = v  # in place: the core's buffers keep their identity
         _set_backend_state(c.backend, state["backend"])
         self._ready = state["ready"]
 
@@ -206,13 +203,13 @@ class PubaEnv(gym.Env):
     def _info(self) -> dict[str, Any]:
         c = self.core
         err = float(c.task_error[0])
-        info = {"keypoints": c.x[0].astype(np.float32),
-                "targets": c.task.targets_at(c.targets[:1], c.t[:1])[0].astype(np.float32),
+        task, upright, ctrl, alive = c.terms[:, 0].tolist()
+        return {"keypoints": c.x[0].astype(np.float32),
+                "targets": c.target_now[0].astype(np.float32),
                 "task_error_px": err, "is_success": err < c.config.success_threshold_px,
-                "step": int(c.t[0]), "push_torque": c.last_push[0].copy()}
-        for k, v in c._last_terms.items():
-            info[k] = float(v[0])
-        return info
+                "step": int(c.t[0]), "push_torque": c.last_push[0].copy(),
+                "reward_task": task, "reward_upright": upright, "reward_ctrl": ctrl,
+                "reward_alive": alive}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -279,7 +276,7 @@ def observation_structure(goal_dim: int) -> dict[str, slice]:
 
 #: Per-episode arrays of the core that a pickled env must carry.
 _CORE_STATE = ("x", "dx", "t", "targets", "push_torque", "external_torque", "last_push",
-               "push_arrow", "task_error", "q_estimate")
+               "push_arrow", "task_error", "target_now", "terms", "q_estimate")
 
 
 def _backend_state(backend) -> dict:

@@ -1,8 +1,10 @@
 """The tasks of the PUBA envs: what the wrists should do, and how far from it they are.
 
-A task owns its targets (sampling from the start-pose pool, validating user input), the goal
-part of the observation and the task error. Reach holds both wrists at fixed points; Track
-follows one point per step per wrist (the paper's two tasks).
+A task owns its targets: sampling them from the start-pose pool, validating user input, and
+their layout. Reach holds both wrists at fixed points; Track follows one point per step per
+wrist (the paper's two tasks). Both store points as (n_t, 2, 2) px per env, one point for
+Reach and one per step for Track, so the compiled step (`kernels.py`) scores and observes
+both the same way.
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ PREVIEW = 5  # Track: how many further trajectory points the observation shows
 
 class Task:
     name: str
-    goal_dim: int
+    #: How many target points the observation shows (the next one, then the preview).
+    n_goal: int
 
     def __init__(self, horizon: int) -> None:
         self.horizon = int(horizon)
@@ -27,14 +30,14 @@ class Task:
     def validate(self, targets, x0: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
+    @property
+    def goal_dim(self) -> int:
+        return 4 * self.n_goal
+
     def targets_at(self, targets: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Wrist targets (B, 2, 2) px that the state after step t should meet."""
-        raise NotImplementedError
-
-    def goal(self, x: np.ndarray, targets: np.ndarray, t: np.ndarray, half: float
-             ) -> np.ndarray:
-        """Goal vector (B, goal_dim) for states x (B, 13, 2) at step t, normalised by half."""
-        raise NotImplementedError
+        points = targets.reshape(targets.shape[0], -1, 2, 2)
+        return points[np.arange(points.shape[0]), np.minimum(t, points.shape[1] - 1)]
 
     @property
     def target_shape(self) -> tuple[int, ...]:
@@ -58,7 +61,7 @@ class ReachTask(Task):
     """Move the right and left wrists to two fixed points (px)."""
 
     name = "reach"
-    goal_dim = 4
+    n_goal = 1
 
     @property
     def target_shape(self):
@@ -71,12 +74,6 @@ class ReachTask(Task):
         return _check_points(targets, (2, 2), "reset option 'targets' for Reach "
                                               "(rows: right wrist, left wrist; columns: u, v px)")
 
-    def targets_at(self, targets, t):
-        return targets
-
-    def goal(self, x, targets, t, half):
-        return ((x[:, WRISTS] - targets) / half).reshape(x.shape[0], 4)
-
 
 class TrackTask(Task):
     """Follow one target point per step with each wrist; the trajectory starts at the wrists.
@@ -88,7 +85,7 @@ class TrackTask(Task):
     """
 
     name = "track"
-    goal_dim = 4 + 4 * PREVIEW
+    n_goal = 1 + PREVIEW
 
     @property
     def target_shape(self):
@@ -113,17 +110,6 @@ class TrackTask(Task):
         if a.ndim == 3 and a.shape[0] == self.horizon:
             a = np.concatenate([x0[list(WRISTS)][None], _check_points(a, a.shape, what)])
         return _check_points(a, (self.horizon + 1, 2, 2), what)
-
-    def targets_at(self, targets, t):
-        i = np.minimum(t, self.horizon)
-        return targets[np.arange(targets.shape[0]), i]
-
-    def goal(self, x, targets, t, half):
-        B = x.shape[0]
-        wrists = x[:, WRISTS]
-        idx = np.minimum(t[:, None] + 1 + np.arange(PREVIEW + 1)[None], self.horizon)
-        pts = targets[np.arange(B)[:, None], idx]  # (B, PREVIEW + 1, 2, 2)
-        return ((wrists[:, None] - pts) / half).reshape(B, self.goal_dim)
 
 
 def make_task(name: str, horizon: int) -> Task:
