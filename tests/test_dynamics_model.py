@@ -164,3 +164,38 @@ def test_auto_backend_switches_by_batch(tmp_path):
     assert empty.shape == (0, 32)
     h, dx = npm.step(empty, np.zeros((0, 14)))
     assert h.shape == (0, 32) and dx.shape == (0, 13, 2)
+
+
+def test_fast_tanh_is_float32_accurate():
+    from puba_env.dynamics.kernels import fast_tanh_array
+    x = np.concatenate([np.linspace(-12, 12, 400_001), [0.0, -0.0, 1e-30, 40.0, -40.0]])
+    for dtype, tol in ((np.float32, 4e-7), (np.float64, 5e-8)):
+        xd = x.astype(dtype)
+        out = np.empty_like(xd)
+        fast_tanh_array(xd, out)
+        assert np.abs(out.astype(np.float64) - np.tanh(xd.astype(np.float64))).max() < tol
+    assert np.all(np.abs(out) <= 1.0)
+
+
+def test_advance_in_place_agrees_across_routes(tmp_path):
+    m = _model().eval()
+    path = save_checkpoint(tmp_path / "m.pt", m, stats={})
+    rng = np.random.default_rng(8)
+    x0, dx0, a = _inputs(rng, B=5, T=20)
+    results = {}
+    for backend in ("numba", "numpy", "torch"):
+        npm = DynamicsModel.load(path, backend=backend)
+        h = npm.initial_hidden(x0.numpy(), dx0.numpy())
+        h_before = h.copy()
+        h_step, _ = npm.step(h, a[:, 0].numpy())
+        np.testing.assert_array_equal(h, h_before)  # step leaves the caller's array alone
+        dx = np.empty((5, 2 * K), np.float32)
+        outs = []
+        for t in range(20):
+            npm.advance(h, a[:, t].numpy().astype(np.float64), dx)
+            if t == 0:
+                np.testing.assert_allclose(h, h_step, atol=1e-6)
+            outs.append(dx.copy())
+        results[backend] = np.stack(outs)
+    np.testing.assert_allclose(results["numba"], results["torch"], atol=1e-5, rtol=0)
+    np.testing.assert_allclose(results["numpy"], results["torch"], atol=1e-5, rtol=0)

@@ -4,7 +4,8 @@
 - `checkpoint`: `load_checkpoint` / `save_checkpoint` with clear errors.
 - `train`: multi-step training on dataset windows (`puba-dynamics train`).
 - `evaluate`: the synthetic / mocap / idle ablation evaluation (`puba-dynamics eval`).
-- `inference`: `DynamicsModel`, the numpy inference path the envs use.
+- `inference`: `DynamicsModel`, the torch-free inference path the envs use.
+- `kernels`: its numba-compiled GRU step for small batches.
 
 Importing this package is cheap; torch is imported by the submodules that need it.
 """

@@ -101,6 +101,11 @@ class DynamicsModel:
                 setattr(self, name, np.ascontiguousarray(getattr(self, name)))
             self._Wih = [np.ascontiguousarray(w) for w in self._Wih]
             self._Whh = [np.ascontiguousarray(w) for w in self._Whh]
+            # The compiled kernel reads torch's (out, in) layout: one dot product per output.
+            self._kernel_weights = (
+                np.ascontiguousarray(self._Wa.T), self._ba, np.ascontiguousarray(self._Wih[0].T),
+                self._bih[0], np.ascontiguousarray(self._Whh[0].T), self._bhh[0],
+                np.ascontiguousarray(self._Wdx.T), self._bdx, self._dx_scale_flat)
         elif isinstance(net, MLPDynamics):
             self.hidden_size = 4 * K
             lin = [m for m in net.net if hasattr(m, "weight")]
@@ -191,9 +196,8 @@ class DynamicsModel:
         route = self.route(len(h))
         if route == "numba":
             from puba_env.dynamics.kernels import gru_step
-            gru_step(h, torque, self._limit, self._Wa, self._ba, self._Wih[0], self._bih[0],
-                     self._Whh[0], self._bhh[0], self._Wdx, self._bdx, self._dx_scale_flat,
-                     dx_out)
+            gru_step(h, torque, self._limit, *self._kernel_weights, dx_out,
+                     self.dtype == np.float64)
             return
         if route == "torch":
             h[...], dx = self._step_torch(h, torque)
