@@ -10,11 +10,12 @@ GRU cell is written out (same gate equations and layout as `torch.nn.GRU`):
     h' = (1 - z) * n + z * h
 
 The torque normalisation (a - mean) / std is folded into FC_a, and dx_scale into FC_dx's
-output, so a step is a handful of matrix products. Below `blas_min_batch` envs (default 64) a
+output, so a step is a handful of matrix products. Below `blas_min_batch` envs (default 6) a
 one-layer GRU steps through a numba-compiled kernel (`kernels.gru_step`, one call per step
-instead of some twenty numpy calls); from there on through numpy's BLAS matrix products, which
-win once the arithmetic outweighs the dispatch. Both give the same numbers to float rounding,
-and so does torch's fused GRU (backend "torch", kept as the reference). Usage:
+instead of some twenty numpy calls); from there on the matrix products go to numpy's BLAS and
+the element-wise gate arithmetic to one compiled pass (`kernels.gru_gates`). Both give the
+same numbers to float rounding, and so does torch's fused GRU (backend "torch", kept as the
+reference). Usage:
 
     model = DynamicsModel.load()                  # shipped default weights
     h = model.initial_hidden(x0, dx0)             # (B, 13, 2) px each -> (B, H)
@@ -34,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from puba_env.dynamics.checkpoint import Checkpoint, load_checkpoint
+from puba_env.dynamics.kernels import gru_gates, gru_step, tanh_scale
 from puba_env.dynamics.model import GRUDynamics, MLPDynamics
 
 DEFAULT_WEIGHTS = "dynamics_default.pt"
@@ -45,16 +47,11 @@ def default_weights_path() -> Path:
     return Path(str(resources.files("puba_env") / "data" / DEFAULT_WEIGHTS))
 
 
-def _sigmoid(v: np.ndarray) -> np.ndarray:
-    # tanh form: no overflow warnings for large |v|, and one ufunc call.
-    return 0.5 * (1.0 + np.tanh(0.5 * v))
-
-
 class DynamicsModel:
     """A trained dynamics model as numpy arrays: batched, stateless, float32 or float64."""
 
     def __init__(self, checkpoint: Checkpoint, dtype: type | np.dtype = np.float32,
-                 backend: str = "auto", blas_min_batch: int = 64) -> None:
+                 backend: str = "auto", blas_min_batch: int = 6) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         self.backend = backend
@@ -122,8 +119,9 @@ class DynamicsModel:
         """Load a checkpoint (None: the shipped default weights).
 
         backend: "numba" always uses the compiled kernel (one-layer GRUs; others fall back to
-        numpy), "numpy" always numpy's BLAS products, "torch" torch's fused GRU; "auto" (the
-        default) the kernel below `blas_min_batch` envs and BLAS from there on.
+        numpy), "numpy" always BLAS products with compiled gates, "torch" torch's fused GRU;
+        "auto" (the default) the kernel below `blas_min_batch` envs and BLAS from there on
+        (the crossover measured by `benchmarks/bench_dynamics_inference.py`).
         """
         if path is None:
             path = default_weights_path()
@@ -195,9 +193,7 @@ class DynamicsModel:
         """
         route = self.route(len(h))
         if route == "numba":
-            from puba_env.dynamics.kernels import gru_step
-            gru_step(h, torque, self._limit, *self._kernel_weights, dx_out,
-                     self.dtype == np.float64)
+            gru_step(h, torque, self._limit, *self._kernel_weights, dx_out)
             return
         if route == "torch":
             h[...], dx = self._step_torch(h, torque)
@@ -207,7 +203,6 @@ class DynamicsModel:
         if route == "mlp":
             h[...], dx_out[...] = self._step_mlp(h, a)
             return
-        H = self.hidden_size
         inp = np.tanh(a @ self._Wa + self._ba)
         layers = [h] if self.num_layers == 1 else [h[:, i] for i in range(self.num_layers)]
         for i, hl in enumerate(layers):
@@ -215,24 +210,15 @@ class DynamicsModel:
             gi += self._bih[i]
             gh = hl @ self._Whh[i]
             gh += self._bhh[i]
-            # In place where possible: at large batches every pass over memory counts.
-            rz = gi[:, :2 * H]
-            rz += gh[:, :2 * H]
-            rz = _sigmoid(rz)
-            r, z = rz[:, :H], rz[:, H:]
-            n = gh[:, 2 * H:]
-            n *= r
-            n += gi[:, 2 * H:]
-            np.tanh(n, out=n)
-            hl -= n
-            hl *= z
-            hl += n  # h' = n + z (h - n), written into the caller's buffer
+            if not hl.flags.c_contiguous:  # a layer of a multi-layer state
+                hc = np.ascontiguousarray(hl)
+                gru_gates(gi, gh, hc)
+                hl[...] = hc
+            else:
+                gru_gates(gi, gh, hl)  # in the caller's buffer
             inp = hl
-        out = inp @ self._Wdx
-        out += self._bdx
-        np.tanh(out, out=out)
-        out *= self._dx_scale_flat
-        dx_out[...] = out
+        tanh_scale(inp @ self._Wdx + self._bdx, self._dx_scale_flat,
+                   dx_out.reshape(len(h), -1))
 
     def _step_torch(self, h: np.ndarray, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         import torch

@@ -8,9 +8,10 @@ batches go through BLAS instead (see `inference.py`).
 
 Weights come in torch's (out, in) layout, so every output is a contiguous dot product that
 LLVM vectorises (sums may be reordered: results agree with torch to float rounding, not
-bit for bit). The float32 path evaluates tanh by a rational approximation (`fast_tanh`,
-absolute error below 4e-7, a few float32 steps near ±1), which unlike libm's tanh vectorises;
-the float64 path (`exact=True`) keeps libm's.
+bit for bit). In float32, tanh is a rational approximation (`fast_tanh`, absolute error below
+4e-7, a few float32 steps near ±1), which unlike libm's tanh vectorises; float64 keeps libm's.
+The choice is made at compile time from the argument types (`tanh_of`), so the loops carry no
+branch, and the constants are float32 so that float32 arithmetic stays eight lanes wide.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import math
 
 import numba
 import numpy as np
+from numba.core import types
+from numba.extending import overload
 
 _FLAGS = {"contract", "reassoc", "nsz", "arcp"}
 
@@ -34,7 +37,7 @@ _P0, _P1, _P2, _P3, _P4 = _P
 _Q1, _Q2, _Q3, _Q4 = _Q
 
 
-@numba.njit(inline="always", fastmath=_FLAGS)
+@numba.njit(inline="always", fastmath=_FLAGS, error_model="numpy")
 def fast_tanh(x):
     """tanh to float32 accuracy, in arithmetic that vectorises."""
     x = min(max(x, -_CLAMP), _CLAMP)
@@ -44,23 +47,33 @@ def fast_tanh(x):
     return x * p / q
 
 
-@numba.njit(inline="always", fastmath=_FLAGS)
-def _act(x, exact):
-    return math.tanh(x) if exact else fast_tanh(x)
+_HALF, _ONE = _f(0.5), _f(1.0)
 
 
-@numba.njit(cache=True, fastmath=_FLAGS)
+def tanh_of(x):
+    """tanh: `fast_tanh` for float32 arguments, libm's for float64 (inside compiled code)."""
+    return math.tanh(x)
+
+
+@overload(tanh_of, inline="always", fastmath=_FLAGS)
+def _tanh_of(x):
+    if isinstance(x, types.Float) and x.bitwidth == 32:
+        return lambda x: fast_tanh(x)
+    return lambda x: math.tanh(x)
+
+
+@numba.njit(cache=True, fastmath=_FLAGS, error_model="numpy")
 def fast_tanh_array(x, out):
-    """`fast_tanh` over an array (for tests and comparisons)."""
+    """`fast_tanh` over an array of either precision (for tests and comparisons)."""
     for i in range(x.size):
         out.flat[i] = fast_tanh(x.flat[i])
 
 
-@numba.njit(cache=True, fastmath=_FLAGS)
-def gru_step(h, torque, limit, Wa, ba, Wih, bih, Whh, bhh, Wdx, bdx, dx_scale, dx_out, exact):
+@numba.njit(cache=True, fastmath=_FLAGS, error_model="numpy")
+def gru_step(h, torque, limit, Wa, ba, Wih, bih, Whh, bhh, Wdx, bdx, dx_scale, dx_out):
     """One step of B envs in place: h (B, H) is overwritten, dx (B, 2K) px written to dx_out.
 
-    torque (B, D) N·m saturates at ±limit (NaN stays NaN). Weights are (out, in): Wa (E, D)
+    torque (B, D) N·m saturates at ±limit (NaN stays NaN); h's dtype sets the precision. Weights are (out, in): Wa (E, D)
     with the torque normalisation folded in, Wih (3H, E), Whh (3H, H), Wdx (2K, H); the
     output is tanh(Wdx h + bdx) * dx_scale, as in `DynamicsModel`.
     """
@@ -85,7 +98,7 @@ def gru_step(h, torque, limit, Wa, ba, Wih, bih, Whh, bhh, Wdx, bdx, dx_scale, d
             s = ba[j]
             for d in range(D):
                 s += a[d] * Wa[j, d]
-            e[j] = _act(s, exact)
+            e[j] = tanh_of(s)
         for j in range(G):
             s = bih[j]
             for i in range(E):
@@ -96,9 +109,9 @@ def gru_step(h, torque, limit, Wa, ba, Wih, bih, Whh, bhh, Wdx, bdx, dx_scale, d
                 s += h[b, i] * Whh[j, i]
             gh[j] = s
         for j in range(H):
-            r = 0.5 * (1.0 + _act(0.5 * (gi[j] + gh[j]), exact))
-            z = 0.5 * (1.0 + _act(0.5 * (gi[H + j] + gh[H + j]), exact))
-            n = _act(gi[2 * H + j] + r * gh[2 * H + j], exact)
+            r = _HALF * (_ONE + tanh_of(_HALF * (gi[j] + gh[j])))
+            z = _HALF * (_ONE + tanh_of(_HALF * (gi[H + j] + gh[H + j])))
+            n = tanh_of(gi[2 * H + j] + r * gh[2 * H + j])
             hn[j] = n + z * (h[b, j] - n)
         for j in range(H):
             h[b, j] = hn[j]
@@ -106,7 +119,32 @@ def gru_step(h, torque, limit, Wa, ba, Wih, bih, Whh, bhh, Wdx, bdx, dx_scale, d
             s = bdx[k]
             for i in range(H):
                 s += hn[i] * Wdx[k, i]
-            dx_out[b, k] = _act(s, exact) * dx_scale[k]
+            dx_out[b, k] = tanh_of(s) * dx_scale[k]
 
 
-__all__ = ["gru_step", "fast_tanh", "fast_tanh_array"]
+@numba.njit(cache=True, fastmath=_FLAGS, error_model="numpy")
+def gru_gates(gi, gh, h):
+    """The element-wise half of a GRU step, for batches whose products BLAS computes.
+
+    gi = W_ih e + b_ih and gh = W_hh h + b_hh, both (B, 3H) in torch's (r, z, n) order;
+    h (B, H) is overwritten with h' = n + z (h - n). One pass instead of numpy's dozen.
+    """
+    B, H = h.shape
+    for b in range(B):
+        for j in range(H):
+            r = _HALF * (_ONE + tanh_of(_HALF * (gi[b, j] + gh[b, j])))
+            z = _HALF * (_ONE + tanh_of(_HALF * (gi[b, H + j] + gh[b, H + j])))
+            n = tanh_of(gi[b, 2 * H + j] + r * gh[b, 2 * H + j])
+            h[b, j] = n + z * (h[b, j] - n)
+
+
+@numba.njit(cache=True, fastmath=_FLAGS, error_model="numpy")
+def tanh_scale(v, scale, out):
+    """out = tanh(v) * scale, row by row (v, out (B, n); scale (n,))."""
+    B, n = v.shape
+    for b in range(B):
+        for k in range(n):
+            out[b, k] = tanh_of(v[b, k]) * scale[k]
+
+
+__all__ = ["gru_step", "gru_gates", "tanh_scale", "fast_tanh", "fast_tanh_array"]
