@@ -200,13 +200,17 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
 
 def export_pretrained(run_dir: str | Path, env_id: str, dest: str | Path,
                       summary: dict[str, Any] | None = None) -> tuple[Path, Path]:
-    """Copy a run's final model and statistics to `dest` under the names `pretrained()` uses."""
+    """Copy a run's final model, statistics and learning curves to `dest` under the names
+    `pretrained()` uses."""
     from puba_agents.shipped import file_names
     run_dir, dest = Path(run_dir), Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     model_name, vn_name = file_names(env_id)
     _save_inference_copy(run_dir / "model.zip", dest / model_name)
     shutil.copyfile(run_dir / "vecnormalize.pkl", dest / vn_name)
+    curves = run_dir / "learning_curves.png"
+    if curves.exists():
+        shutil.copyfile(curves, dest / model_name.replace("_ppo.zip", "_learning_curves.png"))
     if summary is None and (run_dir / "train_summary.json").exists():
         summary = json.loads((run_dir / "train_summary.json").read_text())
     info_file = dest / "info.json"

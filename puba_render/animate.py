@@ -78,9 +78,10 @@ def run_task(start: np.ndarray, task: str, targets: np.ndarray | None = None,
     canonical pixels (None: keep the wrists where they start). From step `passive_from` on the
     person is let go: zero policy torque. Letting go after a controlled phase restarts the
     dynamics from the pose reached, at rest: a held arm is released with no velocity, and the
-    learned model's memory of the control phase would otherwise damp the fall (measured: a
-    horizontal arm falls 13 px in 30 steps without the restart, 72 px with it, 56 px on
-    MuJoCo). `policy` defaults to the shipped one for the task.
+    learned model's memory of the control phase would otherwise damp the fall
+    (`benchmarks/let_go_fall.py`: arms held out sideways drop 22 px in 30 steps without the
+    restart, 67 px with it, 64 px on MuJoCo). `policy` defaults to the shipped one for the
+    task.
     """
     if task not in ENV_IDS:
         raise ValueError(f"task must be 'reach' or 'track', got {task!r}")

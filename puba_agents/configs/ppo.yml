@@ -25,7 +25,8 @@ Puba-Reach-v0:
 # the defaults were at 12.9 px. The control weight is 0.04 (default 0.02): with 0.01 the policy
 # used large neck torques that the learned model answers by letting the nose drift from the
 # head (median change of the nose-head distance over 50 steps 6.7 px; 2.8 px with 0.04, for a
-# wrist error of 3.20 instead of 2.89 px).
+# wrist error of 3.20 instead of 2.89 px; measured on an earlier hidden-256 dynamics model,
+# 2.3 px on the shipped one).
 Puba-Track-v0:
   n_envs: 64
   n_timesteps: 4000000

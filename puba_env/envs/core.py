@@ -27,7 +27,7 @@ NUM_DOFS = 14
 #: The paper's perturbation: an impulse torque on the waist from t = 20 to t = 30, a lateral
 #: bend towards the person's right (image left: "pushed to the left"). With zero policy torque,
 #: 150 N·m moves the thorax by 33 px at t = 30 on MuJoCo (where the waist reaches its 35°
-#: range limit) and by 18 px at t = 30 (27 px at most) on the shipped learned model
+#: range limit) and by 18 px at t = 30 (34 px at most) on the shipped learned model
 #: (benchmarks/push_displacement.py, 64 test episodes).
 PAPER_PUSH: dict[str, Any] = {"joint": "waist_lateral", "torque": -150.0, "start": 20, "end": 30}
 

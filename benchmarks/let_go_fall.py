@@ -1,0 +1,67 @@
+"""How far the arms fall when a held pose is let go, with and without restarting the dynamics.
+
+`puba_render.animate.run_task` restarts the dynamics at rest from the pose reached when the
+person is let go (`passive_from`). This measures why: the demo's "arms out, then let go"
+scene (Reach holds the wrists 50 px out from the shoulders for 25 steps, then zero torque for
+30 steps) with the restart, without it (the same learned-model episode continued with zero
+torque), and the same release on MuJoCo physics (from the held pose at rest). Prints the mean
+drop of the two wrists (px, image down) after the 30 passive steps:
+
+    python benchmarks/let_go_fall.py [--model-path P]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from puba_env.envs.core import PubaCore, make_config
+from puba_env.pool import WRISTS
+from puba_render.animate import run_task
+from puba_render.demo_person import rest_keypoints
+from puba_agents.shipped import pretrained
+
+HOLD, FALL = 25, 30
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model-path", default=None)
+    args = ap.parse_args()
+    start = rest_keypoints()
+    from puba_env.skeleton import KEYPOINT_INDEX as K
+    targets = np.stack([start[K["r_shoulder"]] + [-50.0, 0.0],
+                        start[K["l_shoulder"]] + [50.0, 0.0]])
+    wr = list(WRISTS)
+
+    roll = run_task(start, "reach", targets, steps=HOLD + FALL, passive_from=HOLD,
+                    model_path=args.model_path)
+    held = roll.keypoints[HOLD]
+    restart = float(np.mean(roll.keypoints[-1][wr, 1] - held[wr, 1]))
+
+    policy = pretrained("Puba-Reach-v0")
+    core = PubaCore(1, make_config("reach", model_path=args.model_path))
+    core.reset([0], seeds=[0], options={"keypoints": start, "targets": targets})
+    for _ in range(HOLD):
+        action, _ = policy.predict(core.observations()[0], deterministic=True)
+        core.step(action)
+    held2 = core.x[0].copy()
+    for _ in range(FALL):
+        core.step(np.zeros(14))
+    no_restart = float(np.mean(core.x[0][wr, 1] - held2[wr, 1]))
+
+    sim = PubaCore(1, make_config("reach", dynamics="mujoco", passive=True))
+    sim.reset([0], seeds=[0], options={"keypoints": held, "targets": targets})
+    start_sim = sim.x[0].copy()
+    for _ in range(FALL):
+        sim.step(np.zeros(14))
+    mujoco = float(np.mean(sim.x[0][wr, 1] - start_sim[wr, 1]))
+    print(f"wrist drop over {FALL} passive steps after a {HOLD}-step hold (px): "
+          f"learned with restart {restart:.1f}, learned without restart {no_restart:.1f}, "
+          f"MuJoCo {mujoco:.1f}")
+
+
+if __name__ == "__main__":
+    main()
