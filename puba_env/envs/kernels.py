@@ -9,6 +9,9 @@ over each env's few numbers is also cheaper than numpy's many temporaries.
 Targets are given as (B, n_t, 2, 2) px, wrist rows (right, left): the state after step t is
 scored against point min(t, n_t - 1), and the observation shows points t + 1 ... t + n_goal
 (clamped the same way). Reach stores one point (n_t = 1), Track one per step.
+
+Compiled with numpy's error model (a division by zero gives inf, as in numpy, instead of a
+Python exception), which keeps the loops free of per-division checks.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ PARAMS: tuple[str, ...] = ("width", "height", "fall_neck", "fall_head", "h_neck"
 TERMS: tuple[str, ...] = ("reward_task", "reward_upright", "reward_ctrl", "reward_alive")
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def first_nonfinite(a):
     """Flat index of the first NaN or infinite entry of a 2D array, or -1."""
     B, D = a.shape
@@ -41,7 +44,7 @@ def first_nonfinite(a):
     return -1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def prepare_torque(actions, passive, limit, push_torque, t, external, a_out, torque_out,
                    last_push):
     """Clip actions into [-1, 1] (zero when passive) and add this step's pushes.
@@ -69,7 +72,7 @@ def prepare_torque(actions, passive, limit, push_torque, t, external, a_out, tor
             external[b, d] = 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def update_targets(x, targets, t, idx, target_now, task_error):
     """Current wrist targets and mean wrist-to-target distance (px) of envs idx."""
     last = targets.shape[1] - 1
@@ -86,7 +89,7 @@ def update_targets(x, targets, t, idx, target_now, task_error):
         task_error[b] = 0.5 * err
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def score_step(x, dx, x_new, targets, t, a, params, kp_min, kp_max, terms, reward,
                terminated, target_now, task_error):
     """Accept the backend's next keypoints x_new (B, K, 2) px and score the step.
@@ -146,7 +149,7 @@ def score_step(x, dx, x_new, targets, t, a, params, kp_min, kp_max, terms, rewar
         terminated[b] = not alive
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def write_observations(x, dx, targets, t, idx, half, dx_scale, n_goal, out):
     """Observations of envs idx into out (len(idx), 4K + 4 n_goal), float32.
 
