@@ -72,21 +72,26 @@ def prepare_torque(actions, passive, limit, push_torque, t, external, a_out, tor
             external[b, d] = 0.0
 
 
+@numba.njit(inline="always", error_model="numpy")
+def _wrist_distance(x, targets, t, b, target_now):
+    """Set env b's current targets; return both wrists' distances to them, summed (px)."""
+    row = min(t[b], targets.shape[1] - 1)
+    dist = 0.0
+    for w in range(2):
+        k = R_WRIST if w == 0 else L_WRIST
+        tu = targets[b, row, w, 0]
+        tv = targets[b, row, w, 1]
+        target_now[b, w, 0] = tu
+        target_now[b, w, 1] = tv
+        dist += math.hypot(x[b, k, 0] - tu, x[b, k, 1] - tv)
+    return dist
+
+
 @numba.njit(cache=True, error_model="numpy")
 def update_targets(x, targets, t, idx, target_now, task_error):
     """Current wrist targets and mean wrist-to-target distance (px) of envs idx."""
-    last = targets.shape[1] - 1
     for b in idx:
-        row = min(t[b], last)
-        err = 0.0
-        for w in range(2):
-            k = R_WRIST if w == 0 else L_WRIST
-            tu = targets[b, row, w, 0]
-            tv = targets[b, row, w, 1]
-            target_now[b, w, 0] = tu
-            target_now[b, w, 1] = tv
-            err += math.hypot(x[b, k, 0] - tu, x[b, k, 1] - tv)
-        task_error[b] = 0.5 * err
+        task_error[b] = 0.5 * _wrist_distance(x, targets, t, b, target_now)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -105,7 +110,6 @@ def score_step(x, dx, x_new, targets, t, a, params, kp_min, kp_max, terms, rewar
     width, height = params[0], params[1]
     fall_neck, fall_head, h_neck, h_head = params[2], params[3], params[4], params[5]
     w_task, w_up, w_ctrl, w_alive = params[6], params[7], params[8], params[9]
-    last = targets.shape[1] - 1
     for b in range(B):
         finite = True
         inside = True
@@ -127,15 +131,7 @@ def score_step(x, dx, x_new, targets, t, a, params, kp_min, kp_max, terms, rewar
                 dx[b, k, c] = v - x[b, k, c]
                 x[b, k, c] = v
         t[b] += 1
-        row = min(t[b], last)
-        dist = 0.0
-        for w in range(2):
-            k = R_WRIST if w == 0 else L_WRIST
-            tu = targets[b, row, w, 0]
-            tv = targets[b, row, w, 1]
-            target_now[b, w, 0] = tu
-            target_now[b, w, 1] = tv
-            dist += math.hypot(x[b, k, 0] - tu, x[b, k, 1] - tv)
+        dist = _wrist_distance(x, targets, t, b, target_now)
         task_error[b] = 0.5 * dist
         sag = max(0.0, x[b, NECK, 1] - h_neck) + max(0.0, x[b, HEAD, 1] - h_head)
         norm2 = 0.0
