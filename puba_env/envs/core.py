@@ -275,33 +275,35 @@ class PubaCore:
         idx = np.asarray(idx, dtype=np.int64)
         options = dict(options or {})
         x_user = self._start_from_options(options)
-        x0 = np.empty((idx.size, NUM_KEYPOINTS, 2))
-        dx0 = np.zeros_like(x0)
-        qpos0 = np.empty((idx.size, NUM_DOFS))
-        qvel0 = np.empty((idx.size, NUM_DOFS))
-        for i, b in enumerate(idx):
+        part = self.part
+        # Each env draws from its own generator in a fixed order (start pose, targets, push),
+        # so the loops go env by env; the array work is done once for all of them.
+        ks = np.empty(idx.size, dtype=np.int64)
+        for i, b in enumerate(idx.tolist()):
             if seeds is not None and seeds[i] is not None:
                 self.seed(b, seeds[i])
-            rng = self.rngs[b]
-            k = int(rng.integers(self.part.keypoints.shape[0]))
-            x0[i], dx0[i] = self.part.keypoints[k], self.part.dx[k]
-            qpos0[i], qvel0[i] = self.part.qpos[k], self.part.qvel[k]
-            if x_user is not None:
-                x0[i], dx0[i] = x_user, 0.0
+            ks[i] = self.rngs[b].integers(part.keypoints.shape[0])
         if x_user is not None:
+            x0 = np.repeat(x_user[None], idx.size, axis=0)
+            dx0 = np.zeros_like(x0)
             x0 = self.backend.reset(idx, x0, dx0, None, None)
             self.q_estimate[idx] = self.agent.rest_qpos()
         else:
-            x0 = self.backend.reset(idx, x0, dx0, qpos0, qvel0)
+            x0 = part.keypoints[ks].astype(np.float64)
+            dx0 = part.dx[ks].astype(np.float64)
+            qpos0 = part.qpos[ks].astype(np.float64)
+            x0 = self.backend.reset(idx, x0, dx0, qpos0, part.qvel[ks].astype(np.float64))
             self.q_estimate[idx] = qpos0
-        for i, b in enumerate(idx):
-            rng = self.rngs[b]
-            if "targets" in options and options["targets"] is not None:
-                self.targets[b] = self.task.validate(options["targets"], x0[i])
+        user_targets = options.get("targets")
+        user_pushes = options.get("pushes") or () if "pushes" in options else None
+        self.push_torque[idx] = 0.0
+        for i, b in enumerate(idx.tolist()):
+            if user_targets is not None:
+                self.targets[b] = self.task.validate(user_targets, x0[i])
             else:
-                self.targets[b] = self.task.sample(rng, self.part, x0[i])
-            self.set_pushes(b, options["pushes"] if "pushes" in options
-                            else self._sample_pushes(b))
+                self.targets[b] = self.task.sample(self.rngs[b], part, x0[i])
+            for push in (user_pushes if user_pushes is not None else self._sample_pushes(b)):
+                self.add_push(b, push)
         self.x[idx], self.dx[idx] = x0, dx0
         self.t[idx] = 0
         self.external_torque[idx] = 0.0
