@@ -162,8 +162,9 @@ def test_auto_backend_switches_by_batch(tmp_path):
     # Resetting no env at all is a no-op, not an error.
     empty = npm.initial_hidden(np.zeros((0, 13, 2)), np.zeros((0, 13, 2)))
     assert empty.shape == (0, 32)
-    h, dx = npm.step(empty, np.zeros((0, 14)))
-    assert h.shape == (0, 32) and dx.shape == (0, 13, 2)
+    for backend in ("auto", "numba", "numpy", "torch"):
+        h, dx = DynamicsModel.load(path, backend=backend).step(empty, np.zeros((0, 14)))
+        assert h.shape == (0, 32) and dx.shape == (0, 13, 2)
 
 
 def test_fast_tanh_is_float32_accurate():

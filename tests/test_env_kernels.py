@@ -100,6 +100,11 @@ def test_compiled_step_matches_numpy_reference(task, tiny_model):
         np.testing.assert_allclose(core.observations(), want["obs"], rtol=1e-6, atol=1e-6)
         sub = np.array([5, 1])
         np.testing.assert_array_equal(core.observations(sub), core.observations()[sub])
+        mask = np.zeros(B, dtype=bool)
+        mask[[1, 5]] = True
+        np.testing.assert_array_equal(core.observations(mask), core.observations()[mask])
+        with pytest.raises(IndexError):
+            core.observations(np.array([B]))
         info = core.infos()
         for k in ("reward_task", "reward_upright", "reward_ctrl", "reward_alive"):
             np.testing.assert_array_equal(info[k], core.terms[("reward_task", "reward_upright",
@@ -135,3 +140,17 @@ def test_non_finite_actions_change_nothing(tiny_model):
     for k, v in before.items():
         np.testing.assert_array_equal(getattr(core, k), v)
     np.testing.assert_array_equal(core.backend.h, h)
+
+
+def test_actions_of_any_numeric_dtype(tiny_model):
+    a = np.random.default_rng(4).uniform(-1.5, 1.5, (2, 14))
+    results = []
+    for dtype in (np.float64, np.float32, np.float16, ">f8"):
+        core = PubaCore(2, make_config("reach", model_path=str(tiny_model)))
+        core.reset(np.arange(2), seeds=[0, 1])
+        reward, _ = core.step(a.astype(dtype))
+        results.append(reward)
+    np.testing.assert_allclose(results[0], results[3])  # big-endian: same numbers
+    np.testing.assert_allclose(results[0], results[1], atol=1e-5)
+    np.testing.assert_allclose(results[0], results[2], atol=1e-2)
+    core.step(np.zeros((2, 14), dtype=np.int32))

@@ -160,6 +160,12 @@ def test_pickle_round_trip(tiny_model):
     o2, r2, *_ = clone.step(a)
     np.testing.assert_array_equal(o1, o2)
     assert r1 == r2
+    for k in ("targets", "keypoints"):
+        np.testing.assert_array_equal(clone._info()[k], env._info()[k])
+    state = env.__getstate__()
+    state["backend"]["h"] = np.zeros((1, 7), np.float32)  # as from another model
+    with pytest.raises(ValueError, match="another model"):
+        pickle.loads(pickle.dumps(env)).__setstate__(state)
 
 
 def test_bad_inputs(tiny_model):

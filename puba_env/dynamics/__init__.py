@@ -4,8 +4,9 @@
 - `checkpoint`: `load_checkpoint` / `save_checkpoint` with clear errors.
 - `train`: multi-step training on dataset windows (`puba-dynamics train`).
 - `evaluate`: the synthetic / mocap / idle ablation evaluation (`puba-dynamics eval`).
-- `inference`: `DynamicsModel`, the torch-free inference path the envs use.
-- `kernels`: its numba-compiled GRU step for small batches.
+- `inference`: `DynamicsModel`, the inference the envs use (torch loads the weights; the
+  steps run without it).
+- `kernels`: its numba-compiled GRU step for small batches and gate pass for large ones.
 
 Importing this package is cheap; torch is imported by the submodules that need it.
 """

@@ -218,7 +218,7 @@ class DynamicsModel:
                 gru_gates(gi, gh, hl)  # in the caller's buffer
             inp = hl
         tanh_scale(inp @ self._Wdx + self._bdx, self._dx_scale_flat,
-                   dx_out.reshape(len(h), -1))
+                   dx_out.reshape(len(h), 2 * self.num_keypoints))
 
     def _step_torch(self, h: np.ndarray, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         import torch

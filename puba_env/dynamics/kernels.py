@@ -55,7 +55,7 @@ def tanh_of(x):
     return math.tanh(x)
 
 
-@overload(tanh_of, inline="always", fastmath=_FLAGS)
+@overload(tanh_of, inline="always")  # inlined code takes its caller's fastmath flags
 def _tanh_of(x):
     if isinstance(x, types.Float) and x.bitwidth == 32:
         return lambda x: fast_tanh(x)

@@ -90,7 +90,7 @@ class RandomPush:
         return rp
 
 
-@dataclass
+@dataclass(frozen=True)
 class RewardWeights:
     """Default weights keep a living step's reward positive for any wrist error the image
     allows (2 × 100 px costs 1.0), so ending an episode early never pays."""
@@ -310,8 +310,7 @@ class PubaCore:
         self.last_push[idx] = 0.0
         self.push_arrow[idx] = np.nan
         self.terms[:, idx] = 0.0
-        kernels.update_targets(self.x, self._target_points(), self.t, idx, self.target_now,
-                               self.task_error)
+        self.refresh_targets(idx)
 
     def joint_angles(self, b: int) -> np.ndarray:
         """The proxy agent's joint angles for env b's current keypoints.
@@ -331,6 +330,11 @@ class PubaCore:
         self.q_estimate[b] = q
         return q
 
+    def refresh_targets(self, idx: np.ndarray) -> None:
+        """Recompute envs idx's current targets and task error from x, t and targets."""
+        kernels.update_targets(self.x, self._target_points(), self.t, idx, self.target_now,
+                               self.task_error, kernels.LAYOUT)
+
     # -- step -----------------------------------------------------------------------------
     def _target_points(self) -> np.ndarray:
         """The targets as (B, n_t, 2, 2) points, the layout of the compiled step."""
@@ -339,7 +343,7 @@ class PubaCore:
     def check_actions(self, actions) -> np.ndarray:
         """Actions as a (B, 14) float array; non-finite entries raise, naming them."""
         a = np.asarray(actions)
-        if a.dtype.kind != "f":
+        if a.dtype not in (np.float32, np.float64) or not a.dtype.isnative:
             a = a.astype(np.float64)
         if a.shape != (self.num_envs, NUM_DOFS):
             want = (NUM_DOFS,) if self.num_envs == 1 else (self.num_envs, NUM_DOFS)
@@ -361,20 +365,19 @@ class PubaCore:
         x_new = self.backend.step(self.x, self._torque)
         kernels.score_step(self.x, self.dx, x_new, self._target_points(), self.t, self._a,
                            self._params, self.kp_min, self.kp_max, self.terms, self._reward,
-                           self._terminated, self.target_now, self.task_error)
+                           self._terminated, self.target_now, self.task_error, kernels.LAYOUT)
         return self._reward.copy(), self._terminated.copy()
 
     # -- views ----------------------------------------------------------------------------
     def _indices(self, idx: np.ndarray | slice) -> np.ndarray:
-        if isinstance(idx, slice):
-            return self._all[idx]
-        return np.asarray(idx, dtype=np.int64).reshape(-1)
+        return self._all[idx].reshape(-1)  # slices, indices or masks, bounds-checked
 
     def observations(self, idx: np.ndarray | slice = slice(None)) -> np.ndarray:
         rows = self._indices(idx)
         obs = np.empty((rows.size, self.obs_dim), dtype=np.float32)
         kernels.write_observations(self.x, self.dx, self._target_points(), self.t, rows,
-                                   self.half, self.dx_scale, self.task.n_goal, obs)
+                                   self.half, self.dx_scale, self.task.n_goal, obs,
+                                   kernels.LAYOUT)
         return obs
 
     def infos(self, idx: np.ndarray | slice = slice(None)) -> dict[str, np.ndarray]:

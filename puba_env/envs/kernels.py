@@ -24,7 +24,9 @@ import numpy as np
 from puba_env.pool import WRISTS
 from puba_env.skeleton import HEAD, NECK
 
-R_WRIST, L_WRIST = WRISTS
+#: Keypoint indices the kernels read, passed as an argument rather than frozen in as globals:
+#: numba's on-disk cache checks only this file, so a changed skeleton must not reuse old code.
+LAYOUT = np.array([WRISTS[0], WRISTS[1], NECK, HEAD], dtype=np.int64)
 
 #: Layout of the `params` vector of `score_step`.
 PARAMS: tuple[str, ...] = ("width", "height", "fall_neck", "fall_head", "h_neck", "h_head",
@@ -73,12 +75,12 @@ def prepare_torque(actions, passive, limit, push_torque, t, external, a_out, tor
 
 
 @numba.njit(inline="always", error_model="numpy")
-def _wrist_distance(x, targets, t, b, target_now):
+def _wrist_distance(x, targets, t, b, target_now, layout):
     """Set env b's current targets; return both wrists' distances to them, summed (px)."""
     row = min(t[b], targets.shape[1] - 1)
     dist = 0.0
     for w in range(2):
-        k = R_WRIST if w == 0 else L_WRIST
+        k = layout[w]
         tu = targets[b, row, w, 0]
         tv = targets[b, row, w, 1]
         target_now[b, w, 0] = tu
@@ -88,25 +90,26 @@ def _wrist_distance(x, targets, t, b, target_now):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def update_targets(x, targets, t, idx, target_now, task_error):
+def update_targets(x, targets, t, idx, target_now, task_error, layout):
     """Current wrist targets and mean wrist-to-target distance (px) of envs idx."""
     for b in idx:
-        task_error[b] = 0.5 * _wrist_distance(x, targets, t, b, target_now)
+        task_error[b] = 0.5 * _wrist_distance(x, targets, t, b, target_now, layout)
 
 
 @numba.njit(cache=True, error_model="numpy")
 def score_step(x, dx, x_new, targets, t, a, params, kp_min, kp_max, terms, reward,
-               terminated, target_now, task_error):
+               terminated, target_now, task_error, layout):
     """Accept the backend's next keypoints x_new (B, K, 2) px and score the step.
 
     An env is alive while every keypoint is finite and inside the image and neither neck nor
     head has sagged past its fall line. Non-finite keypoints become 0 (and end the episode);
     all keypoints are then clipped into the data's valid range [kp_min, kp_max]. Updates x, dx
     and t in place and writes the weighted reward terms (rows of TERMS), their sum, the
-    termination flags, the current targets and the task error.
+    termination flags, the current targets and the task error. layout: `LAYOUT`.
     """
     B, K, _ = x.shape
     D = a.shape[1]
+    neck, head = layout[2], layout[3]
     width, height = params[0], params[1]
     fall_neck, fall_head, h_neck, h_head = params[2], params[3], params[4], params[5]
     w_task, w_up, w_ctrl, w_alive = params[6], params[7], params[8], params[9]
@@ -123,7 +126,7 @@ def score_step(x, dx, x_new, targets, t, a, params, kp_min, kp_max, terms, rewar
                 if not (v >= 0.0 and v < size):
                     inside = False
                 x_new[b, k, c] = v
-        standing = x_new[b, NECK, 1] < fall_neck and x_new[b, HEAD, 1] < fall_head
+        standing = x_new[b, neck, 1] < fall_neck and x_new[b, head, 1] < fall_head
         alive = finite and inside and standing
         for k in range(K):
             for c in range(2):
@@ -131,9 +134,9 @@ def score_step(x, dx, x_new, targets, t, a, params, kp_min, kp_max, terms, rewar
                 dx[b, k, c] = v - x[b, k, c]
                 x[b, k, c] = v
         t[b] += 1
-        dist = _wrist_distance(x, targets, t, b, target_now)
+        dist = _wrist_distance(x, targets, t, b, target_now, layout)
         task_error[b] = 0.5 * dist
-        sag = max(0.0, x[b, NECK, 1] - h_neck) + max(0.0, x[b, HEAD, 1] - h_head)
+        sag = max(0.0, x[b, neck, 1] - h_neck) + max(0.0, x[b, head, 1] - h_head)
         norm2 = 0.0
         for d in range(D):
             norm2 += a[b, d] * a[b, d]
@@ -146,7 +149,7 @@ def score_step(x, dx, x_new, targets, t, a, params, kp_min, kp_max, terms, rewar
 
 
 @numba.njit(cache=True, error_model="numpy")
-def write_observations(x, dx, targets, t, idx, half, dx_scale, n_goal, out):
+def write_observations(x, dx, targets, t, idx, half, dx_scale, n_goal, out, layout):
     """Observations of envs idx into out (len(idx), 4K + 4 n_goal), float32.
 
     Layout: (x - half) / half, dx / dx_scale, then for each of the n_goal next target points
@@ -168,11 +171,11 @@ def write_observations(x, dx, targets, t, idx, half, dx_scale, n_goal, out):
         for g in range(n_goal):
             row = min(t[b] + 1 + g, last)
             for w in range(2):
-                k = R_WRIST if w == 0 else L_WRIST
+                k = layout[w]
                 for c in range(2):
                     out[i, col] = (x[b, k, c] - targets[b, row, w, c]) / half
                     col += 1
 
 
-__all__ = ["PARAMS", "TERMS", "first_nonfinite", "prepare_torque", "update_targets",
+__all__ = ["LAYOUT", "PARAMS", "TERMS", "first_nonfinite", "prepare_torque", "update_targets",
            "score_step", "write_observations"]

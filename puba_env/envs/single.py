@@ -186,6 +186,7 @@ class PubaEnv(gym.Env):
         for k, v in state["arrays"].items():
             getattr(c, k)[...] = v  # in place: the core's buffers keep their identity
         _set_backend_state(c.backend, state["backend"])
+        c.refresh_targets(np.zeros(1, dtype=np.int64))
         self._ready = state["ready"]
 
     def _obs(self):
@@ -276,7 +277,7 @@ def observation_structure(goal_dim: int) -> dict[str, slice]:
 
 #: Per-episode arrays of the core that a pickled env must carry.
 _CORE_STATE = ("x", "dx", "t", "targets", "push_torque", "external_torque", "last_push",
-               "push_arrow", "task_error", "target_now", "terms", "q_estimate")
+               "push_arrow", "task_error", "terms", "q_estimate")
 
 
 def _backend_state(backend) -> dict:
@@ -287,7 +288,11 @@ def _backend_state(backend) -> dict:
 
 def _set_backend_state(backend, state: dict) -> None:
     for k, v in state.items():
-        setattr(backend, k, v.copy())
+        buf = getattr(backend, k)
+        if buf.shape != v.shape or buf.dtype != v.dtype:
+            raise ValueError(f"pickled {backend.name} state {k!r} is {v.dtype}{v.shape}, this "
+                             f"env's is {buf.dtype}{buf.shape}: pickled with another model?")
+        buf[...] = v  # in place: the compiled step writes into these buffers
 
 
 class PubaReachEnv(PubaEnv):
