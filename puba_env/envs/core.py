@@ -295,7 +295,7 @@ class PubaCore:
             x0 = self.backend.reset(idx, x0, dx0, qpos0, part.qvel[ks].astype(np.float64))
             self.q_estimate[idx] = qpos0
         user_targets = options.get("targets")
-        user_pushes = options.get("pushes") or () if "pushes" in options else None
+        user_pushes = (options.get("pushes") or ()) if "pushes" in options else None
         self.push_torque[idx] = 0.0
         for i, b in enumerate(idx.tolist()):
             if user_targets is not None:
