@@ -32,7 +32,7 @@ def _model_path(args: argparse.Namespace, tmp: Path) -> Path:
     norm = NormStats(x_center=np.full((K, 2), 128.0), x_scale=np.full((K, 2), 60.0),
                      dx_scale=np.full((K, 2), 5.0), torque_mean=np.zeros(D),
                      torque_std=np.ones(D), torque_limit=np.full(D, 100.0))
-    net = build_model(ModelConfig(hidden_size=args.hidden), norm)
+    net = build_model(ModelConfig(hidden_size=args.hidden, action_size=args.hidden // 2), norm)
     print(f"no shipped weights: benchmarking a random GRU with hidden {args.hidden}")
     return save_checkpoint(tmp / "random.pt", net, stats={})
 
@@ -51,7 +51,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default=None)
-    ap.add_argument("--hidden", type=int, default=256)
+    ap.add_argument("--hidden", type=int, default=96)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seconds", type=float, default=1.0, help="time per measurement")
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024])

@@ -96,8 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--arch", choices=ARCHS, default="gru",
                    help="gru: the paper's model; mlp: the single-step ablation")
     t.add_argument("--epochs", type=int, default=200)
-    t.add_argument("--hidden", type=int, default=256, help="GRU hidden size")
-    t.add_argument("--action-size", type=int, default=0,
+    t.add_argument("--hidden", type=int, default=96, help="GRU hidden size")
+    t.add_argument("--action-size", type=int, default=48,
                    help="width of the torque embedding (0: same as --hidden)")
     t.add_argument("--layers", type=int, default=1, help="GRU layers")
     t.add_argument("--mlp-hidden", type=int, default=512)

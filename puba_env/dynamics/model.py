@@ -39,10 +39,10 @@ class ModelConfig:
     arch: str = "gru"
     num_keypoints: int = NUM_KEYPOINTS
     num_dofs: int = 14
-    hidden_size: int = 256
+    hidden_size: int = 96  # the shipped model's sizes
     num_layers: int = 1
     #: Width of tanh(W_a a + b_a); 0 means "same as hidden_size".
-    action_size: int = 0
+    action_size: int = 48
     #: MLP ablation only: width and number of hidden layers.
     mlp_hidden: int = 512
     mlp_layers: int = 3

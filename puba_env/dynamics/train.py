@@ -38,9 +38,9 @@ class TrainConfig:
     data: str
     out: str
     arch: str = "gru"
-    hidden: int = 256
+    hidden: int = 96
     #: Width of the torque embedding tanh(W_a a + b_a); 0 means "same as hidden".
-    action_size: int = 0
+    action_size: int = 48
     layers: int = 1
     mlp_hidden: int = 512
     mlp_layers: int = 3
