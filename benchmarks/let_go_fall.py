@@ -16,11 +16,12 @@ import argparse
 
 import numpy as np
 
+from puba_agents.shipped import pretrained
 from puba_env.envs.core import PubaCore, make_config
 from puba_env.pool import WRISTS
+from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_render.animate import run_task
 from puba_render.demo_person import rest_keypoints
-from puba_agents.shipped import pretrained
 
 HOLD, FALL = 25, 30
 
@@ -31,7 +32,6 @@ def main() -> None:
     ap.add_argument("--model-path", default=None)
     args = ap.parse_args()
     start = rest_keypoints()
-    from puba_env.skeleton import KEYPOINT_INDEX as K
     targets = np.stack([start[K["r_shoulder"]] + [-50.0, 0.0],
                         start[K["l_shoulder"]] + [50.0, 0.0]])
     wr = list(WRISTS)

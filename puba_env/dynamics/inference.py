@@ -93,7 +93,7 @@ class DynamicsModel:
             self._bhh = [sd[f"gru.bias_hh_l{i}"].astype(f) for i in range(self.num_layers)]
             self._Wdx = sd["fc_dx.weight"].T.astype(f)
             self._bdx = sd["fc_dx.bias"].astype(f)
-            # Transposes come out column-major; the kernel's inner loops want rows contiguous.
+            # Transposes come out column-major; keep every weight row-major (C-contiguous).
             for name in ("_Wh", "_Wa", "_Wdx"):
                 setattr(self, name, np.ascontiguousarray(getattr(self, name)))
             self._Wih = [np.ascontiguousarray(w) for w in self._Wih]

@@ -1,10 +1,11 @@
-"""Compiled GRU step for small batches, where numpy's per-call overhead would dominate.
+"""Compiled GRU arithmetic: the whole step for small batches, the gate pass for large ones.
 
 A single env steps the model once per 20 ms of simulated time. In numpy that is some twenty
 ufunc and matmul calls on arrays of a few hundred numbers, each costing far more in dispatch
-than in arithmetic; here the whole step (torque saturation, FC_a, the GRU cell, FC_dx) is one
-numba-compiled loop over the batch with the same gate equations as `torch.nn.GRU`. Large
-batches go through BLAS instead (see `inference.py`).
+than in arithmetic; `gru_step` does the whole step (torque saturation, FC_a, the GRU cell,
+FC_dx) as one numba-compiled loop over the batch with the same gate equations as
+`torch.nn.GRU`. Large batches leave the products to BLAS and run the element-wise rest in
+`gru_gates` and `tanh_scale`, one pass each (see `inference.py`).
 
 Weights come in torch's (out, in) layout, so every output is a contiguous dot product that
 LLVM vectorises (sums may be reordered: results agree with torch to float rounding, not
@@ -73,9 +74,10 @@ def fast_tanh_array(x, out):
 def gru_step(h, torque, limit, Wa, ba, Wih, bih, Whh, bhh, Wdx, bdx, dx_scale, dx_out):
     """One step of B envs in place: h (B, H) is overwritten, dx (B, 2K) px written to dx_out.
 
-    torque (B, D) N·m saturates at ±limit (NaN stays NaN); h's dtype sets the precision. Weights are (out, in): Wa (E, D)
-    with the torque normalisation folded in, Wih (3H, E), Whh (3H, H), Wdx (2K, H); the
-    output is tanh(Wdx h + bdx) * dx_scale, as in `DynamicsModel`.
+    torque (B, D) N·m saturates at ±limit (NaN stays NaN); h's dtype sets the precision.
+    Weights are (out, in): Wa (E, D) with the torque normalisation folded in, Wih (3H, E),
+    Whh (3H, H), Wdx (2K, H); the output is tanh(Wdx h + bdx) * dx_scale, as in
+    `DynamicsModel`.
     """
     B, H = h.shape
     E, D = Wa.shape
