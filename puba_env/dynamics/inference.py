@@ -1,4 +1,4 @@
-"""Fast batched inference of a trained dynamics model in numpy, for the envs.
+"""Fast batched inference of a trained dynamics model without torch, for the envs.
 
 The envs step the model one 20 ms step at a time, often for a single env, where torch's
 per-call overhead would dominate. Here the weights are extracted once into numpy arrays and the
