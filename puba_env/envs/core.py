@@ -369,11 +369,8 @@ class PubaCore:
         return self._reward.copy(), self._terminated.copy()
 
     # -- views ----------------------------------------------------------------------------
-    def _indices(self, idx: np.ndarray | slice) -> np.ndarray:
-        return self._all[idx].reshape(-1)  # slices, indices or masks, bounds-checked
-
     def observations(self, idx: np.ndarray | slice = slice(None)) -> np.ndarray:
-        rows = self._indices(idx)
+        rows = self._all[idx].reshape(-1)  # slices, indices or masks, bounds-checked
         obs = np.empty((rows.size, self.obs_dim), dtype=np.float32)
         kernels.write_observations(self.x, self.dx, self._target_points(), self.t, rows,
                                    self.half, self.dx_scale, self.task.n_goal, obs,

@@ -56,7 +56,7 @@ def render_core(core, b: int) -> np.ndarray:
         for w in range(2):
             img = draw_target_trajectory(img, targets[:, w], inplace=False)
     img = draw_skeleton(img, core.x[b])
-    img = draw_targets(img, core.task.targets_at(core.targets[b:b + 1], core.t[b:b + 1])[0])
+    img = draw_targets(img, core.target_now[b])
     arrow = push_arrow(core, b)
     if arrow is not None:
         img = draw_push(img, arrow[0], arrow[1])
