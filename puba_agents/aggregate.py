@@ -133,11 +133,15 @@ def _train_policy(kwargs: dict) -> dict:
 
 def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path,
                policies: dict[str, Path], episodes: int = 4000, noise: float = 0.15,
-               dyn_minutes: float = 10.0, dyn_lr: float = 5e-4, policy_steps: int = 1_000_000,
+               dyn_minutes: float = 10.0, dyn_lr: float = 5e-4,
+               policy_steps: int | dict[str, int] = 1_000_000,
                report_episodes: int = 200, seed: int = 0, dyn_epochs: int = 200,
                focus_share: float = 0.4,
                log: Callable[[str], None] = _log) -> list[dict[str, Any]]:
-    """Run (or resume) `rounds` rounds; returns the per-round reports."""
+    """Run (or resume) `rounds` rounds; returns the per-round reports.
+
+    `policy_steps`: PPO steps added per round, for both policies or per env id.
+    """
     from puba_agents.gap import format_report, gap_report
     from puba_env.agent import ProxyAgent
     from puba_env.datagen.pipeline import episodes_to_arrays
@@ -149,6 +153,8 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
     reports: list[dict[str, Any]] = []
     cur_model = Path(model)
     cur_pol = {e: Path(p) for e, p in policies.items()}
+    steps = policy_steps if isinstance(policy_steps, dict) else {e: policy_steps for e in ENVS}
+    steps = {e: int(steps[e]) for e in ENVS}
 
     def report(rdir: Path, k: int) -> dict:
         marker = rdir / "report.done.json"
@@ -215,7 +221,7 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
                 # The runs are this command's own (or the user's, named on its command
                 # line), so resuming them from SB3's zip and VecNormalize pickle is trusted.
                 jobs.append(dict(env_id=env_id, resume=str(_policy_zip(cur_pol[env_id])),
-                                 timesteps=prev + policy_steps, model_path=str(cur_model),
+                                 timesteps=prev + steps[env_id], model_path=str(cur_model),
                                  out=str(rdir / f"ppo_{env_id}"), seed=seed + k,
                                  progress=False, threads=1, trust_pickle=True))
             ctx = mp.get_context("spawn")
@@ -270,7 +276,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dyn-lr", type=float, default=5e-4)
     ap.add_argument("--focus-share", type=float, default=0.4,
                     help="share of each dynamics epoch drawn from the policy rollouts")
-    ap.add_argument("--policy-steps", type=float, default=1_000_000)
+    ap.add_argument("--policy-steps", type=float, default=1_000_000,
+                    help="PPO steps added to each policy per round")
+    ap.add_argument("--reach-steps", type=float, default=None,
+                    help="steps for the Reach policy instead (it trains about twice as fast as "
+                         "Track, so more steps fill the time Track takes)")
+    ap.add_argument("--track-steps", type=float, default=None,
+                    help="steps for the Track policy instead")
     ap.add_argument("--report-episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
@@ -283,7 +295,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"puba-aggregate: error: --focus-share must lie in [0, 1), got "
               f"{args.focus_share}", file=sys.stderr)
         return 2
-    for name in ("noise", "dyn_minutes", "dyn_lr", "policy_steps"):
+    for name in ("reach_steps", "track_steps"):
+        if getattr(args, name) is None:
+            setattr(args, name, args.policy_steps)
+    for name in ("noise", "dyn_minutes", "dyn_lr", "policy_steps", "reach_steps", "track_steps"):
         v = getattr(args, name)
         if not np.isfinite(v) or v < 0:
             print(f"puba-aggregate: error: --{name.replace('_', '-')} must be finite and "
@@ -293,7 +308,9 @@ def main(argv: list[str] | None = None) -> int:
         run_rounds(args.data, args.out, args.rounds, args.model,
                    {"Puba-Reach-v0": Path(args.reach), "Puba-Track-v0": Path(args.track)},
                    episodes=args.episodes, noise=args.noise, dyn_minutes=args.dyn_minutes,
-                   dyn_lr=args.dyn_lr, policy_steps=int(args.policy_steps),
+                   dyn_lr=args.dyn_lr,
+                   policy_steps={"Puba-Reach-v0": int(args.reach_steps),
+                                 "Puba-Track-v0": int(args.track_steps)},
                    focus_share=args.focus_share,
                    report_episodes=args.report_episodes, seed=args.seed)
     except (FileNotFoundError, ValueError) as exc:
