@@ -14,7 +14,8 @@ experience; here the ground truth is ours, so each round
    beside the base data but are where the model must be right;
 4. **fine-tunes** both policies on the new model (from their previous weights and
    observation statistics);
-5. **measures** every gap figure (`puba_agents.gap`) and appends a row to `OUT/rounds.md`.
+5. **measures** every gap figure (`puba_agents.gap`) and the model's held-out errors on the
+   base data, and appends a row to `OUT/rounds.md`.
 
 Each stage leaves a `*.done.json` marker in `OUT/round_K/`; a rerun of the same command skips
 finished stages and resumes an interrupted dynamics training from its last epoch.
@@ -124,6 +125,15 @@ def _write_round_data(base: Path, round_dirs: list[Path], dest: Path) -> Path:
     return dest
 
 
+def heldout_errors(model: Path, data: Path) -> dict[str, float]:
+    """Mean L2 (px) of the model on the base data's held-out test windows, per setup: the
+    policy-driven fine-tuning must not buy the policies' states with the rest."""
+    from puba_env.dynamics.evaluate import evaluate
+    rep = evaluate({"model": model}, data, threads=None, log=lambda m: None)
+    return {s: e["models"]["model"]["mean_l2"] for s, e in rep["setups"].items()
+            if "model" in e["models"]}
+
+
 def _train_policy(kwargs: dict) -> dict:
     """One policy fine-tuning, in its own process (one core each)."""
     from puba_agents.train import train
@@ -163,12 +173,17 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
             pols = {e: _load_policy(cur_pol[e], e) for e in ENVS}
             rep = gap_report(pols, model_path=str(cur_model), episodes=report_episodes,
                              seed=10_000, log=lambda m: None)
+            rep["heldout"] = heldout_errors(cur_model, data)
             rep["round"] = k
             rep["model"] = str(cur_model)
             rep["policies_dirs"] = {e: str(p) for e, p in cur_pol.items()}
             _mark(marker, rep)
             (rdir / "report.md").write_text(format_report(rep) + "\n")
-        log(f"round {k}:\n{format_report(rep)}")
+        if "heldout" not in rep:  # reports written before it was part of them
+            rep["heldout"] = heldout_errors(cur_model, data)
+            _mark(marker, rep)
+        log(f"round {k}:\n{format_report(rep)}\nheld-out test split, mean L2: "
+            + ", ".join(f"{s} {v:.2f} px" for s, v in rep["heldout"].items()))
         return rep
 
     r0 = out / "round_0"
@@ -242,8 +257,9 @@ def rounds_table(reports: list[dict[str, Any]]) -> str:
     """One row per round with the headline gap figures."""
     head = ("| round | Reach success learned / MuJoCo | Track wrist error learned / MuJoCo "
             "(px) | Track MuJoCo with PAPER_PUSH (px) | closed loop vs replay, Reach / Track "
-            "(px, worst direction) | OU 0.2 / 0.6, zero (px) | push thorax ratio |")
-    lines = [head, "|---|---|---|---|---|---|---|"]
+            "(px, worst direction) | OU 0.2 / 0.6, zero (px) | push thorax ratio | held-out "
+            "L2 synthetic / mocap / idle (px) |")
+    lines = [head, "|---|---|---|---|---|---|---|---|"]
     for r in reports:
         re_, tr = r["policies"]["Puba-Reach-v0"], r["policies"]["Puba-Track-v0"]
 
@@ -256,7 +272,9 @@ def rounds_table(reports: list[dict[str, Any]]) -> str:
             f"{100 * re_['mujoco']['success']:.1f} % | {tr['learned']['wrist_l2']:.2f} / "
             f"{tr['mujoco']['wrist_l2']:.2f} | {tr['mujoco_push']['wrist_l2']:.2f} | "
             f"{worst(re_):.2f} / {worst(tr):.2f} | {ol['ou0.2']:.2f} / {ol['ou0.6']:.2f}, "
-            f"{ol['zero']:.2f} | {r['push']['ratio_t30']:.2f} |")
+            f"{ol['zero']:.2f} | {r['push']['ratio_t30']:.2f} | "
+            + (" / ".join(f"{v:.2f}" for v in r["heldout"].values()) if r.get("heldout")
+               else "—") + " |")
     return "\n".join(lines)
 
 

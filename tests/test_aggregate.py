@@ -59,6 +59,9 @@ def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies):
     assert (~pol).sum() == len(load_dataset(data))
     rep = json.loads((r1 / "report.done.json").read_text())
     assert set(rep["policies"]) == {"Puba-Reach-v0", "Puba-Track-v0"}
+    # Held-out errors of the round's model on the base data, per setup that has test windows.
+    assert set(rep["heldout"]) <= {"synthetic", "mocap", "idle"}
+    assert all(np.isfinite(v) and v > 0 for v in rep["heldout"].values())
     table = (tmp_path / "agg" / "rounds.md").read_text()
     rows = [line for line in table.splitlines() if line.startswith("| ")]
     assert len(rows) == 3 and rows[1].startswith("| 0 |") and rows[2].startswith("| 1 |")
