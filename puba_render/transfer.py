@@ -15,6 +15,11 @@ start has no reliable direction, so its photo bone follows its parent bone's tur
 the length ratio is clipped to ``stretch`` (default 0.3 to 1.1 of the photo's length; at most
 ``rigid_stretch``, 1.05, for the torso, shoulders, neck and head, whose texture is a face or a chest that
 shows any stretch), so that a model that lets a bone grow cannot smear the texture along it.
+The same textures show any squeeze too: the lower torso, the chest (spine to thorax, thorax to
+shoulders) and the face (nose to head top) shorten to no less than ``rigid_shrink`` (0.95). A
+real face that nods or a chest that turns does foreshorten, but a flat photo squeezed along
+the bone reads as a squashed face or chest, not as a turn; their bones still turn freely. The
+neck is left free, since a nod shows mostly as the nose closing in on the thorax.
 """
 
 from __future__ import annotations
@@ -34,7 +39,8 @@ class BoneTransfer:
 
     def __init__(self, photo_start: np.ndarray, canonical_start: np.ndarray,
                  stretch: tuple[float, float] = (0.3, 1.1), min_bone_px: float = 1.5,
-                 scale: float | None = None, rigid_stretch: float = 1.05) -> None:
+                 scale: float | None = None, rigid_stretch: float = 1.05,
+                 rigid_shrink: float = 0.95) -> None:
         self.photo_start = np.asarray(photo_start, np.float64).copy()
         self.canonical_start = np.asarray(canonical_start, np.float64).copy()
         for name, a in (("photo_start", self.photo_start), ("canonical_start", self.canonical_start)):
@@ -43,12 +49,17 @@ class BoneTransfer:
         lo, hi = stretch
         if not 0 < lo <= 1 <= hi:
             raise ValueError(f"stretch must satisfy 0 < low <= 1 <= high, got {stretch}")
+        if not 0 < rigid_shrink <= 1 <= rigid_stretch:
+            raise ValueError(f"rigid_shrink and rigid_stretch must satisfy 0 < shrink <= 1 <= "
+                             f"stretch, got {rigid_shrink} and {rigid_stretch}")
         self.stretch = (float(lo), float(hi))
         self._order = [c for c in tree_order() if PARENTS[c] >= 0]
         # The shoulders end bones of the chest, whose texture stretches as badly as a face's.
         rigid = {KEYPOINT_INDEX[n] for n in ("spine", "thorax", "nose", "head", "l_shoulder",
                                              "r_shoulder")}
         self._hi = np.array([min(hi, rigid_stretch) if c in rigid else hi for c in self._order])
+        flat = rigid - {KEYPOINT_INDEX["nose"]}  # every rigid bone but the neck
+        self._lo = np.array([max(lo, rigid_shrink) if c in flat else lo for c in self._order])
         v0 = self.canonical_start[self._order] - self.canonical_start[[PARENTS[c] for c in self._order]]
         self._len0 = np.linalg.norm(v0, axis=1)
         self._ang0 = _angle(v0)
@@ -67,13 +78,12 @@ class BoneTransfer:
             raise ValueError(f"canonical keypoints must have shape ({NUM_KEYPOINTS}, 2), got {x.shape}")
         out = self.photo_start.copy()
         turn = np.zeros(NUM_KEYPOINTS)  # each joint's bone rotation, for unreliable children
-        lo, hi = self.stretch
         for j, c in enumerate(self._order):
             p = PARENTS[c]
             v = x[c] - x[p]
             if self._reliable[j]:
                 L = float(np.hypot(v[0], v[1]))
-                k = np.clip(L / self._len0[j], lo, self._hi[j])
+                k = np.clip(L / self._len0[j], self._lo[j], self._hi[j])
                 th = float(np.angle(np.exp(1j * (_angle(v) - self._ang0[j])))) * self._gain[j]
             else:
                 k, th = 1.0, turn[p]

@@ -68,6 +68,30 @@ def test_transfer_limits_stretch():
     assert L(out, "nose", "head") == pytest.approx(1.05 * L(canon * 2, "nose", "head"))
 
 
+def test_transfer_limits_squeeze_of_face_and_chest_not_of_the_neck():
+    canon = rest_keypoints()
+    tr = BoneTransfer(canon * 2.0, canon)
+    squeezed = canon.copy()
+    squeezed[K["head"]] -= 0.5 * (canon[K["head"]] - canon[K["nose"]])  # face at half length
+    # The neck at half length too; the face moves with the nose, so it keeps its offset.
+    neck = 0.5 * (canon[K["nose"]] - canon[K["thorax"]])
+    squeezed[K["nose"]] -= neck
+    squeezed[K["head"]] -= neck
+    squeezed[K["l_shoulder"]] -= 0.3 * (canon[K["l_shoulder"]] - canon[K["thorax"]])
+    squeezed[K["l_elbow"]] = squeezed[K["l_shoulder"]] + 0.4 * (canon[K["l_elbow"]]
+                                                                - canon[K["l_shoulder"]])
+    out = tr(squeezed)
+    L = lambda k, a, b: np.linalg.norm(k[K[b]] - k[K[a]])  # noqa: E731
+    photo = canon * 2
+    assert L(out, "nose", "head") == pytest.approx(0.95 * L(photo, "nose", "head"))
+    assert L(out, "thorax", "l_shoulder") == pytest.approx(0.95 * L(photo, "thorax", "l_shoulder"))
+    assert L(out, "thorax", "nose") == pytest.approx(0.5 * L(photo, "thorax", "nose"))
+    # A limb foreshortens as the model says.
+    assert L(out, "l_shoulder", "l_elbow") == pytest.approx(0.4 * L(photo, "l_shoulder", "l_elbow"))
+    with pytest.raises(ValueError, match="rigid_shrink"):
+        BoneTransfer(photo, canon, rigid_shrink=1.2)
+
+
 def test_partial_poses_from_files(tmp_path):
     coco = [[0.0, 0.0, 0.0] for _ in range(17)]
     named = {0: (100, 60), 1: (104, 55), 2: (96, 55), 5: (120, 100), 6: (80, 100),

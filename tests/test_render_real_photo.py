@@ -109,21 +109,19 @@ def test_chest_up_portrait_keeps_head_and_torso(hide_forearm):
     print("first-step motion per keypoint (px):", first.round(2))
     assert first.max() <= 2.0
     ratio = bone_lengths(traj, TORSO_HEAD) / bone_lengths(traj[:1], TORSO_HEAD)
-    # Torso and shoulders keep their length within 5 %. Let go, the head nods forward, which
-    # foreshortens the neck in 2D: that bone must stay within 5 % of what true physics (the
-    # proxy on MuJoCo from the same start) gives, and never stretch.
+    # Torso, shoulders and face keep their length within 5 %. Let go, the head nods forward,
+    # which foreshortens the neck in 2D: that bone must stay within 5 % of what true physics
+    # (the proxy on MuJoCo from the same start) gives, and never stretch.
     physics = Animator(photo, kp, [Segment("passive", 50)], confidence=conf, fit=fit,
                        renderer=anim.renderer, dynamics="mujoco")
     ptraj = np.array([physics.transfer(physics.smoothed(t)) for t in range(len(physics.simulate()))])
     pratio = bone_lengths(ptraj, TORSO_HEAD) / bone_lengths(ptraj[:1], TORSO_HEAD)
     print("bone length ratio min/max:", ratio.min(0).round(3), ratio.max(0).round(3),
           "physics min:", pratio.min(0).round(3))
-    torso = [0, 3, 4]
-    assert np.all(np.abs(ratio[:, torso] - 1.0) <= 0.05 + 1e-9)
+    torso_and_face = [0, 2, 3, 4]
+    assert np.all(np.abs(ratio[:, torso_and_face] - 1.0) <= 0.05 + 1e-9)
     assert ratio.max() <= 1.05 + 1e-9
-    # The target is 5 % for the head too; the shipped model foreshortens nose-head by 7.2 %
-    # here where physics keeps it, so the bound is 8 % until a model meets the target.
-    assert np.all(ratio.min(0) >= np.minimum(0.92, pratio.min(0) - 0.05))
+    assert ratio[:, 1].min() >= pratio[:, 1].min() - 0.05  # the neck, against physics
     if hide_forearm:
         # The object stays in front: the hidden forearm is neither cut out nor drawn.
         obj = np.all(photo == OBJECT, axis=2)
