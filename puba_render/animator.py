@@ -5,8 +5,8 @@
 bone-by-bone transfer to the photo's own skeleton (`puba_render.transfer`) and the renderer.
 A plan is a chain of segments (reach targets, a track, or passive: zero torque), each as long
 as the user wants; the policy re-plans every `replan_steps` steps (its training horizon) by
-restarting an episode from the pose reached. Pushes are scheduled in global steps. `step()`
-advances one frame; `frames()` yields them with the paper's window-11 smoothing, whose window
+restarting an episode from the pose reached and its motion (a new segment starts at rest).
+Pushes are scheduled in global steps. `step()` advances one frame; `frames()` yields them with the paper's window-11 smoothing, whose window
 shrinks symmetrically at the start so that frame 0 is the photo. `puba-animate` and any other
 front end (a browser studio) drive this same object.
 """
@@ -222,9 +222,13 @@ class Animator:
         else:
             targets = x[list(WRISTS)].copy()
         t0 = len(self._canonical) - 1
+        options = {"keypoints": x, "targets": targets, "pushes": self._local_pushes(t0)}
+        if self._seg_step > 0:
+            # A re-plan within a segment carries the motion on; only a new segment (and the
+            # photo itself) starts at rest.
+            options["offsets"] = self._canonical[-1] - self._canonical[-2]
         try:
-            self._obs, info = env.reset(seed=self.seed + t0, options={
-                "keypoints": x, "targets": targets, "pushes": self._local_pushes(t0)})
+            self._obs, info = env.reset(seed=self.seed + t0, options=options)
         except ValueError as exc:
             raise RuntimeError(f"cannot continue the animation at step {t0}: {exc}") from None
         if t0 == 0:

@@ -70,6 +70,10 @@ def test_reset_options_are_checked(kw):
         ({"pushes": [{"joint": "waist_flex", "start": 1, "end": 3}]}, "torque"),
         ({"pushes": 3}, "pushes"),
         ({"push": []}, "unknown reset options"),
+        ({"offsets": np.zeros((13, 2))}, "needs 'keypoints'"),
+        ({"keypoints": kp, "offsets": np.zeros((12, 2))}, "shape"),
+        ({"keypoints": kp, "offsets": np.full((13, 2), np.nan)}, "finite"),
+        ({"keypoints": kp, "offsets": np.full((13, 2), 100.0)}, "in one step"),
     ]
     for options, match in cases:
         with pytest.raises(BAD, match=match):
@@ -229,3 +233,26 @@ def test_single_env_info_values_are_numpy(kw):
     for i in (info, info2):
         for k, val in i.items():
             assert hasattr(val, "dtype"), k
+
+
+@pytest.mark.parametrize("dynamics", ["learned", "mujoco"])
+def test_a_start_in_motion_moves_on(dynamics, tiny_model):
+    """reset(options={"keypoints", "offsets"}) starts a body that is moving: on MuJoCo the
+    first zero-torque step goes on by about the given offsets; at rest it barely moves."""
+    kw = {"model_path": str(tiny_model)} if dynamics == "learned" else {}
+    env = gym.make("Puba-Reach-v0", dynamics=dynamics, **kw)
+    part = env.unwrapped.core.part
+    speed = np.abs(part.dx).max(axis=(1, 2))
+    k = int(np.argsort(speed)[int(0.95 * len(speed))])  # a brisk state of the pool
+    x0, dx0 = part.keypoints[k].astype(np.float64), part.dx[k].astype(np.float64)
+    first = {}
+    for name, opts in (("rest", {"keypoints": x0}), ("moving", {"keypoints": x0, "offsets": dx0})):
+        _, info = env.reset(seed=0, options=opts)
+        start = info["keypoints"]
+        _, _, _, _, info = env.step(np.zeros(14, np.float32))
+        first[name] = info["keypoints"] - start
+    if dynamics == "mujoco":
+        assert np.abs(first["moving"] - dx0).mean() < 0.25 * np.abs(dx0).mean()
+        assert np.abs(first["rest"]).mean() < 0.25 * np.abs(dx0).mean()
+    else:  # the tiny model is not accurate, but it is told the start moves
+        assert not np.allclose(first["moving"], first["rest"])

@@ -81,3 +81,20 @@ def test_targets_scale_with_the_photo_arm_length():
     start = canon[[K["r_wrist"], K["l_wrist"]]]
     np.testing.assert_allclose(got[0] - start[0], np.array([30.0, -60.0]) * 0.5 / 1.5)
     np.testing.assert_allclose(got[1] - start[1], np.array([30.0, -60.0]) * 0.5)
+
+
+def test_a_replan_carries_the_motion_on():
+    """The re-plan every 50 steps restarts the episode from the pose reached *and its motion*:
+    on MuJoCo physics, a body still swaying from a push moves as much in the step after the
+    re-plan as in the step before it (it used to stop dead there)."""
+    from puba_render.demo_person import rest_keypoints
+    from puba_render.fit import identity_fit
+    start = rest_keypoints()
+    push = Push({"waist_lateral": -300.0}, 40, 46)
+    anim = Animator(None, start, [Segment("passive", 60)], pushes=[push], dynamics="mujoco",
+                    fit=identity_fit(start), smooth=False)
+    x = anim.simulate()
+    step = np.linalg.norm(np.diff(x, axis=0), axis=2).mean(axis=1)  # step t -> t + 1
+    before, after = step[49], step[50]  # the steps into and out of the re-plan at 50
+    assert before > 0.3  # the body moves there
+    assert after == pytest.approx(before, rel=0.3)

@@ -12,7 +12,7 @@ from typing import Protocol
 
 import numpy as np
 
-from puba_env.agent import ProxyAgent
+from puba_env.agent import FPS, ProxyAgent
 
 
 class Backend(Protocol):
@@ -101,6 +101,13 @@ class MujocoBackend:
         if qpos0 is None:
             qpos0 = np.stack([self.ik.solve_2d(k).qpos for k in np.asarray(x0)])
             qvel0 = np.zeros_like(qpos0)
+            # A start in motion: the pose one step earlier, lifted from the same solution,
+            # gives the joint velocities.
+            for i, (k, d) in enumerate(zip(np.asarray(x0), np.asarray(dx0))):
+                if np.any(d != 0):
+                    prev = self.ik.solve_2d(k - d, q_init=qpos0[i], q_prior=qpos0[i],
+                                            restarts=0).qpos
+                    qvel0[i] = (qpos0[i] - prev) * FPS
         self.qpos[idx] = qpos0
         self.qvel[idx] = qvel0
         return self.agent.keypoints(self.qpos[idx])

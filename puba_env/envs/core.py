@@ -161,6 +161,10 @@ class CoreConfig:
     bone_limits: bool = True
 
 
+#: Largest per-step keypoint offset a reset may start with (canonical px); the data's fastest
+#: steps stay well below it.
+MAX_START_OFFSET_PX = 40.0
+
 DEFAULT_HORIZON = 50  # the paper's episode length, and the registered max_episode_steps
 
 
@@ -361,17 +365,18 @@ class PubaCore:
     def seed(self, b: int, seed: int | None) -> None:
         self.rngs[b] = np.random.default_rng(seed)
 
-    def _check_options(self, options: Any) -> tuple[np.ndarray | None, Any, list[Push] | None]:
-        """(start keypoints or None, targets or None, pushes or None) of reset options,
-        all checked before any env state changes."""
+    def _check_options(self, options: Any
+                       ) -> tuple[np.ndarray | None, np.ndarray | None, Any, list[Push] | None]:
+        """(start keypoints or None, their offsets or None, targets or None, pushes or None)
+        of reset options, all checked before any env state changes."""
         if options is None:
             options = {}
         if not isinstance(options, Mapping):
             raise TypeError(f"reset options must be a dict, got {type(options).__name__}")
-        unknown = set(options) - {"keypoints", "targets", "pushes"}
+        unknown = set(options) - {"keypoints", "offsets", "targets", "pushes"}
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; "
-                             f"known: keypoints, targets, pushes")
+                             f"known: keypoints, offsets, targets, pushes")
         kp = options.get("keypoints")
         x0 = None
         if kp is not None:
@@ -383,6 +388,21 @@ class PubaCore:
                     f"reset option 'keypoints' is not a body pose: its points span only "
                     f"{span:.1f} px from top to bottom (the rest pose spans "
                     f"{self.rest_span:.0f} px); are they in canonical-image pixels?")
+        dx0 = None
+        if options.get("offsets") is not None:
+            if x0 is None:
+                raise ValueError("reset option 'offsets' needs 'keypoints' (the pose they "
+                                 "move from)")
+            dx0 = np.asarray(options["offsets"], dtype=np.float64)
+            if dx0.shape != (NUM_KEYPOINTS, 2) or not np.all(np.isfinite(dx0)):
+                raise ValueError(f"reset option 'offsets' must be finite with shape "
+                                 f"({NUM_KEYPOINTS}, 2) (canonical pixels per step), got "
+                                 f"shape {dx0.shape}")
+            fastest = float(np.abs(dx0).max())
+            if fastest > MAX_START_OFFSET_PX:
+                raise ValueError(f"reset option 'offsets' moves a keypoint {fastest:.1f} px in "
+                                 f"one step; at most {MAX_START_OFFSET_PX:.0f} px (a fast "
+                                 f"gesture moves about 10)")
         targets = options.get("targets")
         if targets is not None:  # shapes, values and the image; Track's start comes later
             self.task.validate(targets, np.full((NUM_KEYPOINTS, 2), 0.5 * self.width),
@@ -396,7 +416,7 @@ class PubaCore:
             pushes = [Push.parse(p) for p in given]
             for p in pushes:
                 self._push_vector(p)
-        return x0, targets, pushes
+        return x0, dx0, targets, pushes
 
     def _check_points(self, arr: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
         return check_points(arr, shape, what, (self.width, self.height))
@@ -405,7 +425,7 @@ class PubaCore:
               options: Mapping[str, Any] | None = None) -> None:
         """Start new episodes in envs `idx` (draws from each env's own generator)."""
         idx = np.asarray(idx, dtype=np.int64)
-        x_user, user_targets, user_pushes = self._check_options(options)
+        x_user, dx_user, user_targets, user_pushes = self._check_options(options)
         part = self.part
         # Each env draws from its own generator in a fixed order (start pose, targets, push),
         # so the loops go env by env; the array work is done once for all of them.
@@ -416,7 +436,7 @@ class PubaCore:
             ks[i] = self.rngs[b].integers(part.keypoints.shape[0])
         if x_user is not None:
             x0 = np.repeat(x_user[None], idx.size, axis=0)
-            dx0 = np.zeros_like(x0)
+            dx0 = np.zeros_like(x0) if dx_user is None else np.repeat(dx_user[None], idx.size, 0)
             x0 = self.backend.reset(idx, x0, dx0, None, None)
             self.q_estimate[idx] = self.agent.rest_qpos()
         else:

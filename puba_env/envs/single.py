@@ -78,8 +78,10 @@ _COMMON_DOC = """
 
     A pose drawn from the shipped start-pose pool (mocap frames of the training data) with its
     offsets, and targets drawn independently from the same pool. `reset(options=...)` accepts
-    `"keypoints"`: (13, 2) canonical pixels (offsets then start at 0), `"targets"`: see below,
-    and `"pushes"`: a list of push dicts replacing the configured schedule for that episode.
+    `"keypoints"`: (13, 2) canonical pixels, at rest unless `"offsets"` (13, 2) px, the
+    keypoints' motion in the last step, say how they are moving (a re-plan in mid-motion;
+    MuJoCo lifts both to joint angles and velocities); `"targets"`: see below; and
+    `"pushes"`: a list of push dicts replacing the configured schedule for that episode.
 
     ## Episode end
 
