@@ -161,9 +161,9 @@ class CoreConfig:
     bone_limits: bool = True
 
 
-#: Largest per-step keypoint offset a reset may start with (canonical px); the data's fastest
-#: steps stay well below it.
-MAX_START_OFFSET_PX = 40.0
+#: Largest per-step keypoint offset a reset may start with (canonical px): a quarter of the
+#: image in 20 ms; the training data's fastest steps move about 30.
+MAX_START_OFFSET_PX = 64.0
 
 DEFAULT_HORIZON = 50  # the paper's episode length, and the registered max_episode_steps
 
@@ -401,8 +401,8 @@ class PubaCore:
             fastest = float(np.abs(dx0).max())
             if fastest > MAX_START_OFFSET_PX:
                 raise ValueError(f"reset option 'offsets' moves a keypoint {fastest:.1f} px in "
-                                 f"one step; at most {MAX_START_OFFSET_PX:.0f} px (a fast "
-                                 f"gesture moves about 10)")
+                                 f"one step; at most {MAX_START_OFFSET_PX:.0f} px (the "
+                                 f"fastest steps of the training data move about 30)")
         targets = options.get("targets")
         if targets is not None:  # shapes, values and the image; Track's start comes later
             self.task.validate(targets, np.full((NUM_KEYPOINTS, 2), 0.5 * self.width),
