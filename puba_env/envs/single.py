@@ -1,4 +1,4 @@
-"""`Puba-Reach-v0` and `Puba-Track-v0`: the Gymnasium environments (one env each).
+"""`Puba-Reach-v1` and `Puba-Track-v1`: the Gymnasium environments (one env each).
 
 The classes here are thin: all state and arithmetic live in `puba_env.envs.core.PubaCore`
 with B = 1, which the native vector env and the SB3 adapter share.
@@ -121,11 +121,15 @@ _COMMON_DOC = """
 
     ## Version history
 
+    * v1: the coverage model: trained on data that covers the whole range of motion, speed and
+      torque, then refined round by round on the policies' own experience on MuJoCo physics
+      (`puba-aggregate`, see the README); keypoints projected onto the bone lengths the body
+      can project (`bone_limits`); start poses from the coverage data's paper-family poses;
+      reset option `offsets`. Scores are not comparable with v0's, so `gym.make` of a v0 id
+      raises Gymnasium's `DeprecatedEnv`, naming v1.
     * v0: initial release (learned model trained on the procedural motion library). Later
       within v0: finite observation bounds, arguments checked, Track trajectories and pushes
-      defined past the horizon; then the coverage model (trained on the whole range of motion
-      and torques and on policies' own experience, see the README) with bone limits, and a
-      start-pose pool from its data.
+      defined past the horizon.
 """
 
 _REACH_GOAL = """    | 52-55 | x_R − target_R, x_L − target_L (wrists minus targets), / (W/2) | half-widths |"""
@@ -143,7 +147,7 @@ class PubaEnv(gym.Env):
         if goal_obs and not issubclass(cls, _GoalEnvMixin):
             if cls.task_name != "reach":
                 # A goal that moves every step cannot be relabelled by HER.
-                raise ValueError("goal_obs=True is for Puba-Reach-v0; Track's goal changes "
+                raise ValueError("goal_obs=True is for Puba-Reach-v1; Track's goal changes "
                                  "every step")
             cls = _goal_variant(cls)
         return super().__new__(cls)
@@ -345,19 +349,19 @@ def _set_backend_state(backend, state: dict) -> None:
 
 
 class PubaReachEnv(PubaEnv):
-    __doc__ = ("Puba-Reach-v0: move both wrists to two target points of the image.\n"
+    __doc__ = ("Puba-Reach-v1: move both wrists to two target points of the image.\n"
                + _COMMON_DOC.format(width=256, height=256, obs_dim=56, goal_rows=_REACH_GOAL))
     task_name = "reach"
 
 
 class PubaTrackEnv(PubaEnv):
-    __doc__ = ("Puba-Track-v0: follow one target point per step with each wrist.\n"
+    __doc__ = ("Puba-Track-v1: follow one target point per step with each wrist.\n"
                + _COMMON_DOC.format(width=256, height=256, obs_dim=56 + 4 * PREVIEW,
                                     goal_rows=_TRACK_GOAL.format(preview=PREVIEW)))
     task_name = "track"
 
 
 class PubaReachGoalEnv(_GoalEnvMixin, PubaReachEnv):
-    """`Puba-Reach-v0` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
+    """`Puba-Reach-v1` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
 
 
