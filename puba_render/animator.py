@@ -6,8 +6,9 @@ bone-by-bone transfer to the photo's own skeleton (`puba_render.transfer`) and t
 A plan is a chain of segments (reach targets, a track, or passive: zero torque), each as long
 as the user wants; the policy re-plans every `replan_steps` steps (its training horizon) by
 restarting an episode from the pose reached and its motion (a new segment starts at rest).
-Pushes are scheduled in global steps. `step()` advances one frame; `frames()` yields them with the paper's window-11 smoothing, whose window
-shrinks symmetrically at the start so that frame 0 is the photo. `puba-animate` and any other
+Pushes are scheduled in global steps. `step()` advances one frame; `frames()` yields them with
+the paper's window-11 smoothing, whose window shrinks symmetrically at the start so that
+frame 0 is the photo. `puba-animate` and any other
 front end (a browser studio) drive this same object.
 """
 
