@@ -99,3 +99,19 @@ def test_projection_keeps_points_inside_a_box():
     project_bones(x, limits, lo=lo, hi=hi)
     assert np.all(x >= lo) and np.all(x <= hi)
     assert np.all(bone_lengths(x) <= limits + 1e-9)
+
+
+def test_demo_scenes_never_show_a_bone_past_its_maximum():
+    """The four scenes of `puba-animate --demo`, on the shipped model and policies: every
+    simulated frame's bones stay within their physical maxima."""
+    from puba_render.animator import Animator
+    from puba_render.demo_person import demo_person
+    from puba_render.demo_scenes import demo_scenes
+    photo, kp = demo_person(256)
+    limits = load_bone_limits()
+    for scene in demo_scenes(kp, 256, 50):
+        anim = Animator(None, kp, scene.plan, pushes=scene.pushes)
+        x = anim.simulate()
+        anim.close()
+        assert len(x) > 50
+        assert np.all(bone_lengths(x) <= limits * (1 + 1e-6)), scene.name
