@@ -340,18 +340,7 @@ def load_keypoints(
     person in multi-person files; points with a score <= ``min_score`` count as missing.
     """
     path = Path(path)
-    if not path.is_file():
-        raise PoseFileError(path, "no such keypoint file")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise PoseFileError(path, f"cannot read the file ({e})") from None
-    try:
-        # Python's json accepts NaN and Infinity; they are rejected below with a clear reason.
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise PoseFileError(path, f"not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})") from None
-    kp = parse_keypoints(data, path, person=person, min_score=min_score)
+    kp = parse_keypoints(_read_json(path), path, person=person, min_score=min_score)
     return check_keypoints(kp, image_size, path)
 
 

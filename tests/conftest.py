@@ -23,3 +23,22 @@ def tiny_model(tmp_path_factory):
                       epoch_windows=64, window=10, batch=32, progress=False,
                       val_max_windows=32, threads=1), log=lambda *a, **k: None)
     return root / "run" / "best.pt"
+
+
+@pytest.fixture()
+def write_person(tmp_path):
+    """Writes the demo person, ``size`` px square, as tmp/p.png with its keypoints in PUBA's
+    own JSON format as tmp/kp.json; returns (photo path, keypoint path, keypoints)."""
+    import json
+
+    import cv2
+
+    from puba_render.demo_person import demo_person
+
+    def write(size: int):
+        photo, kp = demo_person(size)
+        cv2.imwrite(str(tmp_path / "p.png"), cv2.cvtColor(photo, cv2.COLOR_RGB2BGR))
+        (tmp_path / "kp.json").write_text(json.dumps({"format": "puba-13",
+                                                      "keypoints": kp.tolist()}))
+        return tmp_path / "p.png", tmp_path / "kp.json", kp
+    return write

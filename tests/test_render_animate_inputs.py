@@ -20,11 +20,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture()
-def person(tmp_path):
-    photo, kp = demo_person(160)
-    cv2.imwrite(str(tmp_path / "p.png"), cv2.cvtColor(photo, cv2.COLOR_RGB2BGR))
-    (tmp_path / "kp.json").write_text(json.dumps({"format": "puba-13", "keypoints": kp.tolist()}))
-    return tmp_path / "p.png", tmp_path / "kp.json", kp
+def person(write_person):
+    return write_person(160)
 
 
 @pytest.mark.parametrize("extra,message", [

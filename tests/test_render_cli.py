@@ -1,20 +1,16 @@
 import json
 
-import cv2
 import numpy as np
 import pytest
 
 from puba_render.cli import main
-from puba_render.demo_person import demo_person, rest_keypoints
+from puba_render.demo_person import rest_keypoints
 from puba_render.video import read_video
 
 
 @pytest.fixture()
-def person(tmp_path):
-    photo, kp = demo_person(200)
-    cv2.imwrite(str(tmp_path / "p.png"), cv2.cvtColor(photo, cv2.COLOR_RGB2BGR))
-    (tmp_path / "kp.json").write_text(json.dumps({"format": "puba-13", "keypoints": kp.tolist()}))
-    return tmp_path / "p.png", tmp_path / "kp.json", kp
+def person(write_person):
+    return write_person(200)
 
 
 def test_motion_file_replay(tmp_path, person):
