@@ -5,7 +5,7 @@ import pytest
 
 from puba_env.dataset import SOURCES, load_dataset
 from puba_env.datagen import cli
-from puba_env.datagen.motions import FAMILIES, PAPER_FAMILIES, MotionLibrary, speed_up
+from puba_env.datagen.motions import PAPER_FAMILIES, MotionLibrary, speed_up
 from puba_env.datagen.pipeline import (DATA_FAMILIES, MIXES, PUSH_JOINTS, GenerateConfig,
                                        ShardBuilder, generate)
 from puba_env.simulation import Simulator

@@ -393,11 +393,8 @@ class PubaCore:
             if x0 is None:
                 raise ValueError("reset option 'offsets' needs 'keypoints' (the pose they "
                                  "move from)")
-            dx0 = np.asarray(options["offsets"], dtype=np.float64)
-            if dx0.shape != (NUM_KEYPOINTS, 2) or not np.all(np.isfinite(dx0)):
-                raise ValueError(f"reset option 'offsets' must be finite with shape "
-                                 f"({NUM_KEYPOINTS}, 2) (canonical pixels per step), got "
-                                 f"shape {dx0.shape}")
+            dx0 = check_points(options["offsets"], (NUM_KEYPOINTS, 2),
+                               "reset option 'offsets' (canonical pixels per step)")
             fastest = float(np.abs(dx0).max())
             if fastest > MAX_START_OFFSET_PX:
                 raise ValueError(f"reset option 'offsets' moves a keypoint {fastest:.1f} px in "
