@@ -1,0 +1,337 @@
+"""`puba-distill`: a policy that sees only the 2D state, taught by a 3D controller (DAgger).
+
+PPO on the learned model, or even on MuJoCo physics, tracks far worse than the paper's
+"3D simulation" baseline (IK reference + PD control, `puba_agents.baselines.Sim3DBaseline`),
+which knows the body's joint angles. On MuJoCo the envs know them too, so that controller
+can teach: DAgger (Ross et al., 2011) rolls out a mixture of teacher and student on
+physics, labels every state the student visits with the teacher's action, and fits the
+student to all labels so far. The student has the PPO policy's architecture and
+observation, so the result is an ordinary PUBA policy: it exports like one, and `puba-train
+--resume` or `puba-aggregate` can fine-tune it.
+
+The teacher acts from the true joint state, and only from what the student can also see
+(the state and the targets, never the step count), so that its labels are a function the
+student can learn. Its reference is solved once per episode from the true start pose by 2D
+IK with the wrist depths held (as the baseline does): for Track the pose of every step's
+wrist targets, which the student sees coming in its preview; for Reach the one pose with
+the wrists at the targets, approached by a softer, critically damped PD. The PD controller
+compensates gravity and the joint springs; its torques, divided by the torque limits and
+clipped, are the labels. The students' rollouts keep the env's training conditions, random
+pushes included.
+
+Each iteration leaves `iter_K.npz` (observations, labels) and `iter_K.done.json` (scores)
+in OUT; a rerun continues after the last finished iteration.
+
+    puba-distill --env Puba-Track-v1 --out runs/distill/track --iterations 6 --episodes 512
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from puba_agents.gap import ENV_TASKS
+
+#: Teacher PD natural frequencies (rad/s). For Track the baseline's 24 tracks best but
+#: saturates about a fifth of its torques; 16 saturates 0.2 % for 5.0 px on 64 test
+#: episodes. For Reach, 8 settles on the targets within the 50 steps without saturating.
+TEACHER_OMEGA = {"track": 16.0, "reach": 8.0}
+
+
+class Teacher:
+    """IK reference + PD control on the MuJoCo backend's true joint state (`act(obs, core)`).
+
+    The reference of every env is solved at its first step (core.t == 0), so the teacher
+    follows episodes that `puba_agents.gap.run` starts all at once.
+    """
+
+    def __init__(self, task: str, omega: float | None = None) -> None:
+        from puba_agents.baselines import Sim3DBaseline
+        if task not in TEACHER_OMEGA:
+            raise ValueError(f"task must be one of {sorted(TEACHER_OMEGA)}, got {task!r}")
+        self.task = task
+        self.omega = float(TEACHER_OMEGA[task] if omega is None else omega)
+        self.base = Sim3DBaseline(omega=self.omega)
+        self.ref: np.ndarray | None = None
+        self.name = "teacher"
+
+    def _wrist_paths(self, core) -> np.ndarray:
+        """Wrist targets (N, L, 2, 2) px for the reference, index 0 = the start: every
+        step's for Track, the start and the goal for Reach."""
+        from puba_agents.evaluate import _all_targets
+        goal = _all_targets(core)
+        return goal if self.task == "track" else goal[:, :2]
+
+    def act(self, obs: np.ndarray, core) -> np.ndarray:
+        if core.backend.name != "mujoco":
+            raise ValueError("the teacher needs the joint state: run it with dynamics='mujoco'")
+        t = core.t
+        if self.ref is None or np.any(t == 0):
+            self.ref = self.base.reference(core.backend.qpos.copy(), self._wrist_paths(core))
+        k = np.minimum(t + 1, self.ref.shape[1] - 1)
+        tau = self.base._pd(core.backend.qpos, core.backend.qvel,
+                            self.ref[np.arange(t.size), k])
+        return np.clip(tau / core.torque_limit, -1.0, 1.0).astype(np.float32)
+
+    def close(self) -> None:
+        self.base.close()
+
+
+class DAggerMixer:
+    """Acts as the teacher with probability `beta` per env and step, else as the student
+    (plus Gaussian `noise`); records every observation with the teacher's label."""
+
+    def __init__(self, teacher: Teacher, student, beta: float, noise: float, seed: int) -> None:
+        self.teacher, self.student = teacher, student
+        self.beta, self.noise = float(beta), float(noise)
+        self.rng = np.random.default_rng(seed)
+        self.obs: list[np.ndarray] = []
+        self.labels: list[np.ndarray] = []
+        self.name = "dagger"
+
+    def act(self, obs: np.ndarray, core) -> np.ndarray:
+        label = self.teacher.act(obs, core)
+        self.obs.append(np.asarray(obs, dtype=np.float32).copy())
+        self.labels.append(label)
+        a = label.astype(np.float64)
+        if self.student is not None and self.beta < 1.0:
+            own = np.asarray(self.student.predict(obs, deterministic=True)[0], dtype=np.float64)
+            use_own = self.rng.random(a.shape[0]) >= self.beta
+            a[use_own] = own[use_own]
+        if self.noise > 0:
+            a = a + self.noise * self.rng.normal(0.0, 1.0, a.shape)
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
+def new_student(env_id: str, config: str | Path | None = None):
+    """An untrained PPO model with the config's architecture and hyperparameters, on the
+    config's number of envs (MuJoCo; one batched core), as `puba-train` would make it."""
+    from stable_baselines3 import PPO
+    from puba_agents.config import load_config
+    from puba_agents.train import make_venv
+    spec = load_config(config, env_id)
+    venv = make_venv(env_id, spec.n_envs, 0, {**spec.env_kwargs, "dynamics": "mujoco"})
+    model = PPO(spec.policy, venv, seed=0, device="cpu", policy_kwargs=spec.policy_kwargs,
+                **spec.ppo_kwargs)
+    return model, venv
+
+
+def fit_student(policy, obs: np.ndarray, labels: np.ndarray, mean: np.ndarray,
+                var: np.ndarray, epochs: int, lr: float, batch: int, seed: int,
+                clip_obs: float = 10.0, epsilon: float = 1e-8) -> float:
+    """Regress the policy's action mean on the labels (MSE), then set its log-std to the
+    log of the remaining error per DoF; returns the last epoch's loss."""
+    import torch
+    g = torch.Generator().manual_seed(int(seed))
+    x = np.clip((obs - mean) / np.sqrt(var + epsilon), -clip_obs, clip_obs)
+    X = torch.as_tensor(x, dtype=torch.float32)
+    Y = torch.as_tensor(labels, dtype=torch.float32)
+    params = list(policy.mlp_extractor.policy_net.parameters()) + \
+        list(policy.action_net.parameters())
+    opt = torch.optim.Adam(params, lr=lr)
+    policy.set_training_mode(True)
+    last = float("nan")
+    for _ in range(int(epochs)):
+        perm = torch.randperm(X.shape[0], generator=g)
+        total, n = 0.0, 0
+        for i in range(0, X.shape[0], batch):
+            idx = perm[i:i + batch]
+            feats = policy.extract_features(X[idx])
+            if isinstance(feats, tuple):
+                feats = feats[0]
+            mu = policy.action_net(policy.mlp_extractor.forward_actor(feats))
+            loss = torch.mean((mu - Y[idx]) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * idx.numel()
+            n += idx.numel()
+        last = total / max(n, 1)
+    policy.set_training_mode(False)
+    # PPO's exploration (and puba-aggregate's stochastic rollouts) start from the student's
+    # own imitation error per DoF rather than the untrained policy's std.
+    with torch.no_grad():
+        feats = policy.extract_features(X)
+        if isinstance(feats, tuple):
+            feats = feats[0]
+        mu = policy.action_net(policy.mlp_extractor.forward_actor(feats))
+        rmse = torch.sqrt(torch.mean((mu.clamp(-1, 1) - Y) ** 2, dim=0))
+        policy.log_std.copy_(torch.log(rmse.clamp(0.05, 0.37)))
+    return last
+
+
+def save_student(model, venv, mean: np.ndarray, var: np.ndarray, count: int, env_id: str,
+                 out: Path) -> None:
+    """`model.zip` + `vecnormalize.pkl` (resumable by PPO) and the pickle-free
+    `policy.pt` + `obs_stats.npz`, like a `puba-train` run folder."""
+    from stable_baselines3.common.vec_env import VecNormalize
+    from puba_agents.policy import NormalizedPolicy
+    out.mkdir(parents=True, exist_ok=True)
+    vn = VecNormalize(venv, training=True, norm_obs=True, norm_reward=True,
+                      gamma=float(model.gamma))
+    vn.obs_rms.mean, vn.obs_rms.var, vn.obs_rms.count = mean.copy(), var.copy(), float(count)
+    for name, save in (("model.zip", model.save), ("vecnormalize.pkl", vn.save)):
+        tmp = out / f".{name}.tmp"
+        save(str(tmp))
+        # SB3 appends ".zip" to a path without it.
+        written = tmp if tmp.exists() else tmp.with_name(tmp.name + ".zip")
+        os.replace(written, out / name)
+    safe = NormalizedPolicy(model.policy, mean, var, env_id=env_id)
+    safe.save(out)
+
+
+def score(env_id: str, policy, episodes: int, seed: int, model_path=None
+          ) -> dict[str, dict[str, float]]:
+    """The student's task scores on both backends (test split)."""
+    from puba_agents.baselines import PolicyController
+    from puba_agents.gap import _task_scores, run
+    return {dyn: _task_scores(run(env_id, PolicyController(policy), episodes, seed=seed,
+                                  dynamics=dyn, model_path=model_path if dyn == "learned"
+                                  else None))
+            for dyn in ("mujoco", "learned")}
+
+
+def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 512,
+            beta_decay: float = 0.5, noise: float = 0.1, epochs: int = 30, lr: float = 1e-3,
+            batch: int = 1024, eval_episodes: int = 200, seed: int = 0,
+            omega: float | None = None, model_path: str | Path | None = None,
+            config: str | Path | None = None, log: Callable[[str], None] = print
+            ) -> list[dict[str, Any]]:
+    """Run (or continue) `iterations` DAgger iterations; returns each one's record.
+
+    Iteration k acts as the teacher with probability beta_decay**k (iteration 0: the teacher
+    alone, with exploration `noise`); later iterations add the noise to the mixture too.
+    """
+    import torch
+    from puba_agents.config import load_config
+    from puba_agents.gap import run
+    from puba_agents.policy import NormalizedPolicy
+    if env_id not in ENV_TASKS:
+        raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(ENV_TASKS)}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(seed)
+    torch.set_num_threads(1)  # the MuJoCo rollouts and IK dominate; one core per run
+    spec = load_config(config, env_id)
+    model, venv = new_student(env_id, config)
+    records: list[dict[str, Any]] = []
+    obs_all: list[np.ndarray] = []
+    lab_all: list[np.ndarray] = []
+    student = None
+    teacher = Teacher(ENV_TASKS[env_id], omega=omega)
+
+    def fit(k: int):
+        """The student fitted to every label so far, saved; and its loss."""
+        X, Y = np.concatenate(obs_all), np.concatenate(lab_all)
+        mean, var = X.mean(0).astype(np.float64), X.var(0).astype(np.float64)
+        loss = fit_student(model.policy, X, Y, mean, var, epochs, lr, batch, seed + k)
+        save_student(model, venv, mean, var, X.shape[0], env_id, out)
+        return NormalizedPolicy(model.policy, mean, var, env_id=env_id), loss
+
+    for k in range(iterations):
+        marker = out / f"iter_{k}.done.json"
+        data_file = out / f"iter_{k}.npz"
+        if marker.exists() and data_file.exists():
+            with np.load(data_file) as z:
+                obs_all.append(z["obs"])
+                lab_all.append(z["labels"])
+            records.append(json.loads(marker.read_text()))
+            log(f"iteration {k}: done before ({records[-1]['scores']})")
+            continue
+        if k > 0 and student is None:  # resuming: the last finished iteration's student
+            if (out / "policy.pt").exists():
+                saved = NormalizedPolicy.load_safe(out / "policy.pt", out / "obs_stats.npz",
+                                                   env_id=env_id)
+                model.policy.load_state_dict(saved.policy.state_dict())
+                student = NormalizedPolicy(model.policy, saved.obs_mean, saved.obs_var,
+                                           env_id=env_id)
+            else:  # only the labels were kept (e.g. copied from another run)
+                student, _ = fit(k - 1)
+        t0 = time.time()
+        beta = beta_decay ** k
+        mixer = DAggerMixer(teacher, student, beta, noise, seed=seed + 1000 * k)
+        roll = run(env_id, mixer, episodes, seed=seed + 100_000 + episodes * k,
+                   dynamics="mujoco", env_kwargs=spec.env_kwargs, pool_split="train")
+        alive = roll.alive[:, :-1].T.reshape(-1)  # the recorded steps are time-major
+        obs = np.concatenate(mixer.obs)[alive]
+        labels = np.concatenate(mixer.labels)[alive]
+        tmp = out / f".iter_{k}.npz.tmp"
+        with open(tmp, "wb") as fh:
+            np.savez(fh, obs=obs, labels=labels)
+        os.replace(tmp, data_file)
+        obs_all.append(obs)
+        lab_all.append(labels)
+        collect_s = time.time() - t0
+        student, loss = fit(k)
+        scores = score(env_id, student, eval_episodes, seed=10_000, model_path=model_path)
+        rec = {"iteration": k, "beta": beta, "samples": int(sum(map(len, obs_all))),
+               "loss": loss,
+               "teacher_saturation": float(np.mean(np.abs(labels) >= 0.999)),
+               "scores": scores, "collect_seconds": collect_s,
+               "seconds": time.time() - t0}
+        tmp = marker.with_name(marker.name + ".tmp")
+        tmp.write_text(json.dumps(rec, indent=2))
+        os.replace(tmp, marker)
+        records.append(rec)
+        log(f"iteration {k}: beta {beta:.3f}, {rec['samples']} labels, loss {loss:.4f}, "
+            f"scores {scores}, {rec['seconds']:.0f} s")
+    teacher.close()
+    venv.close()
+    log(f"student: {(out / 'policy.pt').resolve()} (and model.zip for PPO fine-tuning)")
+    return records
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="puba-distill", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", required=True, choices=sorted(ENV_TASKS))
+    ap.add_argument("--out", required=True, help="folder for the iterations and the student")
+    ap.add_argument("--iterations", type=int, default=6)
+    ap.add_argument("--episodes", type=int, default=512, help="episodes per iteration")
+    ap.add_argument("--beta-decay", type=float, default=0.5,
+                    help="iteration k acts as the teacher with probability beta_decay**k")
+    ap.add_argument("--noise", type=float, default=0.1, help="exploration noise (action units)")
+    ap.add_argument("--epochs", type=int, default=30, help="student epochs per iteration")
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--omega", type=float, default=None,
+                    help="teacher PD natural frequency (rad/s); default "
+                         + ", ".join(f"{k} {v:g}" for k, v in TEACHER_OMEGA.items()))
+    ap.add_argument("--eval-episodes", type=int, default=200)
+    ap.add_argument("--model-path", default=None,
+                    help="dynamics model the student is also scored on (default: shipped)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    for name in ("iterations", "episodes", "epochs", "eval_episodes"):
+        if getattr(args, name) < 1:
+            print(f"puba-distill: error: --{name.replace('_', '-')} must be >= 1",
+                  file=sys.stderr)
+            return 2
+    for name, lo, hi in (("beta_decay", 0.0, 1.0), ("noise", 0.0, 1.0), ("lr", 1e-8, 1.0),
+                         ("omega", 1e-3, 1e3)):
+        v = getattr(args, name)
+        if v is None:
+            continue
+        if not (np.isfinite(v) and lo <= v <= hi):
+            print(f"puba-distill: error: --{name.replace('_', '-')} must lie in [{lo:g}, "
+                  f"{hi:g}], got {v}", file=sys.stderr)
+            return 2
+    try:
+        distill(args.env, args.out, iterations=args.iterations, episodes=args.episodes,
+                beta_decay=args.beta_decay, noise=args.noise, epochs=args.epochs, lr=args.lr,
+                eval_episodes=args.eval_episodes, seed=args.seed, omega=args.omega,
+                model_path=args.model_path)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"puba-distill: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

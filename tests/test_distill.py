@@ -1,0 +1,64 @@
+"""`puba-distill`: the 3D teacher really solves the tasks on physics, and DAgger's student is
+an ordinary, resumable PUBA policy."""
+
+import json
+
+import numpy as np
+import pytest
+
+from puba_agents.distill import Teacher, distill, main
+from puba_agents.evaluate import load_policy
+from puba_agents.gap import _task_scores, run
+
+
+def test_teacher_reaches_on_physics():
+    teacher = Teacher("reach")
+    scores = _task_scores(run("Puba-Reach-v1", teacher, 8, seed=10_000, dynamics="mujoco"))
+    teacher.close()
+    # 97 % of 64 test episodes, final wrist error 2 px; zero torque succeeds in few.
+    assert scores["success"] >= 0.75
+    assert scores["wrist_l2_final"] < 5.0
+
+
+def test_teacher_needs_the_joint_state():
+    teacher = Teacher("track")
+    with pytest.raises(ValueError, match="mujoco"):
+        run("Puba-Track-v1", teacher, 2, seed=0, dynamics="learned")
+    teacher.close()
+
+
+def test_dagger_student_is_a_resumable_policy(tmp_path):
+    out = tmp_path / "reach"
+    recs = distill("Puba-Reach-v1", out, iterations=2, episodes=4, epochs=2, eval_episodes=2,
+                   log=lambda m: None)
+    assert [r["iteration"] for r in recs] == [0, 1]
+    assert recs[0]["beta"] == 1.0 and recs[1]["beta"] == 0.5
+    with np.load(out / "iter_0.npz") as z:
+        obs, labels = z["obs"], z["labels"]
+    # One labelled observation per living step (the teacher rarely lets anyone fall).
+    assert obs.shape[1] == 56 and labels.shape == (obs.shape[0], 14)
+    assert 150 <= obs.shape[0] <= 4 * 50
+    assert np.all(np.abs(labels) <= 1.0) and np.abs(labels).max() > 0.05
+    sizes = [np.load(out / f"iter_{k}.npz")["obs"].shape[0] for k in range(2)]
+    assert recs[1]["samples"] == sum(sizes)
+    for name in ("model.zip", "vecnormalize.pkl", "policy.pt", "obs_stats.npz"):
+        assert (out / name).exists(), name
+    assert not list(out.glob(".*tmp*"))
+    pol = load_policy(str(out), "Puba-Reach-v1")
+    a, _ = pol.predict(obs[:3])
+    assert a.shape == (3, 14) and np.all(np.isfinite(a))
+    # A rerun with more iterations keeps the finished ones and goes on from their student.
+    before = (out / "iter_0.npz").stat().st_mtime_ns
+    recs2 = distill("Puba-Reach-v1", out, iterations=3, episodes=4, epochs=1,
+                    eval_episodes=2, log=lambda m: None)
+    assert (out / "iter_0.npz").stat().st_mtime_ns == before
+    assert recs2[:2] == [json.loads((out / f"iter_{k}.done.json").read_text())
+                         for k in range(2)]
+    assert recs2[2]["samples"] == sum(sizes) + np.load(out / "iter_2.npz")["obs"].shape[0]
+
+
+def test_cli_refuses_bad_arguments(capsys, tmp_path):
+    assert main(["--env", "Puba-Track-v1", "--out", str(tmp_path), "--iterations", "0"]) == 2
+    assert "--iterations" in capsys.readouterr().err
+    assert main(["--env", "Puba-Track-v1", "--out", str(tmp_path), "--noise", "nan"]) == 2
+    assert "--noise" in capsys.readouterr().err
