@@ -150,7 +150,8 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
                log: Callable[[str], None] = _log) -> list[dict[str, Any]]:
     """Run (or resume) `rounds` rounds; returns the per-round reports.
 
-    `policy_steps`: PPO steps added per round, for both policies or per env id.
+    `policy_steps`: PPO steps added per round, for both policies or per env id; with 0 a
+    policy is kept as it is (the round then refits only the model to it).
     """
     from puba_agents.gap import format_report, gap_report
     from puba_env.agent import ProxyAgent
@@ -226,10 +227,11 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
                                             ("stop_reason", "epochs", "best_val",
                                              "train_seconds")})
         cur_model = dyn_dir / "best.pt"
-        # 4. policies, one process each
+        # 4. policies, one process each (a policy given no steps is kept as it is)
+        trained = [e for e in ENVS if steps[e] > 0]
         if _done(rdir / "policies.done.json") is None:
             jobs = []
-            for env_id in ENVS:
+            for env_id in trained:
                 with zipfile.ZipFile(_policy_zip(cur_pol[env_id])) as z:
                     meta = json.loads(z.read("data").decode()) if "data" in z.namelist() else {}
                 prev = int(meta.get("num_timesteps", 0))
@@ -239,12 +241,16 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
                                  timesteps=prev + steps[env_id], model_path=str(cur_model),
                                  out=str(rdir / f"ppo_{env_id}"), seed=seed + k,
                                  progress=False, threads=1, trust_pickle=True))
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(len(jobs)) as pool:
-                results = pool.map(_train_policy, jobs)
+            results = []
+            if jobs:
+                ctx = mp.get_context("spawn")
+                with ctx.Pool(len(jobs)) as pool:
+                    results = pool.map(_train_policy, jobs)
             _mark(rdir / "policies.done.json", {"results": results})
             log(f"round {k}: policies {results}")
-        cur_pol = {e: rdir / f"ppo_{e}" for e in ENVS}
+        # The policies this round trained (also when it ran with other settings before).
+        cur_pol.update({e: rdir / f"ppo_{e}" for e in ENVS
+                        if (rdir / f"ppo_{e}" / "model.zip").exists()})
         # 5. report
         reports.append(report(rdir, k))
         log(f"round {k} finished in {(time.time() - t0) / 60:.1f} min")
@@ -295,7 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--focus-share", type=float, default=0.4,
                     help="share of each dynamics epoch drawn from the policy rollouts")
     ap.add_argument("--policy-steps", type=float, default=1_000_000,
-                    help="PPO steps added to each policy per round")
+                    help="PPO steps added to each policy per round (0: keep the policies, "
+                         "refit only the model to them)")
     ap.add_argument("--reach-steps", type=float, default=None,
                     help="steps for the Reach policy instead (it trains about twice as fast as "
                          "Track, so more steps fill the time Track takes)")

@@ -9,15 +9,20 @@ student to all labels so far. The student has the PPO policy's architecture and
 observation, so the result is an ordinary PUBA policy: it exports like one, and `puba-train
 --resume` or `puba-aggregate` can fine-tune it.
 
-The teacher acts from the true joint state, and only from what the student can also see
-(the state and the targets, never the step count), so that its labels are a function the
-student can learn. Its reference is solved once per episode from the true start pose by 2D
-IK with the wrist depths held (as the baseline does): for Track the pose of every step's
-wrist targets, which the student sees coming in its preview; for Reach the one pose with
-the wrists at the targets, approached by a softer, critically damped PD. The PD controller
-compensates gravity and the joint springs; its torques, divided by the torque limits and
-clipped, are the labels. The students' rollouts keep the env's training conditions, random
-pushes included.
+The teacher acts from the true joint state, and from nothing the student cannot also see
+(the state and the targets, never the step count or a plan made at the start), so that its
+labels are a function the student can learn. For Track it solves, every step and from the
+current pose, the 2D IK of the farthest wrist targets the observation previews (6 steps
+ahead) with the wrist depths held, and a PD controller pulls toward that pose: 2.6 px on 64
+test episodes on MuJoCo. (The baseline's plan, made once from the start, tracks to 5.0 px
+but taught a student that tracked to 9.7 px; a teacher that aimed at the next target with
+the velocity of the one after as feed forward tracked to 2.1 px, but its labels were too
+jittery to learn: 11.2 px.)
+For Reach it solves the pose with the wrists at the targets once per episode (it depends on
+the targets far more than on the start) and approaches it with a softer, critically damped
+PD. The controller compensates gravity and the joint springs; its torques, divided by the
+torque limits and clipped, are the labels. The students' rollouts keep the env's training
+conditions, random pushes included.
 
 Each iteration leaves `iter_K.npz` (observations, labels) and `iter_K.done.json` (scores)
 in OUT; a rerun continues after the last finished iteration.
@@ -38,18 +43,24 @@ from typing import Any, Callable
 import numpy as np
 
 from puba_agents.gap import ENV_TASKS
+from puba_env.envs.tasks import PREVIEW
 
 #: Teacher PD natural frequencies (rad/s). For Track the baseline's 24 tracks best but
 #: saturates about a fifth of its torques; 16 saturates 0.2 % for 5.0 px on 64 test
 #: episodes. For Reach, 8 settles on the targets within the 50 steps without saturating.
 TEACHER_OMEGA = {"track": 16.0, "reach": 8.0}
+#: Track: the teacher aims at the farthest target the observation previews (steps ahead).
+LOOKAHEAD = PREVIEW + 1
 
 
 class Teacher:
-    """IK reference + PD control on the MuJoCo backend's true joint state (`act(obs, core)`).
+    """IK + PD control on the MuJoCo backend's true joint state (`act(obs, core)`).
 
-    The reference of every env is solved at its first step (core.t == 0), so the teacher
-    follows episodes that `puba_agents.gap.run` starts all at once.
+    Reach: the pose with the wrists at the targets is solved once per episode (at core.t == 0)
+    and approached by a critically damped PD. Track: every step, the pose that puts the
+    wrists on the target `LOOKAHEAD` steps ahead is solved from the current pose, with the
+    current wrist depths held, and the PD pulls toward it (aiming ahead makes up for the PD's
+    lag). Both are functions of the current state and of targets the observation shows.
     """
 
     def __init__(self, task: str, omega: float | None = None) -> None:
@@ -62,22 +73,37 @@ class Teacher:
         self.ref: np.ndarray | None = None
         self.name = "teacher"
 
-    def _wrist_paths(self, core) -> np.ndarray:
-        """Wrist targets (N, L, 2, 2) px for the reference, index 0 = the start: every
-        step's for Track, the start and the goal for Reach."""
-        from puba_agents.evaluate import _all_targets
-        goal = _all_targets(core)
-        return goal if self.task == "track" else goal[:, :2]
+    def _track_reference(self, core) -> np.ndarray:
+        """Joint angles (N, nq) that put the wrists on the farthest target the observation
+        shows, solved from the current pose."""
+        from puba_env.pool import WRISTS
+        b, a = self.base, self.base.agent
+        w = list(WRISTS)
+        q, kp = core.backend.qpos, core.x
+        n = np.arange(q.shape[0])
+        goal_px = core._target_points()[n, core.t + LOOKAHEAD]
+        q_ref = np.empty_like(q)
+        for i in range(q.shape[0]):
+            depth = np.full(kp.shape[1], np.nan)
+            depth[w] = a.camera.depth(a.landmarks(q[i])[w])
+            goal = kp[i].copy()
+            goal[w] = goal_px[i]
+            q_ref[i] = b.ik.solve_2d(goal, q_init=q[i], q_prior=q[i], weights=b.weights,
+                                     depths=depth, restarts=0).qpos
+        return q_ref
 
     def act(self, obs: np.ndarray, core) -> np.ndarray:
         if core.backend.name != "mujoco":
             raise ValueError("the teacher needs the joint state: run it with dynamics='mujoco'")
-        t = core.t
-        if self.ref is None or np.any(t == 0):
-            self.ref = self.base.reference(core.backend.qpos.copy(), self._wrist_paths(core))
-        k = np.minimum(t + 1, self.ref.shape[1] - 1)
-        tau = self.base._pd(core.backend.qpos, core.backend.qvel,
-                            self.ref[np.arange(t.size), k])
+        q, v = core.backend.qpos, core.backend.qvel
+        if self.task == "track":
+            q_ref = self._track_reference(core)
+        else:
+            if self.ref is None or np.any(core.t == 0):
+                from puba_agents.evaluate import _all_targets
+                self.ref = self.base.reference(q.copy(), _all_targets(core)[:, :2])[:, 1]
+            q_ref = self.ref
+        tau = self.base._pd(q, v, q_ref)
         return np.clip(tau / core.torque_limit, -1.0, 1.0).astype(np.float32)
 
     def close(self) -> None:
@@ -110,15 +136,20 @@ class DAggerMixer:
         return np.clip(a, -1.0, 1.0).astype(np.float32)
 
 
-def new_student(env_id: str, config: str | Path | None = None):
-    """An untrained PPO model with the config's architecture and hyperparameters, on the
-    config's number of envs (MuJoCo; one batched core), as `puba-train` would make it."""
+def new_student(env_id: str, config: str | Path | None = None,
+                net_arch: list[int] | None = None):
+    """An untrained PPO model with the config's hyperparameters and architecture (or hidden
+    layers `net_arch` for actor and critic), on the config's number of envs (MuJoCo; one
+    batched core), as `puba-train` would make it."""
     from stable_baselines3 import PPO
     from puba_agents.config import load_config
     from puba_agents.train import make_venv
     spec = load_config(config, env_id)
     venv = make_venv(env_id, spec.n_envs, 0, {**spec.env_kwargs, "dynamics": "mujoco"})
-    model = PPO(spec.policy, venv, seed=0, device="cpu", policy_kwargs=spec.policy_kwargs,
+    kwargs = dict(spec.policy_kwargs or {})
+    if net_arch is not None:
+        kwargs["net_arch"] = dict(pi=list(net_arch), vf=list(net_arch))
+    model = PPO(spec.policy, venv, seed=0, device="cpu", policy_kwargs=kwargs,
                 **spec.ppo_kwargs)
     return model, venv
 
@@ -199,10 +230,11 @@ def score(env_id: str, policy, episodes: int, seed: int, model_path=None
 
 
 def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 512,
-            beta_decay: float = 0.5, noise: float = 0.1, epochs: int = 30, lr: float = 1e-3,
+            beta_decay: float = 0.5, noise: float = 0.1, epochs: int = 60, lr: float = 1e-3,
             batch: int = 1024, eval_episodes: int = 200, seed: int = 0,
             omega: float | None = None, model_path: str | Path | None = None,
-            config: str | Path | None = None, log: Callable[[str], None] = print
+            config: str | Path | None = None, net_arch: list[int] | None = None,
+            log: Callable[[str], None] = print
             ) -> list[dict[str, Any]]:
     """Run (or continue) `iterations` DAgger iterations; returns each one's record.
 
@@ -220,7 +252,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
     torch.manual_seed(seed)
     torch.set_num_threads(1)  # the MuJoCo rollouts and IK dominate; one core per run
     spec = load_config(config, env_id)
-    model, venv = new_student(env_id, config)
+    model, venv = new_student(env_id, config, net_arch)
     records: list[dict[str, Any]] = []
     obs_all: list[np.ndarray] = []
     lab_all: list[np.ndarray] = []
@@ -298,7 +330,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--beta-decay", type=float, default=0.5,
                     help="iteration k acts as the teacher with probability beta_decay**k")
     ap.add_argument("--noise", type=float, default=0.1, help="exploration noise (action units)")
-    ap.add_argument("--epochs", type=int, default=30, help="student epochs per iteration")
+    ap.add_argument("--epochs", type=int, default=60, help="student epochs per iteration")
+    ap.add_argument("--net-arch", default=None, metavar="W,W,...",
+                    help="hidden layers of the student's actor and critic (default: the PPO "
+                         "config's)")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--omega", type=float, default=None,
                     help="teacher PD natural frequency (rad/s); default "
@@ -322,11 +357,21 @@ def main(argv: list[str] | None = None) -> int:
             print(f"puba-distill: error: --{name.replace('_', '-')} must lie in [{lo:g}, "
                   f"{hi:g}], got {v}", file=sys.stderr)
             return 2
+    net_arch = None
+    if args.net_arch is not None:
+        try:
+            net_arch = [int(w) for w in args.net_arch.split(",")]
+        except ValueError:
+            net_arch = []
+        if not net_arch or min(net_arch) < 1:
+            print(f"puba-distill: error: --net-arch must be positive layer widths like "
+                  f"256,256, got {args.net_arch!r}", file=sys.stderr)
+            return 2
     try:
         distill(args.env, args.out, iterations=args.iterations, episodes=args.episodes,
                 beta_decay=args.beta_decay, noise=args.noise, epochs=args.epochs, lr=args.lr,
                 eval_episodes=args.eval_episodes, seed=args.seed, omega=args.omega,
-                model_path=args.model_path)
+                model_path=args.model_path, net_arch=net_arch)
     except (FileNotFoundError, ValueError) as exc:
         print(f"puba-distill: error: {exc}", file=sys.stderr)
         return 2

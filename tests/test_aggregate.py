@@ -69,6 +69,15 @@ def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies):
     stamp = (r1 / "dyn" / "best.pt").stat().st_mtime_ns
     assert main(args) == 0
     assert (r1 / "dyn" / "best.pt").stat().st_mtime_ns == stamp
+    # With no policy steps a round refits only the model and keeps the policies.
+    more = [a if a != "1" else "2" for a in args]
+    more[more.index("--policy-steps") + 1] = "0"
+    assert main(more) == 0
+    r2 = tmp_path / "agg" / "round_2"
+    assert (r2 / "dyn" / "best.pt").exists() and not list(r2.glob("ppo_*"))
+    rep2 = json.loads((r2 / "report.done.json").read_text())
+    assert rep2["policies_dirs"] == {e: str(r1 / f"ppo_{e}") for e in rep["policies"]}
+    assert rep2["model"] == str(r2 / "dyn" / "best.pt")
 
 
 def test_bad_arguments_are_refused(capsys):

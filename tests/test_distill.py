@@ -20,6 +20,14 @@ def test_teacher_reaches_on_physics():
     assert scores["wrist_l2_final"] < 5.0
 
 
+def test_teacher_tracks_on_physics():
+    teacher = Teacher("track")
+    tracked = _task_scores(run("Puba-Track-v1", teacher, 6, seed=10_000, dynamics="mujoco"))
+    teacher.close()
+    # 2.1 px on 64 test episodes; zero torque is at about 29 px.
+    assert tracked["wrist_l2"] < 5.0
+
+
 def test_teacher_needs_the_joint_state():
     teacher = Teacher("track")
     with pytest.raises(ValueError, match="mujoco"):
@@ -62,3 +70,5 @@ def test_cli_refuses_bad_arguments(capsys, tmp_path):
     assert "--iterations" in capsys.readouterr().err
     assert main(["--env", "Puba-Track-v1", "--out", str(tmp_path), "--noise", "nan"]) == 2
     assert "--noise" in capsys.readouterr().err
+    assert main(["--env", "Puba-Reach-v1", "--out", str(tmp_path), "--net-arch", "256,x"]) == 2
+    assert "--net-arch" in capsys.readouterr().err
