@@ -234,7 +234,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
             batch: int = 1024, eval_episodes: int = 200, seed: int = 0,
             omega: float | None = None, model_path: str | Path | None = None,
             config: str | Path | None = None, net_arch: list[int] | None = None,
-            log: Callable[[str], None] = print
+            command: str | None = None, log: Callable[[str], None] = print
             ) -> list[dict[str, Any]]:
     """Run (or continue) `iterations` DAgger iterations; returns each one's record.
 
@@ -316,6 +316,17 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
             f"scores {scores}, {rec['seconds']:.0f} s")
     teacher.close()
     venv.close()
+    # What puba-export-policy records in the shipped policies' info.json.
+    summary = {"env_id": env_id, "method": "puba-distill: DAgger from the IK + PD teacher on "
+               "MuJoCo physics", "command": command, "seed": seed,
+               "teacher_omega": teacher.omega, "net_arch": net_arch,
+               "samples": records[-1]["samples"] if records else 0,
+               "seconds": float(sum(r["seconds"] for r in records)),
+               "iterations": [{k: r[k] for k in ("iteration", "beta", "samples", "loss",
+                                                  "scores", "seconds")} for r in records]}
+    tmp = out / ".train_summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2))
+    os.replace(tmp, out / "train_summary.json")
     log(f"student: {(out / 'policy.pt').resolve()} (and model.zip for PPO fine-tuning)")
     return records
 
@@ -371,7 +382,9 @@ def main(argv: list[str] | None = None) -> int:
         distill(args.env, args.out, iterations=args.iterations, episodes=args.episodes,
                 beta_decay=args.beta_decay, noise=args.noise, epochs=args.epochs, lr=args.lr,
                 eval_episodes=args.eval_episodes, seed=args.seed, omega=args.omega,
-                model_path=args.model_path, net_arch=net_arch)
+                model_path=args.model_path, net_arch=net_arch,
+                command=" ".join(["puba-distill", *(argv if argv is not None
+                                                    else sys.argv[1:])]))
     except (FileNotFoundError, ValueError) as exc:
         print(f"puba-distill: error: {exc}", file=sys.stderr)
         return 2

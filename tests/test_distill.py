@@ -49,6 +49,8 @@ def test_dagger_student_is_a_resumable_policy(tmp_path):
     assert np.all(np.abs(labels) <= 1.0) and np.abs(labels).max() > 0.05
     sizes = [np.load(out / f"iter_{k}.npz")["obs"].shape[0] for k in range(2)]
     assert recs[1]["samples"] == sum(sizes)
+    summary = json.loads((out / "train_summary.json").read_text())
+    assert summary["env_id"] == "Puba-Reach-v1" and len(summary["iterations"]) == 2
     for name in ("model.zip", "vecnormalize.pkl", "policy.pt", "obs_stats.npz"):
         assert (out / name).exists(), name
     assert not list(out.glob(".*tmp*"))
