@@ -38,7 +38,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-ENVS = ("Puba-Reach-v1", "Puba-Track-v1")
+ENVS = ("Puba-Reach-v2", "Puba-Track-v2")
 #: Pushes while collecting: the waist (as the paper's perturbation) and the neck (head pushes).
 COLLECT_PUSH = {"prob": 0.5, "magnitude": [50.0, 300.0], "duration": [3, 15], "start": [2, 40],
                 "joints": ["waist_lateral", "waist_twist", "waist_flex", "neck_flex",
@@ -267,7 +267,7 @@ def rounds_table(reports: list[dict[str, Any]]) -> str:
             "L2 synthetic / mocap / idle (px) |")
     lines = [head, "|---|---|---|---|---|---|---|---|"]
     for r in reports:
-        re_, tr = r["policies"]["Puba-Reach-v1"], r["policies"]["Puba-Track-v1"]
+        re_, tr = r["policies"]["Puba-Reach-v2"], r["policies"]["Puba-Track-v2"]
 
         def worst(rec):
             return max(rec["closed_learned_replay_mujoco_px"],
@@ -331,11 +331,11 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     try:
         run_rounds(args.data, args.out, args.rounds, args.model,
-                   {"Puba-Reach-v1": Path(args.reach), "Puba-Track-v1": Path(args.track)},
+                   {"Puba-Reach-v2": Path(args.reach), "Puba-Track-v2": Path(args.track)},
                    episodes=args.episodes, noise=args.noise, dyn_minutes=args.dyn_minutes,
                    dyn_lr=args.dyn_lr,
-                   policy_steps={"Puba-Reach-v1": int(args.reach_steps),
-                                 "Puba-Track-v1": int(args.track_steps)},
+                   policy_steps={"Puba-Reach-v2": int(args.reach_steps),
+                                 "Puba-Track-v2": int(args.track_steps)},
                    focus_share=args.focus_share,
                    report_episodes=args.report_episodes, seed=args.seed)
     except (FileNotFoundError, ValueError) as exc:

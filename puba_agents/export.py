@@ -3,7 +3,7 @@
 `puba-train --export DIR` calls `export_policy` on the model it has just trained. An existing
 Stable-Baselines3 run (a model zip and its VecNormalize pickle) is converted with
 
-    puba-export-policy runs/ppo/reach96 --env Puba-Reach-v1 --out puba_agents/pretrained --trust-pickle
+    puba-export-policy runs/ppo/reach96 --env Puba-Reach-v2 --out puba_agents/pretrained --trust-pickle
 
 which unpickles the run's files once (hence `--trust-pickle`: only for runs you made or
 trust) and writes `<name>_policy.pt` and `<name>_obs_stats.npz`, which load without running
@@ -28,17 +28,21 @@ def export_policy(policy: NormalizedPolicy, env_id: str, dest: str | Path,
                   summary: dict[str, Any] | None = None,
                   curves: str | Path | None = None) -> tuple[Path, Path | None]:
     """Write `policy` under the names `pretrained(env_id, directory=dest)` reads; record
-    `summary` in `dest/info.json` and copy the learning-curve plot if given."""
+    `summary` in `dest/info.json` and copy the learning-curve plot if given (what the folder
+    held for the env id before is replaced, never left beside the new policy)."""
     from puba_agents.shipped import short_name
     name = short_name(env_id)
     dest = Path(dest)
     policy.env_id = env_id.split(":")[-1]
     files = policy.save(dest, name)
+    plot = dest / f"{name}_learning_curves.png"
     if curves is not None and Path(curves).exists():
-        shutil.copyfile(curves, dest / f"{name}_learning_curves.png")
+        shutil.copyfile(curves, plot)
+    elif plot.exists():  # another policy's curves (e.g. a distilled one has none)
+        plot.unlink()
     info_file = dest / "info.json"
     info = json.loads(info_file.read_text()) if info_file.exists() else {}
-    info[policy.env_id] = summary or info.get(policy.env_id, {})
+    info[policy.env_id] = summary or {}
     tmp = info_file.with_name(f".info.json.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
     os.replace(tmp, info_file)
@@ -87,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("src", help="an SB3 run folder (model.zip + vecnormalize.pkl) or model zip")
-    p.add_argument("--env", required=True, help="Puba-Reach-v1 or Puba-Track-v1")
+    p.add_argument("--env", required=True, help="Puba-Reach-v2 or Puba-Track-v2")
     p.add_argument("--out", required=True, metavar="DIR", help="destination folder")
     p.add_argument("--vecnormalize", default=None, help="VecNormalize pickle (default: found "
                    "beside the zip)")
