@@ -267,7 +267,9 @@ def rounds_table(reports: list[dict[str, Any]]) -> str:
             "L2 synthetic / mocap / idle (px) |")
     lines = [head, "|---|---|---|---|---|---|---|---|"]
     for r in reports:
-        re_, tr = r["policies"]["Puba-Reach-v2"], r["policies"]["Puba-Track-v2"]
+        # By task, so that reports written under an earlier env version still read.
+        by_task = {k.rsplit("-", 1)[0]: v for k, v in r["policies"].items()}
+        re_, tr = by_task["Puba-Reach"], by_task["Puba-Track"]
 
         def worst(rec):
             return max(rec["closed_learned_replay_mujoco_px"],

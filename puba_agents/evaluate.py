@@ -290,7 +290,7 @@ def markdown_table(res: dict[str, Any]) -> str:
     lines = [f"{res['env_id']}, dynamics={res['dynamics']}, {res['episodes']} test episodes "
              f"(wrist errors in px, mean over steps and both wrists)", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    names = {"ppo": "PUBA (PPO)", "sim3d": "3D simulation", "zero": "zero torque",
+    names = {"ppo": "PUBA policy", "sim3d": "3D simulation", "zero": "zero torque",
              "random": "random torque"}
     for method, by in res["results"].items():
         row = [names.get(method, method)]
