@@ -38,7 +38,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-ENVS = ("Puba-Reach-v2", "Puba-Track-v2")
+from puba_agents.gap import ENV_TASKS
+
+ENVS = tuple(ENV_TASKS)
 #: Pushes while collecting: the waist (as the paper's perturbation) and the neck (head pushes).
 COLLECT_PUSH = {"prob": 0.5, "magnitude": [50.0, 300.0], "duration": [3, 15], "start": [2, 40],
                 "joints": ["waist_lateral", "waist_twist", "waist_flex", "neck_flex",

@@ -27,7 +27,7 @@ conditions, random pushes included.
 Each iteration leaves `iter_K.npz` (observations, labels) and `iter_K.done.json` (scores)
 in OUT; a rerun continues after the last finished iteration.
 
-    puba-distill --env Puba-Track-v2 --out runs/distill/track --iterations 6 --episodes 512
+    puba-distill --env Puba-Track-v2 --out runs/distill/track --iterations 5 --episodes 512
 """
 
 from __future__ import annotations
@@ -45,9 +45,9 @@ import numpy as np
 from puba_agents.gap import ENV_TASKS
 from puba_env.envs.tasks import PREVIEW
 
-#: Teacher PD natural frequencies (rad/s). For Track the baseline's 24 tracks best but
-#: saturates about a fifth of its torques; 16 saturates 0.2 % for 5.0 px on 64 test
-#: episodes. For Reach, 8 settles on the targets within the 50 steps without saturating.
+#: Teacher PD natural frequencies (rad/s). For Track the baseline's 24 saturates about a
+#: fifth of its torques; at 16 the teacher below saturates 0.4 % and tracks to 2.6 px (64
+#: test episodes). For Reach, 8 settles on the targets within the 50 steps without saturating.
 TEACHER_OMEGA = {"track": 16.0, "reach": 8.0}
 #: Track: the teacher aims at the farthest target the observation previews (steps ahead).
 LOOKAHEAD = PREVIEW + 1

@@ -51,8 +51,8 @@ class Episodes:
 
 
 def _core(env_id: str, n: int, dynamics: str, model_path, pushes, env_kwargs):
+    from puba_agents.gap import ENV_TASKS as tasks
     from puba_env.envs.core import PubaCore, make_config
-    tasks = {"Puba-Reach-v2": "reach", "Puba-Track-v2": "track"}
     if env_id not in tasks:
         raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(tasks)}")
     task = tasks[env_id]
