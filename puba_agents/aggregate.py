@@ -335,11 +335,10 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     try:
         run_rounds(args.data, args.out, args.rounds, args.model,
-                   {"Puba-Reach-v2": Path(args.reach), "Puba-Track-v2": Path(args.track)},
+                   dict(zip(ENVS, (Path(args.reach), Path(args.track)))),
                    episodes=args.episodes, noise=args.noise, dyn_minutes=args.dyn_minutes,
                    dyn_lr=args.dyn_lr,
-                   policy_steps={"Puba-Reach-v2": int(args.reach_steps),
-                                 "Puba-Track-v2": int(args.track_steps)},
+                   policy_steps=dict(zip(ENVS, (int(args.reach_steps), int(args.track_steps)))),
                    focus_share=args.focus_share,
                    report_episodes=args.report_episodes, seed=args.seed)
     except (FileNotFoundError, ValueError) as exc:

@@ -155,14 +155,13 @@ def new_student(env_id: str, config: str | Path | None = None,
 
 
 def fit_student(policy, obs: np.ndarray, labels: np.ndarray, mean: np.ndarray,
-                var: np.ndarray, epochs: int, lr: float, batch: int, seed: int,
-                clip_obs: float = 10.0, epsilon: float = 1e-8) -> float:
+                var: np.ndarray, epochs: int, lr: float, batch: int, seed: int) -> float:
     """Regress the policy's action mean on the labels (MSE), then set its log-std to the
     log of the remaining error per DoF; returns the last epoch's loss."""
     import torch
+    from puba_agents.policy import NormalizedPolicy
     g = torch.Generator().manual_seed(int(seed))
-    x = np.clip((obs - mean) / np.sqrt(var + epsilon), -clip_obs, clip_obs)
-    X = torch.as_tensor(x, dtype=torch.float32)
+    X = torch.as_tensor(NormalizedPolicy(policy, mean, var).normalize(obs))
     Y = torch.as_tensor(labels, dtype=torch.float32)
     params = list(policy.mlp_extractor.policy_net.parameters()) + \
         list(policy.action_net.parameters())
@@ -174,10 +173,7 @@ def fit_student(policy, obs: np.ndarray, labels: np.ndarray, mean: np.ndarray,
         total, n = 0.0, 0
         for i in range(0, X.shape[0], batch):
             idx = perm[i:i + batch]
-            feats = policy.extract_features(X[idx])
-            if isinstance(feats, tuple):
-                feats = feats[0]
-            mu = policy.action_net(policy.mlp_extractor.forward_actor(feats))
+            mu = policy.get_distribution(X[idx]).distribution.mean
             loss = torch.mean((mu - Y[idx]) ** 2)
             opt.zero_grad()
             loss.backward()
@@ -189,10 +185,7 @@ def fit_student(policy, obs: np.ndarray, labels: np.ndarray, mean: np.ndarray,
     # PPO's exploration (and puba-aggregate's stochastic rollouts) start from the student's
     # own imitation error per DoF rather than the untrained policy's std.
     with torch.no_grad():
-        feats = policy.extract_features(X)
-        if isinstance(feats, tuple):
-            feats = feats[0]
-        mu = policy.action_net(policy.mlp_extractor.forward_actor(feats))
+        mu = policy.get_distribution(X).distribution.mean
         rmse = torch.sqrt(torch.mean((mu.clamp(-1, 1) - Y) ** 2, dim=0))
         policy.log_std.copy_(torch.log(rmse.clamp(0.05, 0.37)))
     return last
@@ -245,6 +238,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
     from puba_agents.config import load_config
     from puba_agents.gap import run
     from puba_agents.policy import NormalizedPolicy
+    from puba_env.dataset import write_json_atomic, write_npz_atomic
     if env_id not in ENV_TASKS:
         raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(ENV_TASKS)}")
     out = Path(out)
@@ -294,10 +288,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
         alive = roll.alive[:, :-1].T.reshape(-1)  # the recorded steps are time-major
         obs = np.concatenate(mixer.obs)[alive]
         labels = np.concatenate(mixer.labels)[alive]
-        tmp = out / f".iter_{k}.npz.tmp"
-        with open(tmp, "wb") as fh:
-            np.savez(fh, obs=obs, labels=labels)
-        os.replace(tmp, data_file)
+        write_npz_atomic(data_file, obs=obs, labels=labels)
         obs_all.append(obs)
         lab_all.append(labels)
         collect_s = time.time() - t0
@@ -308,9 +299,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
                "teacher_saturation": float(np.mean(np.abs(labels) >= 0.999)),
                "scores": scores, "collect_seconds": collect_s,
                "seconds": time.time() - t0}
-        tmp = marker.with_name(marker.name + ".tmp")
-        tmp.write_text(json.dumps(rec, indent=2))
-        os.replace(tmp, marker)
+        write_json_atomic(marker, rec)
         records.append(rec)
         log(f"iteration {k}: beta {beta:.3f}, {rec['samples']} labels, loss {loss:.4f}, "
             f"scores {scores}, {rec['seconds']:.0f} s")
@@ -324,9 +313,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
                "seconds": float(sum(r["seconds"] for r in records)),
                "iterations": [{k: r[k] for k in ("iteration", "beta", "samples", "loss",
                                                   "scores", "seconds")} for r in records]}
-    tmp = out / ".train_summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2))
-    os.replace(tmp, out / "train_summary.json")
+    write_json_atomic(out / "train_summary.json", summary)
     log(f"student: {(out / 'policy.pt').resolve()} (and model.zip for PPO fine-tuning)")
     return records
 
