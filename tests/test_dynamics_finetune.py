@@ -1,11 +1,15 @@
-"""Fine-tuning: re-normalising a GRU to new data ranges keeps what it computes."""
+"""Fine-tuning: re-normalising a GRU to new data ranges, or widening it, keeps what it
+computes."""
 
 import copy
 
 import numpy as np
 import torch
 
-from puba_env.dynamics.model import ModelConfig, NormStats, build_model, renormalize, rollout_loss
+import pytest
+
+from puba_env.dynamics.model import (ModelConfig, NormStats, build_model, renormalize,
+                                     rollout_loss, widen)
 
 
 def _norm(scale: float, shift: float) -> NormStats:
@@ -38,6 +42,56 @@ def test_renormalize_keeps_the_function():
     assert float((xa - xc).abs().mean()) > float((xa - xb).abs().mean())
 
 
+@pytest.mark.parametrize("layers", [1, 2])
+def test_widen_keeps_the_function_and_the_new_units_learn(layers):
+    torch.manual_seed(0)
+    small = build_model(ModelConfig(hidden_size=12, action_size=6, num_layers=layers),
+                        _norm(1.0, 0.0)).eval()
+    big = widen(small, ModelConfig(hidden_size=20, action_size=10, num_layers=layers)).eval()
+    assert big.config.hidden_size == 20 and big.fc_a.out_features == 10
+    x0 = torch.rand(4, 13, 2) * 100 + 80
+    dx0 = torch.randn(4, 13, 2) * 0.3
+    a = torch.randn(4, 20, 14) * 2
+    with torch.no_grad():
+        xa, _ = small.rollout(x0, dx0, a)
+        xb, _ = big.rollout(x0, dx0, a)
+    assert torch.allclose(xa, xb, atol=1e-5)
+    # The new units are alive and the weights out of them get gradients.
+    h = big.initial_hidden(x0, dx0)
+    assert float(h[:, :, 12:].detach().abs().mean()) > 1e-4
+    x = torch.cat([x0[:, None], xa + 1.0], dim=1)
+    dx = torch.cat([dx0[:, None], x[:, 1:] - x[:, :-1]], dim=1)
+    loss, _ = rollout_loss(big, x, dx, a)
+    loss.backward()
+    assert float(big.fc_dx.weight.grad[:, 12:].abs().sum()) > 0
+    assert float(big.gru.weight_hh_l0.grad[:12, 12:].abs().sum()) > 0
+    with pytest.raises(ValueError, match="shrink"):
+        widen(big, ModelConfig(hidden_size=12, action_size=6, num_layers=layers))
+    with pytest.raises(ValueError, match="only hidden_size"):
+        widen(small, ModelConfig(hidden_size=20, action_size=10, num_layers=layers + 1))
+    with pytest.raises(TypeError):
+        widen(small, ModelConfig(arch="mlp", hidden_size=20, num_layers=layers))
+
+
+def test_training_widens_a_smaller_init(tmp_path):
+    from puba_env.dynamics.checkpoint import load_checkpoint
+    from puba_env.dynamics.toydata import make_toy_dataset
+    from puba_env.dynamics.train import TrainConfig, train
+    data = make_toy_dataset(tmp_path / "data", episodes=12, length=30, seed=0)
+    base = dict(data=str(data), epochs=1, epoch_windows=20, window=10, batch=10,
+                progress=False, val_max_windows=8, threads=1)
+    train(TrainConfig(out=str(tmp_path / "small"), hidden=8, action_size=4, **base))
+    logs: list[str] = []
+    train(TrainConfig(out=str(tmp_path / "big"), hidden=16, action_size=8,
+                      init=str(tmp_path / "small" / "best.pt"), **base), log=logs.append)
+    assert any("widened" in m and "8 -> 16" in m for m in logs)
+    assert load_checkpoint(tmp_path / "big" / "best.pt").config.hidden_size == 16
+    from puba_env.dynamics.checkpoint import CheckpointError
+    with pytest.raises(CheckpointError, match="cannot start from it"):
+        train(TrainConfig(out=str(tmp_path / "mlp"), arch="mlp",
+                          init=str(tmp_path / "small" / "best.pt"), **base))
+
+
 def test_dx_loss_scale_weighs_offsets():
     m = build_model(ModelConfig(hidden_size=8, action_size=4), _norm(1.0, 0.0))
     x = torch.rand(2, 6, 13, 2) * 100
@@ -49,8 +103,6 @@ def test_dx_loss_scale_weighs_offsets():
 
 
 def test_focus_share_draws_windows_from_the_focus_sources(tmp_path):
-    import pytest
-
     from puba_env.dynamics.toydata import make_toy_dataset
     from puba_env.dynamics.train import TrainConfig, train
     data = make_toy_dataset(tmp_path / "data", episodes=18, length=40, seed=0)

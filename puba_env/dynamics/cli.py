@@ -54,7 +54,13 @@ def _train(args: argparse.Namespace) -> int:
                       tensorboard=args.tensorboard, threads=args.threads, seed=args.seed,
                       progress=not args.no_progress, val_stride=args.val_stride,
                       bone_weight=args.bone_weight, init=args.init,
-                      dx_loss_quantile=quantile)
+                      dx_loss_quantile=quantile,
+                      focus_sources=tuple(args.focus_sources) if args.focus_sources else None,
+                      focus_share=args.focus_share if args.focus_sources else 0.0)
+    if not 0.0 <= args.focus_share < 1.0:
+        print(f"puba-dynamics: error: --focus-share must lie in [0, 1), got "
+              f"{args.focus_share}", file=sys.stderr)
+        return 2
     if cfg.dx_loss_quantile is not None and not 0.5 <= cfg.dx_loss_quantile <= 1.0:
         print(f"puba-dynamics: error: --dx-loss-quantile must lie in [0.5, 1] or be 'none', "
               f"got {args.dx_loss_quantile}", file=sys.stderr)
@@ -149,7 +155,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="offset errors are measured in this quantile of |dx| per keypoint "
                         "(default 0.999); 'none': in the output scale (the paper's loss)")
     t.add_argument("--init", default=None,
-                   help="start from this checkpoint's weights (fine-tuning on new data)")
+                   help="start from this checkpoint's weights (fine-tuning on new data); a "
+                        "GRU smaller than --hidden / --action-size is widened first, keeping "
+                        "what it computes")
+    t.add_argument("--focus-sources", nargs="+", choices=SOURCES, default=None,
+                   help="draw --focus-share of every epoch's windows from these sources "
+                        "(e.g. policy: the policies' own rollouts)")
+    t.add_argument("--focus-share", type=float, default=0.4)
     t.set_defaults(func=_train)
 
     e = sub.add_parser("eval", help="the paper's ablation evaluation (synthetic/mocap/idle)")

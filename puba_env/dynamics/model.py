@@ -282,6 +282,61 @@ def renormalize(model: GRUDynamics, norm: NormStats) -> None:
     model.norm.set(norm)
 
 
+def widen(model: GRUDynamics, config: ModelConfig, seed: int = 0) -> GRUDynamics:
+    """A GRU with the larger `config` (hidden and torque-embedding widths) that computes
+    exactly what `model` computes, so that fine-tuning a bigger model starts from a trained
+    one instead of from scratch.
+
+    The old units keep their weights; the new ones get a fresh initialisation scaled by 0.1
+    (they start almost silent), and every weight from a new unit into an old unit or into
+    the read-out is zero. Those weights still receive gradients, so training can use the
+    new capacity."""
+    old = model.config
+    if not isinstance(model, GRUDynamics) or config.arch != "gru":
+        raise TypeError("widen applies to the GRU model")
+    same = {k: v for k, v in old.to_dict().items() if k not in ("hidden_size", "action_size")}
+    if same != {k: v for k, v in config.to_dict().items()
+                if k not in ("hidden_size", "action_size")}:
+        raise ValueError(f"only hidden_size and action_size can grow: {old.to_dict()} -> "
+                         f"{config.to_dict()}")
+    H0, H1, E0, E1 = old.hidden_size, config.hidden_size, old.embed_size, config.embed_size
+    if H1 < H0 or E1 < E0:
+        raise ValueError(f"cannot shrink a model: hidden {H0} -> {H1}, embedding {E0} -> {E1}")
+    torch.manual_seed(int(seed))
+    big = GRUDynamics(config)
+    src = dict(model.named_parameters())
+    with torch.no_grad():
+        for name, p in big.named_parameters():
+            p.mul_(0.1)
+            q = src[name]
+            if name.startswith("gru."):
+                rows = q.shape[0] // 3
+                for g in range(3):  # gates r, z, n stacked along the rows
+                    dst = p[g * H1:g * H1 + rows]
+                    if q.ndim == 2:
+                        dst[:, q.shape[1]:] = 0.0
+                        dst[:, :q.shape[1]] = q[g * rows:(g + 1) * rows]
+                    else:
+                        dst.copy_(q[g * rows:(g + 1) * rows])
+            elif name == "fc_dx.weight":
+                p.zero_()
+                p[:, :H0] = q
+            elif name == "fc_h.weight" or name == "fc_a.weight":
+                n_old = q.shape[0] // old.num_layers if name == "fc_h.weight" else q.shape[0]
+                n_new = p.shape[0] // config.num_layers if name == "fc_h.weight" else p.shape[0]
+                for layer in range(p.shape[0] // n_new):
+                    p[layer * n_new:layer * n_new + n_old] = q[layer * n_old:(layer + 1) * n_old]
+            elif name in ("fc_h.bias", "fc_a.bias"):
+                n_old = q.shape[0] // old.num_layers if name == "fc_h.bias" else q.shape[0]
+                n_new = p.shape[0] // config.num_layers if name == "fc_h.bias" else p.shape[0]
+                for layer in range(p.shape[0] // n_new):
+                    p[layer * n_new:layer * n_new + n_old] = q[layer * n_old:(layer + 1) * n_old]
+            else:  # fc_dx.bias
+                p.copy_(q)
+        big.norm.set(model.norm.get())
+    return big
+
+
 def build_model(config: ModelConfig, norm: NormStats | None = None) -> DynamicsNet:
     """A fresh model of the given architecture, with normalisation constants if given."""
     model: DynamicsNet = GRUDynamics(config) if config.arch == "gru" else MLPDynamics(config)

@@ -29,7 +29,7 @@ from puba_env.dynamics.checkpoint import (CheckpointError, load_checkpoint, make
                                           save_atomic)
 from puba_env.dynamics.model import (DynamicsNet, ModelConfig, NormStats, build_model,
                                      count_parameters, random_torques, renormalize,
-                                     rollout_loss)
+                                     rollout_loss, widen)
 
 
 @dataclass
@@ -214,10 +214,17 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
     last_path, best_path = out / "last.pt", out / "best.pt"
     if cfg.init and not (cfg.resume and last_path.is_file()):
         init = load_checkpoint(cfg.init)
-        if init.config != mcfg:
-            raise CheckpointError(f"{cfg.init}: cannot start from it, its model config "
-                                  f"{init.config.to_dict()} differs from {mcfg.to_dict()}")
         model = init.model
+        if init.config != mcfg:
+            # A larger hidden state or torque embedding starts from the smaller trained model.
+            try:
+                model = widen(model, mcfg, seed=cfg.seed)
+            except (TypeError, ValueError) as exc:
+                raise CheckpointError(f"{cfg.init}: cannot start from it, its model config "
+                                      f"{init.config.to_dict()} differs from "
+                                      f"{mcfg.to_dict()} ({exc})") from None
+            log(f"widened {cfg.init}: hidden {init.config.hidden_size} -> {mcfg.hidden_size}, "
+                f"torque embedding {init.config.embed_size} -> {mcfg.embed_size}")
         if mcfg.arch == "gru":
             renormalize(model, norm)
         log(f"initialised from {cfg.init}")
