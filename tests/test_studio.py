@@ -125,6 +125,17 @@ def kp(page, name: str) -> np.ndarray:
     return np.asarray(page.evaluate(f"window.studio.state.keypoints.{name}"), np.float64)
 
 
+def eventually(read, ok, timeout: float = 4.0):
+    """Poll read() until ok(value) or the timeout; returns the last value. The studio runs in
+    real time, so a fixed sleep before an assertion is a bet on how busy the machine is."""
+    t0 = time.monotonic()
+    while True:
+        value = read()
+        if ok(value) or time.monotonic() - t0 > timeout:
+            return value
+        time.sleep(0.05)
+
+
 def drag(page, start, end, steps: int = 6, hold: float = 0.0):
     box = page.locator("#overlay").bounding_box()
     page.mouse.move(box["x"] + start[0], box["y"] + start[1])
@@ -212,27 +223,24 @@ def test_let_go_reset_and_side_by_side_buttons(studio, browser):
     page = open_page(browser, studio[0])
     start = kp(page, "r_wrist")
     drag(page, start, start + np.array([-50.0, -120.0]))
-    time.sleep(0.8)
-    raised = kp(page, "r_wrist")
+    raised = eventually(lambda: kp(page, "r_wrist"), lambda w: w[1] < start[1] - 60)
     assert raised[1] < start[1] - 40
     page.click("#let-go")
-    time.sleep(1.0)
-    assert page.evaluate("studio.state.mode") == "passive"
-    assert kp(page, "r_wrist")[1] > raised[1] + 20  # limp: the raised hand falls
+    page.wait_for_function("studio.state.mode === 'passive'", timeout=5000)
+    fallen = eventually(lambda: kp(page, "r_wrist"), lambda w: w[1] > raised[1] + 20)
+    assert fallen[1] > raised[1] + 20  # limp: the raised hand falls
     page.click("#reset")
-    time.sleep(0.3)
-    assert page.evaluate("studio.state.step") < 40  # a fresh start from the photo
+    page.wait_for_function("studio.state.mode === 'reach' && studio.state.step < 40", timeout=5000)
     np.testing.assert_allclose(kp(page, "r_wrist"), start, atol=10.0)  # (settles a few px)
-    assert page.evaluate("studio.state.mode") == "reach"
     page.click("#side-by-side")
     page.wait_for_function("studio.state.side_by_side && document.getElementById('frame').width === 1024",
                            timeout=10000)
     assert set(page.evaluate("Object.keys(studio.state.panels)")) == {"learned", "mujoco"}
     s = page.evaluate("studio.state.keypoints.r_wrist")
     drag(page, s, [s[0] - 40, s[1] - 80])
-    time.sleep(1.0)
     for panel in ("learned", "mujoco"):  # one pointer drives both models
-        w = np.array(page.evaluate(f"studio.state.panels.{panel}.r_wrist"))
+        w = eventually(lambda: np.array(page.evaluate(f"studio.state.panels.{panel}.r_wrist")),
+                       lambda w: w[1] < s[1] - 25)
         assert w[1] < s[1] - 25, (panel, w, s)
     page.close()
 
