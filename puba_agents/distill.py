@@ -51,37 +51,42 @@ from puba_env.envs.tasks import PREVIEW
 TEACHER_OMEGA = {"track": 16.0, "reach": 8.0}
 #: Track: the teacher aims at the farthest target the observation previews (steps ahead).
 LOOKAHEAD = PREVIEW + 1
+#: How the Reach teacher finds its goal pose: every step from the current pose, or once per
+#: episode from the start pose.
+REACH_PLANS = ("step", "once")
 
 
 class Teacher:
     """IK + PD control on the MuJoCo backend's true joint state (`act(obs, core)`).
 
-    Reach: the pose with the wrists at the targets is solved once per episode (at core.t == 0)
-    and approached by a critically damped PD. Track: every step, the pose that puts the
-    wrists on the target `LOOKAHEAD` steps ahead is solved from the current pose, with the
-    current wrist depths held, and the PD pulls toward it (aiming ahead makes up for the PD's
-    lag). Both are functions of the current state and of targets the observation shows.
+    Every step, the pose that puts the wrists on the goal is solved from the current pose,
+    with the current wrist depths held, and a PD pulls toward it: for Track the goal is the
+    target `LOOKAHEAD` steps ahead (aiming ahead makes up for the PD's lag), for Reach the
+    targets themselves. Both are functions of the current state and of targets the
+    observation shows. `reach_plan="once"` instead solves Reach's goal pose once per episode
+    (at core.t == 0), from the start pose, which the student cannot see later on.
     """
 
-    def __init__(self, task: str, omega: float | None = None) -> None:
+    def __init__(self, task: str, omega: float | None = None, reach_plan: str = "step") -> None:
         from puba_agents.baselines import Sim3DBaseline
         if task not in TEACHER_OMEGA:
             raise ValueError(f"task must be one of {sorted(TEACHER_OMEGA)}, got {task!r}")
+        if reach_plan not in REACH_PLANS:
+            raise ValueError(f"reach_plan must be one of {REACH_PLANS}, got {reach_plan!r}")
         self.task = task
+        self.reach_plan = reach_plan
         self.omega = float(TEACHER_OMEGA[task] if omega is None else omega)
         self.base = Sim3DBaseline(omega=self.omega)
         self.ref: np.ndarray | None = None
         self.name = "teacher"
 
-    def _track_reference(self, core) -> np.ndarray:
-        """Joint angles (N, nq) that put the wrists on the farthest target the observation
-        shows, solved from the current pose."""
+    def _step_reference(self, core, goal_px: np.ndarray) -> np.ndarray:
+        """Joint angles (N, nq) that put the wrists on goal_px (N, 2, 2), solved from the
+        current pose."""
         from puba_env.pool import WRISTS
         b, a = self.base, self.base.agent
         w = list(WRISTS)
         q, kp = core.backend.qpos, core.x
-        n = np.arange(q.shape[0])
-        goal_px = core._target_points()[n, core.t + LOOKAHEAD]
         q_ref = np.empty_like(q)
         for i in range(q.shape[0]):
             depth = np.full(kp.shape[1], np.nan)
@@ -93,14 +98,17 @@ class Teacher:
         return q_ref
 
     def act(self, obs: np.ndarray, core) -> np.ndarray:
+        from puba_agents.evaluate import _all_targets
         if core.backend.name != "mujoco":
             raise ValueError("the teacher needs the joint state: run it with dynamics='mujoco'")
         q, v = core.backend.qpos, core.backend.qvel
         if self.task == "track":
-            q_ref = self._track_reference(core)
+            n = np.arange(q.shape[0])
+            q_ref = self._step_reference(core, core._target_points()[n, core.t + LOOKAHEAD])
+        elif self.reach_plan == "step":
+            q_ref = self._step_reference(core, _all_targets(core)[:, 1])
         else:
             if self.ref is None or np.any(core.t == 0):
-                from puba_agents.evaluate import _all_targets
                 self.ref = self.base.reference(q.copy(), _all_targets(core)[:, :2])[:, 1]
             q_ref = self.ref
         tau = self.base._pd(q, v, q_ref)
@@ -225,8 +233,8 @@ def score(env_id: str, policy, episodes: int, seed: int, model_path=None
 def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 512,
             beta_decay: float = 0.5, noise: float = 0.1, epochs: int = 60, lr: float = 1e-3,
             batch: int = 1024, eval_episodes: int = 200, seed: int = 0,
-            omega: float | None = None, model_path: str | Path | None = None,
-            config: str | Path | None = None, net_arch: list[int] | None = None,
+            omega: float | None = None, reach_plan: str = "step",
+            model_path: str | Path | None = None, config: str | Path | None = None, net_arch: list[int] | None = None,
             command: str | None = None, log: Callable[[str], None] = print
             ) -> list[dict[str, Any]]:
     """Run (or continue) `iterations` DAgger iterations; returns each one's record.
@@ -251,7 +259,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
     obs_all: list[np.ndarray] = []
     lab_all: list[np.ndarray] = []
     student = None
-    teacher = Teacher(ENV_TASKS[env_id], omega=omega)
+    teacher = Teacher(ENV_TASKS[env_id], omega=omega, reach_plan=reach_plan)
 
     def fit(k: int):
         """The student fitted to every label so far, saved; and its loss."""
@@ -309,6 +317,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
     summary = {"env_id": env_id, "method": "puba-distill: DAgger from the IK + PD teacher on "
                "MuJoCo physics", "command": command, "seed": seed,
                "teacher_omega": teacher.omega, "net_arch": net_arch,
+               **({"reach_plan": reach_plan} if teacher.task == "reach" else {}),
                "samples": records[-1]["samples"] if records else 0,
                "seconds": float(sum(r["seconds"] for r in records)),
                "iterations": [{k: r[k] for k in ("iteration", "beta", "samples", "loss",
@@ -336,6 +345,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--omega", type=float, default=None,
                     help="teacher PD natural frequency (rad/s); default "
                          + ", ".join(f"{k} {v:g}" for k, v in TEACHER_OMEGA.items()))
+    ap.add_argument("--reach-plan", choices=REACH_PLANS, default="step",
+                    help="Reach teacher: solve the goal pose every step from the current pose "
+                         "(step) or once per episode from the start (once)")
     ap.add_argument("--eval-episodes", type=int, default=200)
     ap.add_argument("--model-path", default=None,
                     help="dynamics model the student is also scored on (default: shipped)")
@@ -369,6 +381,7 @@ def main(argv: list[str] | None = None) -> int:
         distill(args.env, args.out, iterations=args.iterations, episodes=args.episodes,
                 beta_decay=args.beta_decay, noise=args.noise, epochs=args.epochs, lr=args.lr,
                 eval_episodes=args.eval_episodes, seed=args.seed, omega=args.omega,
+                reach_plan=args.reach_plan,
                 model_path=args.model_path, net_arch=net_arch,
                 command=" ".join(["puba-distill", *(argv if argv is not None
                                                     else sys.argv[1:])]))

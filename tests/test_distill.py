@@ -11,13 +11,17 @@ from puba_agents.evaluate import load_policy
 from puba_agents.gap import _task_scores, run
 
 
-def test_teacher_reaches_on_physics():
-    teacher = Teacher("reach")
+@pytest.mark.parametrize("plan", ["step", "once"])
+def test_teacher_reaches_on_physics(plan):
+    teacher = Teacher("reach", reach_plan=plan)
     scores = _task_scores(run("Puba-Reach-v2", teacher, 8, seed=10_000, dynamics="mujoco"))
     teacher.close()
-    # 97 % of 64 test episodes, final wrist error 2 px; zero torque succeeds in few.
+    # 98 % (step) and 97 % (once) of 64 test episodes, final wrist error 2 px; zero torque
+    # succeeds in few.
     assert scores["success"] >= 0.75
     assert scores["wrist_l2_final"] < 5.0
+    with pytest.raises(ValueError, match="reach_plan"):
+        Teacher("reach", reach_plan="sometimes")
 
 
 def test_teacher_tracks_on_physics():
