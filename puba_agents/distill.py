@@ -20,7 +20,10 @@ the velocity of the one after as feed forward tracked to 2.1 px, but its labels 
 jittery to learn: 11.2 px.)
 For Reach it solves the pose with the wrists at the targets once per episode (it depends on
 the targets far more than on the start) and approaches it with a softer, critically damped
-PD. The controller compensates gravity and the joint springs; its torques, divided by the
+PD. (`--reach-plan step` re-solves it every step from the current pose, as for Track; on
+200 test episodes its student reached 79 % on MuJoCo against the plan-once student's 83 %,
+and a stiffer PD at omega 16, which reaches more precisely itself, taught a student of
+69 %.) The controller compensates gravity and the joint springs; its torques, divided by the
 torque limits and clipped, are the labels. The students' rollouts keep the env's training
 conditions, random pushes included.
 
@@ -59,15 +62,16 @@ REACH_PLANS = ("step", "once")
 class Teacher:
     """IK + PD control on the MuJoCo backend's true joint state (`act(obs, core)`).
 
-    Every step, the pose that puts the wrists on the goal is solved from the current pose,
-    with the current wrist depths held, and a PD pulls toward it: for Track the goal is the
-    target `LOOKAHEAD` steps ahead (aiming ahead makes up for the PD's lag), for Reach the
-    targets themselves. Both are functions of the current state and of targets the
-    observation shows. `reach_plan="once"` instead solves Reach's goal pose once per episode
-    (at core.t == 0), from the start pose, which the student cannot see later on.
+    Track: every step, the pose that puts the wrists on the target `LOOKAHEAD` steps ahead is
+    solved from the current pose, with the current wrist depths held, and the PD pulls toward
+    it (aiming ahead makes up for the PD's lag). Reach: the pose with the wrists at the
+    targets is solved once per episode (at core.t == 0) and approached by a critically damped
+    PD; `reach_plan="step"` re-solves it every step from the current pose instead, as Track
+    does (a teacher that is a function of what the student sees, but its students did no
+    better: 79 % against 83 % on MuJoCo).
     """
 
-    def __init__(self, task: str, omega: float | None = None, reach_plan: str = "step") -> None:
+    def __init__(self, task: str, omega: float | None = None, reach_plan: str = "once") -> None:
         from puba_agents.baselines import Sim3DBaseline
         if task not in TEACHER_OMEGA:
             raise ValueError(f"task must be one of {sorted(TEACHER_OMEGA)}, got {task!r}")
@@ -233,7 +237,7 @@ def score(env_id: str, policy, episodes: int, seed: int, model_path=None
 def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 512,
             beta_decay: float = 0.5, noise: float = 0.1, epochs: int = 60, lr: float = 1e-3,
             batch: int = 1024, eval_episodes: int = 200, seed: int = 0,
-            omega: float | None = None, reach_plan: str = "step",
+            omega: float | None = None, reach_plan: str = "once",
             model_path: str | Path | None = None, config: str | Path | None = None, net_arch: list[int] | None = None,
             command: str | None = None, log: Callable[[str], None] = print
             ) -> list[dict[str, Any]]:
@@ -345,9 +349,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--omega", type=float, default=None,
                     help="teacher PD natural frequency (rad/s); default "
                          + ", ".join(f"{k} {v:g}" for k, v in TEACHER_OMEGA.items()))
-    ap.add_argument("--reach-plan", choices=REACH_PLANS, default="step",
-                    help="Reach teacher: solve the goal pose every step from the current pose "
-                         "(step) or once per episode from the start (once)")
+    ap.add_argument("--reach-plan", choices=REACH_PLANS, default="once",
+                    help="Reach teacher: solve the goal pose once per episode from the start "
+                         "(once) or every step from the current pose (step)")
     ap.add_argument("--eval-episodes", type=int, default=200)
     ap.add_argument("--model-path", default=None,
                     help="dynamics model the student is also scored on (default: shipped)")
