@@ -1,4 +1,4 @@
-"""`Puba-Reach-v2` and `Puba-Track-v2`: the Gymnasium environments (one env each).
+"""`Puba-Reach-v3` and `Puba-Track-v3`: the Gymnasium environments (one env each).
 
 The classes here are thin: all state and arithmetic live in `puba_env.envs.core.PubaCore`
 with B = 1, which the native vector env and the SB3 adapter share.
@@ -121,6 +121,13 @@ _COMMON_DOC = """
 
     ## Version history
 
+    * v3: a wider dynamics model (GRU hidden 128 and torque embedding 64, 85,594
+      parameters, against 96 and 48): v2's model widened without changing what it computed,
+      then trained further on the same data and on a round of the shipped policies' own
+      rollouts. It follows physics more closely on every probe of `benchmarks/model_gap.py`
+      (see the README); the vector env steps about a fifth slower. Spaces, rewards, start
+      poses and policies are v2's; scores are not comparable, so older ids raise
+      `DeprecatedEnv`.
     * v2: the dynamics model refitted to rollouts of the policies that `puba-distill` teaches
       with an IK + PD controller on MuJoCo physics, and of the shipped pair (`puba-aggregate
       --policy-steps 0`); the shipped Track policy is such a student now. Spaces, rewards and
@@ -152,7 +159,7 @@ class PubaEnv(gym.Env):
         if goal_obs and not issubclass(cls, _GoalEnvMixin):
             if cls.task_name != "reach":
                 # A goal that moves every step cannot be relabelled by HER.
-                raise ValueError("goal_obs=True is for Puba-Reach-v2; Track's goal changes "
+                raise ValueError("goal_obs=True is for Puba-Reach-v3; Track's goal changes "
                                  "every step")
             cls = _goal_variant(cls)
         return super().__new__(cls)
@@ -354,19 +361,19 @@ def _set_backend_state(backend, state: dict) -> None:
 
 
 class PubaReachEnv(PubaEnv):
-    __doc__ = ("Puba-Reach-v2: move both wrists to two target points of the image.\n"
+    __doc__ = ("Puba-Reach-v3: move both wrists to two target points of the image.\n"
                + _COMMON_DOC.format(width=256, height=256, obs_dim=56, goal_rows=_REACH_GOAL))
     task_name = "reach"
 
 
 class PubaTrackEnv(PubaEnv):
-    __doc__ = ("Puba-Track-v2: follow one target point per step with each wrist.\n"
+    __doc__ = ("Puba-Track-v3: follow one target point per step with each wrist.\n"
                + _COMMON_DOC.format(width=256, height=256, obs_dim=56 + 4 * PREVIEW,
                                     goal_rows=_TRACK_GOAL.format(preview=PREVIEW)))
     task_name = "track"
 
 
 class PubaReachGoalEnv(_GoalEnvMixin, PubaReachEnv):
-    """`Puba-Reach-v2` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
+    """`Puba-Reach-v3` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
 
 
