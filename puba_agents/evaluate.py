@@ -341,20 +341,31 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def check_reusable(header: dict[str, Any], earlier: dict[str, Any]) -> None:
+    """Raise ValueError unless `earlier` ran the episodes that `header` describes."""
+    for key in ("env_id", "episodes", "seed", "push", "success_threshold_px"):
+        if header.get(key) != earlier.get(key):
+            raise ValueError(f"cannot reuse results: {key} differs ({earlier.get(key)!r} vs "
+                             f"{header.get(key)!r})")
+    if not isinstance(earlier.get("results"), dict):
+        raise ValueError("cannot reuse results: the file has no 'results'")
+
+
+def reusable(method: str, dynamics: str, earlier: dict[str, Any]) -> bool:
+    """Whether `earlier` holds `method`'s results for a run on `dynamics`."""
+    return method in earlier["results"] and (method == "sim3d"
+                                             or earlier.get("dynamics") == dynamics)
+
+
 def merge_results(res: dict[str, Any], earlier: dict[str, Any]) -> dict[str, Any]:
     """Add to `res` the methods of `earlier` it lacks, if both used the same episodes.
 
     sim3d does not depend on `dynamics`; the other methods are only taken from a result of
     the same backend.
     """
-    for key in ("env_id", "episodes", "seed", "push", "success_threshold_px"):
-        if res.get(key) != earlier.get(key):
-            raise ValueError(f"cannot reuse results: {key} differs ({earlier.get(key)!r} vs "
-                             f"{res.get(key)!r})")
+    check_reusable(res, earlier)
     for method, by in earlier["results"].items():
-        if method in res["results"]:
-            continue
-        if method != "sim3d" and earlier["dynamics"] != res["dynamics"]:
+        if method in res["results"] or not reusable(method, res["dynamics"], earlier):
             continue
         res["results"][method] = by
         res["seconds"][method] = earlier.get("seconds", {}).get(method)
@@ -370,22 +381,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     push_spec = dict(PAPER_PUSH)
     if args.push_torque is not None:
         push_spec["torque"] = float(args.push_torque)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    push = None if args.push == "none" else args.push
+    earlier = None
+    if args.reuse is not None:
+        # Checked before any episode runs, and the methods it holds are not run again.
+        header = {"env_id": args.env.split(":")[-1], "episodes": args.episodes,
+                  "seed": args.seed, "push": push_spec if push == "waist" else None,
+                  "success_threshold_px": 10.0}
+        try:
+            earlier = json.loads(Path(args.reuse).read_text())
+            check_reusable(header, earlier)
+        except (OSError, ValueError, AttributeError) as exc:
+            print(f"puba-eval: error: --reuse {args.reuse}: {exc}", file=sys.stderr)
+            return 2
+        methods = [m for m in methods if not reusable(m, args.dynamics, earlier)]
     try:
         res = evaluate(args.env, policy=args.policy, dynamics=args.dynamics,
-                       model_path=args.model_path, push=None if args.push == "none" else args.push,
-                       episodes=args.episodes, seed=args.seed,
-                       methods=[m.strip() for m in args.methods.split(",") if m.strip()],
+                       model_path=args.model_path, push=push,
+                       episodes=args.episodes, seed=args.seed, methods=methods,
                        video_dir=args.video, videos=args.videos, push_spec=push_spec,
                        trust_pickle=args.trust_pickle)
     except (ValueError, FileNotFoundError) as exc:
         print(f"puba-eval: error: {exc}", file=sys.stderr)
         return 2
-    if args.reuse is not None:
-        try:
-            res = merge_results(res, json.loads(Path(args.reuse).read_text()))
-        except (OSError, ValueError, KeyError) as exc:
-            print(f"puba-eval: error: --reuse {args.reuse}: {exc}", file=sys.stderr)
-            return 2
+    if earlier is not None:
+        res = merge_results(res, earlier)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = f"eval_{res['env_id']}_{res['dynamics']}" + ("_push" if res["push"] else "")

@@ -187,6 +187,33 @@ def test_reuse_merges_only_matching_results():
         merge_results({**now, "episodes": 6}, earlier)
 
 
+def test_cli_reuse_is_checked_first_and_not_rerun(tiny_model, tmp_path, capsys):
+    """--reuse is refused before any episode runs, and the methods it holds are not run."""
+    import json
+    from puba_agents.evaluate import main
+    base = ["--env", "Puba-Track-v3", "--episodes", "3", "--push", "none",
+            "--model-path", str(tiny_model)]
+    assert main(base + ["--methods", "zero", "--out", str(tmp_path / "a")]) == 0
+    first = json.loads((tmp_path / "a" / "eval_Puba-Track-v3_learned.json").read_text())
+    earlier = {**first, "results": {"sim3d": {"none": {**first["results"]["zero"]["none"],
+                                                        "l2": 123.0}}}}
+    (tmp_path / "earlier.json").write_text(json.dumps(earlier))
+    capsys.readouterr()
+    assert main(base + ["--methods", "zero,sim3d", "--reuse", str(tmp_path / "earlier.json"),
+                        "--out", str(tmp_path / "b")]) == 0
+    printed = capsys.readouterr().out
+    assert "sim3d:" not in printed  # not simulated again
+    merged = json.loads((tmp_path / "b" / "eval_Puba-Track-v3_learned.json").read_text())
+    assert merged["results"]["sim3d"]["none"]["l2"] == 123.0
+    assert merged["results"]["zero"] == first["results"]["zero"]
+    (tmp_path / "other.json").write_text(json.dumps({**earlier, "env_id": "Puba-Track-v2"}))
+    assert main(base + ["--methods", "zero", "--reuse", str(tmp_path / "other.json"),
+                        "--out", str(tmp_path / "c")]) == 2
+    captured = capsys.readouterr()
+    assert "env_id differs" in captured.err and "zero:" not in captured.out
+    assert not (tmp_path / "c").exists()
+
+
 def test_resume_refuses_pickles_without_trust(tiny_run, tiny_model, capsys):
     from puba_agents.train import main
     res, cfg = tiny_run
