@@ -65,10 +65,9 @@ def test_camera_man_starts_still_keeps_bones_and_has_no_holes():
     # pixels: true physics (the proxy on MuJoCo, from the same fitted start) already moves the
     # head 3 px in the first 20 ms. The proxy cannot take this profile pose (the fit twists
     # its waist and bends its neck to their limits and still misses by 7.6 canonical px), and
-    # the shipped model's first step from it is 1.3 canonical px off physics (it was 0.8
-    # before the policy-driven rounds 3 and 4, which made the model better where the envs
-    # drive it). The learned start must stay within 1.5 canonical px of physics (the old
-    # 4-DoF start snapped the head by tens of pixels).
+    # the shipped models' first step from it has been 0.7-1.3 canonical px off physics
+    # (1.1 with v3's). The learned start must stay within 1.5 canonical px of physics (the
+    # old 4-DoF start snapped the head by tens of pixels).
     first, ref = first_step_against_physics(anim, photo, kp, conf, traj)
     assert first.max() <= ref.max() + 1.5 / anim.fit.mapping.scale_x
     ratio = bone_lengths(traj, BONES) / bone_lengths(traj[:1], BONES)
