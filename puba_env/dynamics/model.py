@@ -321,16 +321,12 @@ def widen(model: GRUDynamics, config: ModelConfig, seed: int = 0) -> GRUDynamics
             elif name == "fc_dx.weight":
                 p.zero_()
                 p[:, :H0] = q
-            elif name == "fc_h.weight" or name == "fc_a.weight":
-                n_old = q.shape[0] // old.num_layers if name == "fc_h.weight" else q.shape[0]
-                n_new = p.shape[0] // config.num_layers if name == "fc_h.weight" else p.shape[0]
-                for layer in range(p.shape[0] // n_new):
-                    p[layer * n_new:layer * n_new + n_old] = q[layer * n_old:(layer + 1) * n_old]
-            elif name in ("fc_h.bias", "fc_a.bias"):
-                n_old = q.shape[0] // old.num_layers if name == "fc_h.bias" else q.shape[0]
-                n_new = p.shape[0] // config.num_layers if name == "fc_h.bias" else p.shape[0]
-                for layer in range(p.shape[0] // n_new):
-                    p[layer * n_new:layer * n_new + n_old] = q[layer * n_old:(layer + 1) * n_old]
+            elif name.startswith(("fc_h.", "fc_a.")):
+                # fc_h's rows are one block per GRU layer; the old rows head each block.
+                blocks = config.num_layers if name.startswith("fc_h.") else 1
+                n_old, n_new = q.shape[0] // blocks, p.shape[0] // blocks
+                for k in range(blocks):
+                    p[k * n_new:k * n_new + n_old] = q[k * n_old:(k + 1) * n_old]
             else:  # fc_dx.bias
                 p.copy_(q)
         big.norm.set(model.norm.get())
