@@ -23,7 +23,7 @@ the targets far more than on the start) and approaches it with a softer, critica
 PD. (`--reach-plan step` re-solves it every step from the current pose, as for Track; on
 200 test episodes its student reached 79 % on MuJoCo against the plan-once student's 83 %,
 and a stiffer PD at omega 16, which reaches more precisely itself, taught a student of
-69 %.) The controller compensates gravity and the joint springs; its torques, divided by the
+69 % in 2 iterations.) The controller compensates gravity and the joint springs; its torques, divided by the
 torque limits and clipped, are the labels. The students' rollouts keep the env's training
 conditions, random pushes included.
 

@@ -14,7 +14,9 @@ from puba_agents.gap import _task_scores, run
 @pytest.mark.parametrize("plan", ["step", "once"])
 def test_teacher_reaches_on_physics(plan):
     teacher = Teacher("reach", reach_plan=plan)
-    scores = _task_scores(run("Puba-Reach-v3", teacher, 8, seed=10_000, dynamics="mujoco"))
+    # (the per-step teacher solves an IK every step: fewer episodes keep the test short)
+    n = 8 if plan == "once" else 4
+    scores = _task_scores(run("Puba-Reach-v3", teacher, n, seed=10_000, dynamics="mujoco"))
     teacher.close()
     # 98 % (step) and 97 % (once) of 64 test episodes, final wrist error 2 px; zero torque
     # succeeds in few.
