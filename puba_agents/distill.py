@@ -23,8 +23,8 @@ the targets far more than on the start) and approaches it with a softer, critica
 PD. (`--reach-plan step` re-solves it every step from the current pose, as for Track; on
 200 test episodes its student reached 79 % on MuJoCo against the plan-once student's 83 %,
 and a stiffer PD at omega 16, which reaches more precisely itself, taught a student of
-69 % in 2 iterations.) The controller compensates gravity and the joint springs; its torques, divided by the
-torque limits and clipped, are the labels. The students' rollouts keep the env's training
+69 % in 2 iterations.) The controller compensates gravity and the joint springs; its
+torques, divided by the torque limits and clipped, are the labels. The students' rollouts keep the env's training
 conditions, random pushes included.
 
 Each iteration leaves `iter_K.npz` (observations, labels) and `iter_K.done.json` (scores)
@@ -238,7 +238,8 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
             beta_decay: float = 0.5, noise: float = 0.1, epochs: int = 60, lr: float = 1e-3,
             batch: int = 1024, eval_episodes: int = 200, seed: int = 0,
             omega: float | None = None, reach_plan: str = "once",
-            model_path: str | Path | None = None, config: str | Path | None = None, net_arch: list[int] | None = None,
+            model_path: str | Path | None = None, config: str | Path | None = None,
+            net_arch: list[int] | None = None,
             command: str | None = None, log: Callable[[str], None] = print
             ) -> list[dict[str, Any]]:
     """Run (or continue) `iterations` DAgger iterations; returns each one's record.

@@ -123,9 +123,10 @@ _COMMON_DOC = """
 
     * v3: a wider dynamics model (GRU hidden 128 and torque embedding 64, 85,594
       parameters, against 96 and 48): v2's model widened without changing what it computed,
-      then trained further on the same data and on a round of the shipped policies' own
-      rollouts. It follows physics more closely on every probe of `benchmarks/model_gap.py`
-      (see the README); the vector env steps about a fifth slower. Spaces, rewards, start
+      then trained 45 min more on v2's data (the coverage data and the policies' rollouts of
+      its refit rounds). It follows physics more closely on most probes of
+      `benchmarks/model_gap.py` (see the README); the vector env steps about a quarter
+      slower. Spaces, rewards, start
       poses and policies are v2's; scores are not comparable, so older ids raise
       `DeprecatedEnv`.
     * v2: the dynamics model refitted to rollouts of the policies that `puba-distill` teaches
