@@ -196,3 +196,24 @@ def test_cli_train_with_time_budget(toy, tmp_path):
     assert cli_main(["export", "--model", str(out / "last.pt"), "--out",
                      str(tmp_path / "ship.pt")]) == 0
     assert "optimizer" not in load_checkpoint(tmp_path / "ship.pt").payload
+
+
+def test_cli_widens_and_focuses(toy, trained, tmp_path, capsys):
+    """--init of a smaller GRU with a larger --hidden widens it; --focus-sources draws its
+    share of each epoch from those sources; a share outside [0, 1) is refused."""
+    init = trained[0] / "best.pt"
+    cfg = load_checkpoint(init).config
+    small = cfg.hidden_size
+    base = ["train", "--data", str(toy), "--batch", "16", "--epochs", "1", "--threads", "1",
+            "--no-progress", "--action-size", str(cfg.action_size)]
+    rc = cli_main(base + ["--out", str(tmp_path / "wide"), "--hidden", str(small + 8),
+                          "--init", str(init), "--focus-sources", "passive",
+                          "--focus-share", "0.5"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert f"widened {init}: hidden {small} -> {small + 8}" in out
+    assert "50 % of each epoch from" in out
+    assert load_checkpoint(tmp_path / "wide" / "best.pt").config.hidden_size == small + 8
+    assert cli_main(base + ["--out", str(tmp_path / "bad"), "--focus-sources", "passive",
+                            "--focus-share", "1.5"]) == 2
+    assert "--focus-share" in capsys.readouterr().err
