@@ -24,8 +24,8 @@ PD. (`--reach-plan step` re-solves it every step from the current pose, as for T
 200 test episodes its student reached 79 % on MuJoCo against the plan-once student's 83 %,
 and a stiffer PD at omega 16, which reaches more precisely itself, taught a student of
 69 % in 2 iterations.) The controller compensates gravity and the joint springs; its
-torques, divided by the torque limits and clipped, are the labels. The students' rollouts keep the env's training
-conditions, random pushes included.
+torques, divided by the torque limits and clipped, are the labels. The students' rollouts
+keep the env's training conditions, random pushes included.
 
 Each iteration leaves `iter_K.npz` (observations, labels) and `iter_K.done.json` (scores)
 in OUT; a rerun continues after the last finished iteration.

@@ -302,8 +302,9 @@ def widen(model: GRUDynamics, config: ModelConfig, seed: int = 0) -> GRUDynamics
     H0, H1, E0, E1 = old.hidden_size, config.hidden_size, old.embed_size, config.embed_size
     if H1 < H0 or E1 < E0:
         raise ValueError(f"cannot shrink a model: hidden {H0} -> {H1}, embedding {E0} -> {E1}")
-    torch.manual_seed(int(seed))
-    big = GRUDynamics(config)
+    with torch.random.fork_rng(devices=[]):  # the caller's random stream stays untouched
+        torch.manual_seed(int(seed))
+        big = GRUDynamics(config)
     src = dict(model.named_parameters())
     with torch.no_grad():
         for name, p in big.named_parameters():
