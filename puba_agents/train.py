@@ -141,7 +141,12 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
     if resume is not None:
         venv = VecNormalize.load(str(vecnormalize_for(resume)), venv)
         venv.training = True
-        model = PPO.load(str(resume), env=venv, device="cpu", tensorboard_log=str(out / "tb"))
+        # The config's learning rate applies to the resumed segment (the same one when an
+        # interrupted run goes on; a lower one when a policy is fine-tuned elsewhere, e.g. on
+        # MuJoCo physics, where the checkpoint's own schedule would start too high).
+        overrides = {k: spec.ppo_kwargs[k] for k in ("learning_rate",) if k in spec.ppo_kwargs}
+        model = PPO.load(str(resume), env=venv, device="cpu", tensorboard_log=str(out / "tb"),
+                         **overrides)
     else:
         if spec.norm_kwargs is not None:
             venv = VecNormalize(venv, **{"gamma": spec.ppo_kwargs.get("gamma", 0.99),

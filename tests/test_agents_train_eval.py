@@ -82,7 +82,10 @@ def test_resume_continues_model_and_normalisation(tiny_run, tiny_model):
     with open(res.out / "checkpoints" / "rl_model_vecnormalize_512_steps.pkl", "rb") as fh:
         count_before = pickle.load(fh).obs_rms.count
     out = res.out.parent / "resumed"
-    rc = main(["--env", "Puba-Reach-v3", "--config", str(cfg), "--timesteps", "1536",
+    # A resumed segment trains at the learning rate of the config it is given (fine-tuning).
+    slow = res.out.parent / "slow.yml"
+    slow.write_text(yaml.safe_dump({"Puba-Reach-v3": {**TINY, "learning_rate": 1.0e-5}}))
+    rc = main(["--env", "Puba-Reach-v3", "--config", str(slow), "--timesteps", "1536",
                "--resume", str(ckpt), "--trust-pickle", "--out", str(out),
                "--model-path", str(tiny_model),
                "--eval-freq", "512", "--eval-episodes", "8", "--no-progress"])
@@ -93,6 +96,10 @@ def test_resume_continues_model_and_normalisation(tiny_run, tiny_model):
     # 1024 more env steps (plus the 8 reset observations) on top of the checkpoint's statistics
     assert vn.obs_rms.count == pytest.approx(count_before + 1024 + 8, abs=1)
     assert (out / "train_from512.monitor.csv").exists()
+    from stable_baselines3 import PPO
+    resumed = PPO.load(out / "model.zip", device="cpu")
+    assert resumed.lr_schedule(0.5) == pytest.approx(1.0e-5)
+    assert PPO.load(ckpt, device="cpu").lr_schedule(0.5) == pytest.approx(1.5e-4)
 
 
 def test_normalized_policy_equals_manual(tiny_run):
