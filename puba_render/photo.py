@@ -12,7 +12,10 @@ the subject. Without such a network, PUBA warps the photo itself:
   coarse grid, then one ``cv2.remap``), so joints bend smoothly. A bone's map is its rotation
   plus a stretch along it by the change of its projected length (a bone turning towards the
   camera looks shorter, not thinner), clipped. Only the moved capsules show texture, so no
-  part is pulled through the wrong bone's map. Layers are drawn far to near.
+  part is pulled through the wrong bone's map. Layers are drawn far to near. The head layer
+  passes from the neck's map to the head's below the chin, not by distance, so face and hair
+  turn as one piece, and the head keeps its size (a nod squashes it by 15 % at most). A layer
+  cut by the photo's border (hair above a portrait's top) continues the border's pixels.
 * **The vacated area is inpainted once.** The layers' capsules are inpainted (Telea, at
   reduced resolution when large) and the base image shows that fill as far as each layer's
   matte takes the photo away, so a limb that moves away reveals the body or background behind
@@ -46,6 +49,11 @@ WARP_KEYPOINTS: tuple[int, ...] = tuple(
 
 
 NECK_RADIUS = 0.35  # of the thorax-to-nose length
+HEAD_STRETCH = (0.85, 1.05)  # the head's texture is scaled along its axis no further
+#: Along the head's axis, in nose-to-crown lengths from the nose (negative: towards the
+#: thorax), where the head layer passes from the neck's map (below) to the head's (above).
+#: The chin lies about 0.65 below the nose, so face and hair move as one piece.
+HEAD_BLEND = (-1.0, -0.7)
 
 TORSO_WARP_KEYPOINTS: tuple[int, ...] = tuple(
     _K[n] for n in ("hip", "r_hip", "l_hip", "spine", "thorax", "l_shoulder", "r_shoulder")
@@ -63,6 +71,17 @@ class Bone:
     end: int
     radius: float
     extension: float = 0.0
+    #: Limits of the stretch along the bone (its projected length over the photo's); ``None``
+    #: takes the animator's ``max_stretch``.
+    min_stretch: float = 0.25
+    max_stretch: float | None = None
+
+    def stretch(self, rest_length: float, length: float, default_max: float) -> float:
+        """The clamped stretch along the bone for a projected ``length``."""
+        if length <= 1e-6:
+            return 1.0
+        hi = default_max if self.max_stretch is None else self.max_stretch
+        return float(np.clip(length / rest_length, self.min_stretch, hi))
 
 
 def _segment_distance(px: np.ndarray, py: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -215,7 +234,10 @@ class PhotoAnimator:
             r_head = 0.9 * head_len if head_radius is None else float(head_radius)
             r_neck = min(NECK_RADIUS * neck_len, 0.6 * r_head) if neck_radius is None else float(neck_radius)
             chains["head"] = (Bone("neck", _K["thorax"], _K["nose"], r_neck),
-                              Bone("head", _K["nose"], _K["head"], r_head, 0.15))
+                              # A head keeps its size: a nod shortens nose-to-crown in 2D,
+                              # but squashing the face by as much reads as a deformed face.
+                              Bone("head", _K["nose"], _K["head"], r_head, 0.15,
+                                   min_stretch=HEAD_STRETCH[0], max_stretch=HEAD_STRETCH[1]))
         # One layer per chain of shown bones, cut out together so that joints bend smoothly.
         depth = {"head": 1.0, "l": 0.0, "r": 0.0} if layer_depth is None else layer_depth
         self._arms: list[_SkinnedLayer] = []
@@ -236,8 +258,9 @@ class PhotoAnimator:
         # unchanged when the limb moves off it), and an unmoved layer redraws the photo.
         taken = np.zeros((H, W), np.float32)
         for layer in self._arms:
-            box = taken[layer.y0:layer.y1, layer.x0:layer.x1]
-            np.maximum(box, layer.rgba[..., 3].astype(np.float32) / 255.0, out=box)
+            (ys, xs), (ly, lx) = layer.inside(H, W)
+            np.maximum(taken[ys, xs], layer.rgba[ly, lx, 3].astype(np.float32) / 255.0,
+                       out=taken[ys, xs])
         if self._arms:
             fill = self.base.astype(np.float32)
             photo_f = self.photo.astype(np.float32)
@@ -263,9 +286,10 @@ class PhotoAnimator:
         X, Y = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
         self._ident_x, self._ident_y = X, Y
 
-    def _matte(self, y0: int, y1: int, x0: int, x1: int, d: np.ndarray, radius: float) -> np.ndarray:
-        """Soft foreground weight in a bone's crop from how far the photo is from the base."""
-        diff = np.abs(self.photo[y0:y1, x0:x1].astype(np.int16) - self.base[y0:y1, x0:x1].astype(np.int16)).max(axis=2)
+    def _matte(self, photo: np.ndarray, base: np.ndarray, d: np.ndarray, radius: float) -> np.ndarray:
+        """Soft foreground weight in a bone's crop (the photo's and the base's pixels there) from
+        how far the photo is from the base."""
+        diff = np.abs(photo.astype(np.int16) - base.astype(np.int16)).max(axis=2)
         fg = np.clip((diff.astype(np.float64) - 10.0) / 25.0, 0.0, 1.0)
         fg = cv2.GaussianBlur(fg, (0, 0), max(0.6, 0.08 * radius))
         core = np.clip((0.6 * radius - d) / max(0.15 * radius, 0.5), 0.0, 1.0)
@@ -317,7 +341,7 @@ class PhotoAnimator:
             n1 = np.array([-u1[1], u1[0]])
         # Clamp the stretch: keypoint noise can make a bone almost vanish for a frame, and a
         # near-singular map would squash its texture to a line.
-        k = float(np.clip(L1 / L0, 0.25, self.max_stretch))
+        k = bone.stretch(L0, L1, self.max_stretch)
         w = 1.0 if self.stretch_bones else k
         M = k * np.outer(u1, u0) + w * np.outer(n1, n0)
         t = a1 - M @ a0
@@ -368,13 +392,17 @@ class _SkinnedLayer:
             segs.append((b, a, tip, f))
             reach_all = max(reach_all, b.radius + 0.5 * f + 1.0)
         pts = np.array([p for _, a, t, _ in segs for p in (a, t)])
-        x0 = int(np.floor(max(pts[:, 0].min() - reach_all, 0)))
-        y0 = int(np.floor(max(pts[:, 1].min() - reach_all, 0)))
-        x1 = int(np.ceil(min(pts[:, 0].max() + reach_all, W - 1))) + 1
-        y1 = int(np.ceil(min(pts[:, 1].max() + reach_all, H - 1))) + 1
-        if x1 <= x0 or y1 <= y0:
+        # The crop may reach past the photo's border (a head cut by the top of a portrait):
+        # there the texture continues the border's pixels, so a part that moves inwards does
+        # not show the photo's edge as a hard line.
+        x0 = int(np.floor(pts[:, 0].min() - reach_all))
+        y0 = int(np.floor(pts[:, 1].min() - reach_all))
+        x1 = int(np.ceil(pts[:, 0].max() + reach_all)) + 1
+        y1 = int(np.ceil(pts[:, 1].max() + reach_all)) + 1
+        if x1 <= 0 or y1 <= 0 or x0 >= W or y0 >= H:
             return None  # the arm lies outside the photo
         ys, xs = np.mgrid[y0:y1, x0:x1].astype(np.float64)
+        cy0, cy1, cx0, cx1 = max(y0, 0), min(y1, H), max(x0, 0), min(x1, W)
         alpha = np.zeros(xs.shape)
         dists = []
         for b, a, tip, f in segs:
@@ -382,23 +410,39 @@ class _SkinnedLayer:
             dists.append((d, b.radius))
             t = np.clip((b.radius + 0.5 * f - d) / f, 0.0, 1.0)
             alpha = np.maximum(alpha, t * t * (3.0 - 2.0 * t))
-            removed[y0:y1, x0:x1] |= (d <= b.radius + 0.5 * f + 1.0).astype(np.uint8)
+            removed[cy0:cy1, cx0:cx1] |= (d[cy0 - y0:cy1 - y0, cx0 - x0:cx1 - x0]
+                                          <= b.radius + 0.5 * f + 1.0).astype(np.uint8)
         layer = cls(tuple(b for b, *_ in segs), (x0, y0, x1, y1), None,
                     max(1.0, 0.5 * min(b.radius for b in bones)))
         layer._alpha, layer._dists = alpha, dists
         return layer
 
+    def inside(self, H: int, W: int) -> tuple[tuple[slice, slice], tuple[slice, slice]]:
+        """The crop's part inside an H x W photo: (rows, cols) in the photo, then in the crop."""
+        cy0, cy1 = max(self.y0, 0), min(self.y1, H)
+        cx0, cx1 = max(self.x0, 0), min(self.x1, W)
+        return ((slice(cy0, cy1), slice(cx0, cx1)),
+                (slice(cy0 - self.y0, cy1 - self.y0), slice(cx0 - self.x0, cx1 - self.x0)))
+
+    def _crop(self, img: np.ndarray) -> np.ndarray:
+        """The crop of ``img``, its border pixels repeated where the crop leaves the image."""
+        H, W = img.shape[:2]
+        (ys, xs), _ = self.inside(H, W)
+        return cv2.copyMakeBorder(img[ys, xs], ys.start - self.y0, self.y1 - ys.stop,
+                                  xs.start - self.x0, self.x1 - xs.stop, cv2.BORDER_REPLICATE)
+
     def finish(self, anim: "PhotoAnimator", refine_matte: bool) -> None:
         """Build the RGBA texture once the inpainted base exists (the matte compares with it)."""
-        x0, y0, x1, y1 = self.x0, self.y0, self.x1, self.y1
         alpha = self._alpha
+        photo = self._crop(anim.photo)
         if refine_matte:
+            base = self._crop(anim.base)
             m = np.zeros_like(alpha)
             for d, r in self._dists:
-                m = np.maximum(m, anim._matte(y0, y1, x0, x1, d, r) * (d <= r * 1.6))
+                m = np.maximum(m, anim._matte(photo, base, d, r) * (d <= r * 1.6))
             alpha = alpha * m
-        rgba = np.empty((y1 - y0, x1 - x0, 4), np.uint8)
-        rgba[..., :3] = anim.photo[y0:y1, x0:x1]
+        rgba = np.empty(photo.shape[:2] + (4,), np.uint8)
+        rgba[..., :3] = photo
         rgba[..., 3] = np.round(alpha * 255.0).astype(np.uint8)
         self.rgba = rgba
         del self._alpha, self._dists
@@ -414,7 +458,7 @@ class _SkinnedLayer:
             a, e = kp[b.start], kp[b.end]
             L0 = np.linalg.norm(anim.rest[b.end] - anim.rest[b.start])
             L1 = np.linalg.norm(e - a)
-            k = np.clip(L1 / L0, 0.25, anim.max_stretch) if L1 > 1e-6 else 1.0
+            k = b.stretch(L0, L1, anim.max_stretch)
             u = (e - a) / L1 if L1 > 1e-6 else (anim.rest[b.end] - anim.rest[b.start]) / L0
             a_new = a
             tip = a_new + u * L0 * k * (1.0 + b.extension)
@@ -439,6 +483,20 @@ class _SkinnedLayer:
         d = [_segment_distance(GX, GY, a, t) for a, t, _ in segs]
         if len(inv) == 1:
             sx, sy = src[0][0], src[1][0]
+        elif self.bones[1].name == "head":
+            # Neck below the chin, head above: a blend by distance would run its seam through
+            # the nose and shear the face whenever head and neck turn apart.
+            nose, crown = kp[self.bones[1].start], kp[self.bones[1].end]
+            axis = crown - nose
+            n = float(np.hypot(*axis))
+            u = axis / n if n > 1e-6 else np.array([0.0, -1.0])
+            L0 = float(np.linalg.norm(anim.rest[self.bones[1].end] - anim.rest[self.bones[1].start]))
+            t = ((GX - nose[0]) * u[0] + (GY - nose[1]) * u[1]) / L0
+            lo, hi = HEAD_BLEND
+            w1 = np.clip((t - lo) / (hi - lo), 0.0, 1.0)
+            w1 = w1 * w1 * (3.0 - 2.0 * w1)
+            sx = src[0][0] + w1 * (src[0][1] - src[0][0])
+            sy = src[1][0] + w1 * (src[1][1] - src[1][0])
         else:
             # Blend across the elbow over a band of `blend` px either side of equal distance.
             w1 = 1.0 / (1.0 + np.exp(np.clip((d[1] - d[0]) / self.blend, -30, 30)))

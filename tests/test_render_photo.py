@@ -181,3 +181,61 @@ def test_hidden_joint_is_neither_cut_out_nor_drawn():
     new[K["r_wrist"]] = rotate(kp[K["r_wrist"]], kp[K["r_elbow"]], 1.0)
     frame = anim.render(new)
     assert red_mask(frame[168:186, 78:92]).sum() > 0.8 * red_mask(img[168:186, 78:92]).sum()
+
+
+def face_person(shift_y=0.0):
+    """grey_person with a face: blue eyes above the nose and a green mouth below it."""
+    img, kp = grey_person()
+    kp = kp + (0.0, shift_y)
+    nose = kp[K["nose"]]
+    marks = {"l_eye": (nose + (-6, -6), (40, 40, 230)), "r_eye": (nose + (6, -6), (40, 40, 230)),
+             "mouth": (nose + (0, 7), (20, 220, 20))}
+    for p, colour in marks.values():
+        cv2.circle(img, tuple(int(round(v)) for v in p), 2, colour, -1)
+    return img, kp, {k: p for k, (p, _) in marks.items()}
+
+
+def colour_centroid(img, channel):
+    f = img.astype(int)
+    others = [c for c in range(3) if c != channel]
+    m = (f[..., channel] > 150) & (f[..., others[0]] < 100) & (f[..., others[1]] < 100)
+    ys, xs = np.nonzero(m)
+    return m, (np.array([xs.mean(), ys.mean()]) if len(xs) else None)
+
+
+@pytest.mark.parametrize("turn", [0.35, 0.7, -0.7])
+def test_face_turns_as_one_piece_when_head_and_neck_part(turn):
+    """The head turns about the nose while the neck stays: eyes and mouth keep their places
+    on the face (a blend of neck and head maps would shear the face at the nose)."""
+    img, kp, marks = face_person()
+    anim = PhotoAnimator(img, kp)
+    new = kp.copy()
+    nose = kp[K["nose"]]
+    new[K["head"]] = rotate(kp[K["head"]], nose, turn)
+    frame = anim.render(new)
+    m, mouth = colour_centroid(frame, 1)
+    assert mouth is not None and m.sum() > 0.7 * colour_centroid(img, 1)[0].sum()
+    np.testing.assert_allclose(mouth, rotate(marks["mouth"], nose, turn), atol=1.5)
+    m, eyes = colour_centroid(frame, 2)
+    np.testing.assert_allclose(eyes, rotate(0.5 * (marks["l_eye"] + marks["r_eye"]), nose, turn),
+                               atol=1.5)
+    # The face is not squashed either: the mouth stays as far from the eyes as in the photo.
+    assert np.linalg.norm(mouth - eyes) == pytest.approx(13.0, abs=1.5)
+
+
+def test_head_cut_by_the_photo_edge_moves_without_a_hard_edge():
+    """Hair reaching past the top of the photo: lowered, it continues the edge's pixels
+    instead of ending in a line against the inpainted background."""
+    img, kp, _ = face_person(shift_y=-60.0)  # head top at y = 12, its capsule past the top
+    hair = (110, 70, 30)
+    cv2.ellipse(img, (128, 12), (16, 14), 0, 0, 360, hair, -1)
+    anim = PhotoAnimator(img, kp)
+    new = kp.copy()
+    new[K["nose"]] += (0.0, 10.0)
+    new[K["head"]] += (0.0, 10.0)
+    frame = anim.render(new).astype(int)
+    # The hair's middle, from above the photo's old edge (now at y = 10) into the hair; the
+    # top rows lie past the head's capsule, where the hair fades into the background.
+    band = frame[5:24, 122:135]
+    assert np.abs(band - np.array(hair)).max() < 25
+    assert np.abs(np.diff(band, axis=0)).max() < 25
