@@ -54,6 +54,19 @@ HEAD_STRETCH = (0.85, 1.05)  # the head's texture is scaled along its axis no fu
 #: thorax), where the head layer passes from the neck's map (below) to the head's (above).
 #: The chin lies about 0.65 below the nose, so face and hair move as one piece.
 HEAD_BLEND = (-1.0, -0.7)
+#: Projected length over the photo's below which a `Bone.steady` bone follows its steady
+#: segment's turn instead of its own: fully below the first, not at all above the second.
+FORESHORTENED = (0.3, 0.6)
+
+
+def _angle(u: np.ndarray, v: np.ndarray) -> float:
+    """Signed angle (rad) turning direction u into direction v."""
+    return float(np.arctan2(u[0] * v[1] - u[1] * v[0], u[0] * v[0] + u[1] * v[1]))
+
+
+def _turned(u: np.ndarray, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([c * u[0] - s * u[1], s * u[0] + c * u[1]])
 
 TORSO_WARP_KEYPOINTS: tuple[int, ...] = tuple(
     _K[n] for n in ("hip", "r_hip", "l_hip", "spine", "thorax", "l_shoulder", "r_shoulder")
@@ -75,6 +88,10 @@ class Bone:
     #: takes the animator's ``max_stretch``.
     min_stretch: float = 0.25
     max_stretch: float | None = None
+    #: Keypoints (start, end) of a segment whose turn this bone follows when its own 2D
+    #: direction is unreliable: a head nodding towards the camera leaves a short nose-to-crown
+    #: vector that can point anywhere.
+    steady: tuple[int, int] | None = None
 
     def stretch(self, rest_length: float, length: float, default_max: float) -> float:
         """The clamped stretch along the bone for a projected ``length``."""
@@ -237,7 +254,8 @@ class PhotoAnimator:
                               # A head keeps its size: a nod shortens nose-to-crown in 2D,
                               # but squashing the face by as much reads as a deformed face.
                               Bone("head", _K["nose"], _K["head"], r_head, 0.15,
-                                   min_stretch=HEAD_STRETCH[0], max_stretch=HEAD_STRETCH[1]))
+                                   min_stretch=HEAD_STRETCH[0], max_stretch=HEAD_STRETCH[1],
+                                   steady=(_K["thorax"], _K["nose"])))
         # One layer per chain of shown bones, cut out together so that joints bend smoothly.
         depth = {"head": 1.0, "l": 0.0, "r": 0.0} if layer_depth is None else layer_depth
         self._arms: list[_SkinnedLayer] = []
@@ -326,22 +344,37 @@ class PhotoAnimator:
         dy = cv2.resize(d[:, 1].reshape(gh, gw), (self.width, self.height), interpolation=cv2.INTER_LINEAR)
         return self._ident_x + dx, self._ident_y + dy
 
+    def bone_pose(self, bone: Bone, keypoints: np.ndarray) -> tuple[np.ndarray, float]:
+        """The bone's posed direction (unit vector) and clamped stretch along it."""
+        v0 = self.rest[bone.end] - self.rest[bone.start]
+        v1 = keypoints[bone.end] - keypoints[bone.start]
+        L0, L1 = float(np.hypot(*v0)), float(np.hypot(*v1))
+        u0 = v0 / L0
+        # A collapsed bone keeps its direction; the clamp sets its length.
+        u1 = v1 / L1 if L1 >= 1e-6 else u0
+        ratio = L1 / L0
+        if bone.steady is not None and ratio < FORESHORTENED[1]:
+            s0 = self.rest[bone.steady[1]] - self.rest[bone.steady[0]]
+            s1 = keypoints[bone.steady[1]] - keypoints[bone.steady[0]]
+            if np.hypot(*s0) > 1e-6 and np.hypot(*s1) > 1e-6:
+                lo, hi = FORESHORTENED
+                w = float(np.clip((ratio - lo) / (hi - lo), 0.0, 1.0))
+                w = w * w * (3.0 - 2.0 * w)
+                steady = _angle(s0, s1)
+                own = steady + np.angle(np.exp(1j * (_angle(u0, u1) - steady)))
+                u1 = _turned(u0, steady + w * (own - steady))
+        # Clamp the stretch: keypoint noise can make a bone almost vanish for a frame, and a
+        # near-singular map would squash its texture to a line.
+        return u1, bone.stretch(L0, L1, self.max_stretch)
+
     def bone_matrix(self, bone: Bone, keypoints: np.ndarray) -> np.ndarray:
         """The 2x3 affine map (photo pixels) taking the bone's rest pose to its pose in ``keypoints``."""
         a0, b0 = self.rest[bone.start], self.rest[bone.end]
-        a1, b1 = keypoints[bone.start], keypoints[bone.end]
-        v0, v1 = b0 - a0, b1 - a1
-        L0, L1 = float(np.hypot(*v0)), float(np.hypot(*v1))
-        u0 = v0 / L0
+        a1 = keypoints[bone.start]
+        u0 = (b0 - a0) / float(np.hypot(*(b0 - a0)))
         n0 = np.array([-u0[1], u0[0]])
-        if L1 < 1e-6:
-            u1, n1 = u0, n0  # collapsed bone: keep its direction, let the clamp set its length
-        else:
-            u1 = v1 / L1
-            n1 = np.array([-u1[1], u1[0]])
-        # Clamp the stretch: keypoint noise can make a bone almost vanish for a frame, and a
-        # near-singular map would squash its texture to a line.
-        k = bone.stretch(L0, L1, self.max_stretch)
+        u1, k = self.bone_pose(bone, keypoints)
+        n1 = np.array([-u1[1], u1[0]])
         w = 1.0 if self.stretch_bones else k
         M = k * np.outer(u1, u0) + w * np.outer(n1, n0)
         t = a1 - M @ a0
@@ -455,14 +488,10 @@ class _SkinnedLayer:
             M = A[:, :2]
             Mi = np.linalg.inv(M)
             inv.append((Mi, -Mi @ A[:, 2]))
-            a, e = kp[b.start], kp[b.end]
+            a = kp[b.start]
             L0 = np.linalg.norm(anim.rest[b.end] - anim.rest[b.start])
-            L1 = np.linalg.norm(e - a)
-            k = b.stretch(L0, L1, anim.max_stretch)
-            u = (e - a) / L1 if L1 > 1e-6 else (anim.rest[b.end] - anim.rest[b.start]) / L0
-            a_new = a
-            tip = a_new + u * L0 * k * (1.0 + b.extension)
-            segs.append((a_new, tip, b.radius))
+            u, k = anim.bone_pose(b, kp)
+            segs.append((a, a + u * L0 * k * (1.0 + b.extension), b.radius))
         pts = np.array([p for a, t, _ in segs for p in (a, t)])
         pad = max(r for *_, r in segs) * 1.3 + 3.0
         x0 = max(int(np.floor(pts[:, 0].min() - pad)), 0)
@@ -486,10 +515,8 @@ class _SkinnedLayer:
         elif self.bones[1].name == "head":
             # Neck below the chin, head above: a blend by distance would run its seam through
             # the nose and shear the face whenever head and neck turn apart.
-            nose, crown = kp[self.bones[1].start], kp[self.bones[1].end]
-            axis = crown - nose
-            n = float(np.hypot(*axis))
-            u = axis / n if n > 1e-6 else np.array([0.0, -1.0])
+            nose = kp[self.bones[1].start]
+            u, _ = anim.bone_pose(self.bones[1], kp)
             L0 = float(np.linalg.norm(anim.rest[self.bones[1].end] - anim.rest[self.bones[1].start]))
             t = ((GX - nose[0]) * u[0] + (GY - nose[1]) * u[1]) / L0
             lo, hi = HEAD_BLEND

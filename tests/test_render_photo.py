@@ -239,3 +239,17 @@ def test_head_cut_by_the_photo_edge_moves_without_a_hard_edge():
     band = frame[5:24, 122:135]
     assert np.abs(band - np.array(hair)).max() < 25
     assert np.abs(np.diff(band, axis=0)).max() < 25
+
+
+def test_nodding_head_does_not_spin_the_face():
+    """A nod towards the camera leaves a short nose-to-crown vector pointing sideways: the face
+    then turns with the neck (here not at all), not by the vector's 90 degrees."""
+    img, kp, marks = face_person()
+    anim = PhotoAnimator(img, kp)
+    new = kp.copy()
+    new[K["head"]] = kp[K["nose"]] + (4.0, 0.0)  # a fifth of its length, pointing right
+    frame = anim.render(new)
+    _, mouth = colour_centroid(frame, 1)
+    _, eyes = colour_centroid(frame, 2)
+    assert eyes[1] < mouth[1] - 8  # still upright: eyes above the mouth
+    assert abs(eyes[0] - mouth[0]) < 2
