@@ -8,6 +8,9 @@
   `evaluations.npz`).
 * `SaveVecNormalizeCallback`: `EvalCallback` saves `best_model.zip` but not the observation
   statistics that model needs; use it as `callback_on_new_best`.
+* `ValueWarmupCallback`: a policy taught by imitation (`puba-distill`) comes with an untrained
+  value function, and PPO's first updates on its advantages undo much of what it learned;
+  this trains the critic alone for a while first.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
 
@@ -120,3 +124,46 @@ class TaskErrorEvalCallback(EvalCallback):
                          mean_errors=np.array([np.mean(e) for e in
                                                self.evaluations_task_errors]))
         return keep_going
+
+
+class ValueWarmupCallback(BaseCallback):
+    """Keep the actor (its layers, action head and log-std) frozen in the updates on the first
+    `steps` env steps of this training segment, so that only the value function learns."""
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        self.steps = int(steps)
+        self._until = 0
+        self.frozen = False
+
+    def _actor_parameters(self):
+        pol = self.model.policy
+        params = list(pol.mlp_extractor.policy_net.parameters()) + list(pol.action_net.parameters())
+        if isinstance(getattr(pol, "log_std", None), torch.nn.Parameter):
+            params.append(pol.log_std)
+        if not pol.share_features_extractor:
+            params += list(pol.pi_features_extractor.parameters())
+        return params
+
+    def _set(self, frozen: bool) -> None:
+        for p in self._actor_parameters():
+            p.requires_grad_(not frozen)
+        self.frozen = frozen
+
+    def _on_training_start(self) -> None:
+        self._until = self.model.num_timesteps + self.steps
+        if self.steps > 0:
+            self._set(True)
+
+    def _on_rollout_start(self) -> None:
+        # Checked before a rollout, not per step: the update that follows the rollout ending
+        # at `steps` is still the critic's alone.
+        if self.frozen and self.model.num_timesteps >= self._until:
+            self._set(False)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.frozen:
+            self._set(False)

@@ -87,11 +87,13 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
           eval_episodes: int = 200, checkpoint_freq: int = 500_000, progress: bool = True,
           verbose: int = 0, env_overrides: dict[str, Any] | None = None,
           export: str | Path | None = None, command: str | None = None,
-          trust_pickle: bool = False) -> TrainResult:
+          trust_pickle: bool = False, value_warmup: int = 0) -> TrainResult:
     """Train (or continue training) PPO on `env_id`; returns where the results are.
 
     `timesteps` is the total budget (default: the config's `n_timesteps`); a resumed run
     trains the remainder. `eval_freq` and `checkpoint_freq` count env steps over all envs.
+    `value_warmup` env steps at the start of this segment train the value function only (for
+    fine-tuning a policy whose critic never learned, such as a `puba-distill` student).
     """
     import torch
     from stable_baselines3 import PPO
@@ -99,7 +101,7 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from puba_agents.callbacks import (SaveVecNormalizeCallback, TaskErrorEvalCallback,
-                                       TqdmProgressCallback)
+                                       TqdmProgressCallback, ValueWarmupCallback)
 
     # Two cores: the env step and PPO's update alternate, so more torch threads mostly add
     # contention with the batched dynamics model.
@@ -114,6 +116,8 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
         env_kwargs["model_path"] = str(model_path)
     if env_kwargs.get("dynamics") == "mujoco":
         env_kwargs.pop("model_path", None)
+    if int(value_warmup) < 0:
+        raise ValueError(f"value_warmup must be >= 0 env steps, got {value_warmup}")
     n_envs = int(n_envs or spec.n_envs)
     total = int(timesteps if timesteps is not None else spec.n_timesteps)
     resume = Path(resume) if resume is not None else None
@@ -174,6 +178,8 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
                            save_vecnormalize=True),
         evaluator,
     ]
+    if value_warmup > 0:
+        callbacks.append(ValueWarmupCallback(value_warmup))
     if progress:
         callbacks.append(TqdmProgressCallback(total=remaining))
 
@@ -263,6 +269,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--export", default=None, metavar="DIR",
                    help="also write the final policy to DIR in the pickle-free format, under "
                    "the names pretrained() reads")
+    p.add_argument("--value-warmup", type=int, default=0, metavar="STEPS",
+                   help="train only the value function for the first STEPS env steps (before "
+                   "fine-tuning a policy whose critic is untrained, e.g. a puba-distill student)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("-v", "--verbose", type=int, default=0)
     return p
@@ -279,6 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     checkpoint_freq=args.checkpoint_freq, progress=not args.no_progress,
                     verbose=args.verbose, env_overrides=_parse_kv(args.env_kwarg),
                     export=args.export, trust_pickle=args.trust_pickle,
+                    value_warmup=args.value_warmup,
                     command=" ".join(["puba-train", *(argv if argv is not None else sys.argv[1:])]))
     except (ValueError, TypeError, FileNotFoundError) as exc:
         print(f"puba-train: error: {exc}", file=sys.stderr)

@@ -290,3 +290,32 @@ def test_train_export_writes_the_safe_format(tiny_model, tmp_path):
     assert json.loads((dest / "info.json").read_text())["Puba-Reach-v3"]["timesteps"] >= 512
     pol = puba_agents.pretrained("Puba-Reach-v3", directory=dest)
     assert pol.predict(np.zeros(56, np.float32))[0].shape == (14,)
+
+
+def test_value_warmup_trains_the_critic_only(tiny_run, tiny_model):
+    import torch
+    from stable_baselines3 import PPO
+
+    from puba_agents.train import main
+    res, cfg = tiny_run
+    ckpt = res.out / "checkpoints" / "rl_model_512_steps.zip"
+    out = res.out.parent / "warm"
+    argv = ["--env", "Puba-Reach-v3", "--config", str(cfg), "--resume", str(ckpt),
+            "--trust-pickle", "--model-path", str(tiny_model), "--eval-freq", "512",
+            "--eval-episodes", "8", "--no-progress"]
+    # Three updates after the checkpoint: the first within the warm-up, the last at learning
+    # rate 0 (the end of the linear schedule). A checkpoint is saved before each update.
+    assert main(argv + ["--timesteps", "2048", "--out", str(out), "--value-warmup", "512",
+                        "--checkpoint-freq", "512"]) == 0
+    before = PPO.load(ckpt, device="cpu").policy.state_dict()
+    after = PPO.load(out / "checkpoints" / "rl_model_1536_steps.zip", device="cpu").policy.state_dict()
+    actor = [k for k in before if k.startswith(("mlp_extractor.policy_net", "action_net"))] + ["log_std"]
+    critic = [k for k in before if k.startswith(("mlp_extractor.value_net", "value_net"))]
+    assert actor and critic
+    for k in actor:
+        torch.testing.assert_close(after[k], before[k], rtol=0, atol=0)
+    assert any(not torch.equal(after[k], before[k]) for k in critic)
+    # After the warm-up the actor learns again.
+    final = PPO.load(out / "model.zip", device="cpu").policy.state_dict()
+    assert any(not torch.equal(final[k], after[k]) for k in actor)
+    assert main(argv + ["--out", str(out / "bad"), "--value-warmup", "-1"]) == 2
