@@ -11,6 +11,10 @@
 * `ValueWarmupCallback`: a policy taught by imitation (`puba-distill`) comes with an untrained
   value function, and PPO's first updates on its advantages undo much of what it learned;
   this trains the critic alone for a while first.
+* `FrozenRunningMeanStd`: observation statistics that no longer update. A fine-tuned policy's
+  layers were fitted to its statistics; PPO's `VecNormalize` would move them (by half a
+  standard deviation on some inputs within 1M steps), and a frozen actor then sees other
+  inputs than it learned on.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 
 
 class TqdmProgressCallback(BaseCallback):
@@ -167,3 +172,16 @@ class ValueWarmupCallback(BaseCallback):
     def _on_training_end(self) -> None:
         if self.frozen:
             self._set(False)
+
+
+class FrozenRunningMeanStd(RunningMeanStd):
+    """A `RunningMeanStd` whose `update` does nothing (for `VecNormalize.obs_rms`)."""
+
+    @classmethod
+    def of(cls, rms: RunningMeanStd) -> "FrozenRunningMeanStd":
+        frozen = cls(shape=rms.mean.shape)
+        frozen.mean, frozen.var, frozen.count = rms.mean.copy(), rms.var.copy(), rms.count
+        return frozen
+
+    def update(self, arr: np.ndarray) -> None:
+        return None

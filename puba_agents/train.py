@@ -87,21 +87,24 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
           eval_episodes: int = 200, checkpoint_freq: int = 500_000, progress: bool = True,
           verbose: int = 0, env_overrides: dict[str, Any] | None = None,
           export: str | Path | None = None, command: str | None = None,
-          trust_pickle: bool = False, value_warmup: int = 0) -> TrainResult:
+          trust_pickle: bool = False, value_warmup: int = 0,
+          freeze_obs_stats: bool = False) -> TrainResult:
     """Train (or continue training) PPO on `env_id`; returns where the results are.
 
     `timesteps` is the total budget (default: the config's `n_timesteps`); a resumed run
     trains the remainder. `eval_freq` and `checkpoint_freq` count env steps over all envs.
     `value_warmup` env steps at the start of this segment train the value function only (for
     fine-tuning a policy whose critic never learned, such as a `puba-distill` student).
+    `freeze_obs_stats` keeps the resumed observation statistics as they are.
     """
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from puba_agents.callbacks import (SaveVecNormalizeCallback, TaskErrorEvalCallback,
-                                       TqdmProgressCallback, ValueWarmupCallback)
+    from puba_agents.callbacks import (FrozenRunningMeanStd, SaveVecNormalizeCallback,
+                                       TaskErrorEvalCallback, TqdmProgressCallback,
+                                       ValueWarmupCallback)
 
     # Two cores: the env step and PPO's update alternate, so more torch threads mostly add
     # contention with the batched dynamics model.
@@ -116,6 +119,8 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
         env_kwargs["model_path"] = str(model_path)
     if env_kwargs.get("dynamics") == "mujoco":
         env_kwargs.pop("model_path", None)
+    if freeze_obs_stats and resume is None:
+        raise ValueError("freeze_obs_stats keeps a resumed run's statistics: it needs resume")
     if int(value_warmup) < 0:
         raise ValueError(f"value_warmup must be >= 0 env steps, got {value_warmup}")
     n_envs = int(n_envs or spec.n_envs)
@@ -145,6 +150,8 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
     if resume is not None:
         venv = VecNormalize.load(str(vecnormalize_for(resume)), venv)
         venv.training = True
+        if freeze_obs_stats:
+            venv.obs_rms = FrozenRunningMeanStd.of(venv.obs_rms)
         # The config's learning rate applies to the resumed segment (the same one when an
         # interrupted run goes on; a lower one when a policy is fine-tuned elsewhere, e.g. on
         # MuJoCo physics, where the checkpoint's own schedule would start too high).
@@ -272,6 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--value-warmup", type=int, default=0, metavar="STEPS",
                    help="train only the value function for the first STEPS env steps (before "
                    "fine-tuning a policy whose critic is untrained, e.g. a puba-distill student)")
+    p.add_argument("--freeze-obs-stats", action="store_true",
+                   help="keep the --resume checkpoint's observation statistics fixed (for "
+                   "fine-tuning: the policy's layers were fitted to them)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("-v", "--verbose", type=int, default=0)
     return p
@@ -288,7 +298,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     checkpoint_freq=args.checkpoint_freq, progress=not args.no_progress,
                     verbose=args.verbose, env_overrides=_parse_kv(args.env_kwarg),
                     export=args.export, trust_pickle=args.trust_pickle,
-                    value_warmup=args.value_warmup,
+                    value_warmup=args.value_warmup, freeze_obs_stats=args.freeze_obs_stats,
                     command=" ".join(["puba-train", *(argv if argv is not None else sys.argv[1:])]))
     except (ValueError, TypeError, FileNotFoundError) as exc:
         print(f"puba-train: error: {exc}", file=sys.stderr)

@@ -292,7 +292,7 @@ def test_train_export_writes_the_safe_format(tiny_model, tmp_path):
     assert pol.predict(np.zeros(56, np.float32))[0].shape == (14,)
 
 
-def test_value_warmup_trains_the_critic_only(tiny_run, tiny_model):
+def test_value_warmup_trains_the_critic_only_on_frozen_statistics(tiny_run, tiny_model):
     import torch
     from stable_baselines3 import PPO
 
@@ -306,7 +306,7 @@ def test_value_warmup_trains_the_critic_only(tiny_run, tiny_model):
     # Three updates after the checkpoint: the first within the warm-up, the last at learning
     # rate 0 (the end of the linear schedule). A checkpoint is saved before each update.
     assert main(argv + ["--timesteps", "2048", "--out", str(out), "--value-warmup", "512",
-                        "--checkpoint-freq", "512"]) == 0
+                        "--checkpoint-freq", "512", "--freeze-obs-stats"]) == 0
     before = PPO.load(ckpt, device="cpu").policy.state_dict()
     after = PPO.load(out / "checkpoints" / "rl_model_1536_steps.zip", device="cpu").policy.state_dict()
     actor = [k for k in before if k.startswith(("mlp_extractor.policy_net", "action_net"))] + ["log_std"]
@@ -319,3 +319,15 @@ def test_value_warmup_trains_the_critic_only(tiny_run, tiny_model):
     final = PPO.load(out / "model.zip", device="cpu").policy.state_dict()
     assert any(not torch.equal(final[k], after[k]) for k in actor)
     assert main(argv + ["--out", str(out / "bad"), "--value-warmup", "-1"]) == 2
+    assert main(["--env", "Puba-Reach-v3", "--config", str(cfg), "--freeze-obs-stats",
+                 "--out", str(out / "bad")]) == 2  # nothing to keep without --resume
+    assert not (out / "bad").exists()
+    # The observation statistics stayed those of the checkpoint.
+    import pickle
+    with open(res.out / "checkpoints" / "rl_model_vecnormalize_512_steps.pkl", "rb") as fh:
+        start = pickle.load(fh).obs_rms
+    with open(out / "vecnormalize.pkl", "rb") as fh:
+        end = pickle.load(fh).obs_rms
+    np.testing.assert_array_equal(end.mean, start.mean)
+    np.testing.assert_array_equal(end.var, start.var)
+    assert end.count == start.count
