@@ -36,6 +36,9 @@ def test_shipped_config_parses():
         assert spec.policy == "MlpPolicy" and spec.n_envs >= 32
         assert "net_arch" in spec.policy_kwargs and spec.norm_kwargs is not None
         assert {"n_steps", "batch_size", "gamma", "learning_rate"} <= set(spec.ppo_kwargs)
+        tune = load_config(default_config_path().with_name("ppo_finetune.yml"), env_id)
+        assert tune.ppo_kwargs["learning_rate"](1.0) < spec.ppo_kwargs["learning_rate"](1.0)
+        assert "random_push" in tune.env_kwargs
     track = load_config(default_config_path(), "puba_env:Puba-Track-v3")
     assert "waist_lateral" in track.env_kwargs["random_push"]["joints"]
 
