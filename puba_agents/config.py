@@ -11,7 +11,7 @@ import copy
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import yaml
 
@@ -101,3 +101,17 @@ def load_config(path: str | Path | None, env_id: str) -> TrainSpec:
     if sec:
         raise ValueError(f"{path} [{env_id}]: unknown keys {sorted(sec)}")
     return spec
+
+
+def parse_env_kwargs(items: Sequence[str]) -> dict[str, Any]:
+    """`--env-kwarg KEY=VALUE` options (VALUE in YAML, so lists and mappings work) as a dict."""
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--env-kwarg expects KEY=VALUE (YAML value), got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k] = yaml.safe_load(v)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"--env-kwarg {k}: not a YAML value ({exc})") from None
+    return out

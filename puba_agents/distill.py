@@ -239,10 +239,13 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
             batch: int = 1024, eval_episodes: int = 200, seed: int = 0,
             omega: float | None = None, reach_plan: str = "once",
             model_path: str | Path | None = None, config: str | Path | None = None,
-            net_arch: list[int] | None = None,
+            net_arch: list[int] | None = None, env_overrides: dict[str, Any] | None = None,
             command: str | None = None, log: Callable[[str], None] = print
             ) -> list[dict[str, Any]]:
     """Run (or continue) `iterations` DAgger iterations; returns each one's record.
+
+    The rollouts run under the config's env arguments updated by `env_overrides` (e.g.
+    random pushes for Reach, whose config has none, so that the student learns to recover).
 
     Iteration k acts as the teacher with probability beta_decay**k (iteration 0: the teacher
     alone, with exploration `noise`); later iterations add the noise to the mixture too.
@@ -259,6 +262,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
     torch.manual_seed(seed)
     torch.set_num_threads(1)  # the MuJoCo rollouts and IK dominate; one core per run
     spec = load_config(config, env_id)
+    rollout_kwargs = {**spec.env_kwargs, **(env_overrides or {})}
     model, venv = new_student(env_id, config, net_arch)
     records: list[dict[str, Any]] = []
     obs_all: list[np.ndarray] = []
@@ -297,7 +301,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
         beta = beta_decay ** k
         mixer = DAggerMixer(teacher, student, beta, noise, seed=seed + 1000 * k)
         roll = run(env_id, mixer, episodes, seed=seed + 100_000 + episodes * k,
-                   dynamics="mujoco", env_kwargs=spec.env_kwargs, pool_split="train")
+                   dynamics="mujoco", env_kwargs=rollout_kwargs, pool_split="train")
         alive = roll.alive[:, :-1].T.reshape(-1)  # the recorded steps are time-major
         obs = np.concatenate(mixer.obs)[alive]
         labels = np.concatenate(mixer.labels)[alive]
@@ -322,6 +326,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
     summary = {"env_id": env_id, "method": "puba-distill: DAgger from the IK + PD teacher on "
                "MuJoCo physics", "command": command, "seed": seed,
                "teacher_omega": teacher.omega, "net_arch": net_arch,
+               "env_overrides": env_overrides or {},
                **({"reach_plan": reach_plan} if teacher.task == "reach" else {}),
                "samples": records[-1]["samples"] if records else 0,
                "seconds": float(sum(r["seconds"] for r in records)),
@@ -357,6 +362,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model-path", default=None,
                     help="dynamics model the student is also scored on (default: shipped)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE",
+                    help="env argument for the rollouts (YAML value), e.g. "
+                         "'random_push={prob: 0.5, magnitude: [75, 225]}'")
     args = ap.parse_args(argv)
     for name in ("iterations", "episodes", "epochs", "eval_episodes"):
         if getattr(args, name) < 1:
@@ -383,11 +391,13 @@ def main(argv: list[str] | None = None) -> int:
                   f"256,256, got {args.net_arch!r}", file=sys.stderr)
             return 2
     try:
+        from puba_agents.config import parse_env_kwargs
+        overrides = parse_env_kwargs(args.env_kwarg)
         distill(args.env, args.out, iterations=args.iterations, episodes=args.episodes,
                 beta_decay=args.beta_decay, noise=args.noise, epochs=args.epochs, lr=args.lr,
                 eval_episodes=args.eval_episodes, seed=args.seed, omega=args.omega,
                 reach_plan=args.reach_plan,
-                model_path=args.model_path, net_arch=net_arch,
+                model_path=args.model_path, net_arch=net_arch, env_overrides=overrides,
                 command=" ".join(["puba-distill", *(argv if argv is not None
                                                     else sys.argv[1:])]))
     except (FileNotFoundError, ValueError) as exc:

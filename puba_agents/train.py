@@ -25,7 +25,7 @@ from typing import Any, Sequence
 
 import yaml
 
-from puba_agents.config import TrainSpec, load_config
+from puba_agents.config import TrainSpec, load_config, parse_env_kwargs
 
 MONITOR_KEYS = ("task_error_px", "is_success")
 
@@ -241,16 +241,6 @@ def _write_run_config(out: Path, spec: TrainSpec, env_kwargs: dict[str, Any],
                                                    sort_keys=False))
 
 
-def _parse_kv(items: Sequence[str]) -> dict[str, Any]:
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise SystemExit(f"--env-kwarg expects KEY=VALUE (YAML value), got {item!r}")
-        k, v = item.split("=", 1)
-        out[k] = yaml.safe_load(v)
-    return out
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="puba-train", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -296,7 +286,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     model_path=args.model_path, n_envs=args.n_envs, threads=args.threads,
                     eval_freq=args.eval_freq, eval_episodes=args.eval_episodes,
                     checkpoint_freq=args.checkpoint_freq, progress=not args.no_progress,
-                    verbose=args.verbose, env_overrides=_parse_kv(args.env_kwarg),
+                    verbose=args.verbose, env_overrides=parse_env_kwargs(args.env_kwarg),
                     export=args.export, trust_pickle=args.trust_pickle,
                     value_warmup=args.value_warmup, freeze_obs_stats=args.freeze_obs_stats,
                     command=" ".join(["puba-train", *(argv if argv is not None else sys.argv[1:])]))
