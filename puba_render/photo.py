@@ -94,9 +94,8 @@ class Bone:
     steady: tuple[int, int] | None = None
 
     def stretch(self, rest_length: float, length: float, default_max: float) -> float:
-        """The clamped stretch along the bone for a projected ``length``."""
-        if length <= 1e-6:
-            return 1.0
+        """The clamped stretch along the bone for a projected ``length`` (a collapsed bone
+        gets the least stretch allowed)."""
         hi = default_max if self.max_stretch is None else self.max_stretch
         return float(np.clip(length / rest_length, self.min_stretch, hi))
 
