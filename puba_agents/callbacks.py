@@ -9,7 +9,7 @@
 * `SaveVecNormalizeCallback`: `EvalCallback` saves `best_model.zip` but not the observation
   statistics that model needs; use it as `callback_on_new_best`.
 * `ValueWarmupCallback`: a policy taught by imitation (`puba-distill`) comes with an untrained
-  value function, and PPO's first updates on its advantages undo much of what it learned;
+  value function, and PPO's first updates on its advantages can undo what it learned;
   this trains the critic alone for a while first.
 * `FrozenRunningMeanStd`: observation statistics that no longer update. A fine-tuned policy's
   layers were fitted to its statistics; PPO's `VecNormalize` would move them (by half a
