@@ -34,7 +34,7 @@ for episode in range(args.episodes):
         done = terminated or truncated
 if args.dataset_id in minari.list_local_datasets():
     minari.delete_dataset(args.dataset_id)
-dataset = env.create_dataset(dataset_id=args.dataset_id, algorithm_name="PPO (puba_agents)",
+dataset = env.create_dataset(dataset_id=args.dataset_id, algorithm_name="puba_agents.pretrained (taught by puba-distill)",
                              author="PUBA examples", code_permalink=None)
 dataset = minari.load_dataset(args.dataset_id)
 final_errors = [ep.infos["task_error_px"][-1] for ep in dataset.iterate_episodes()]

@@ -1,4 +1,4 @@
-"""The PPO policies shipped inside the package, loaded by env id.
+"""The policies shipped inside the package (SB3 MLP policies), loaded by env id.
 
 `pretrained("Puba-Reach-v3")` is what the renderer, the examples and `puba-eval --policy
 pretrained` use; it returns a `NormalizedPolicy`, which takes raw env observations. The files
@@ -34,9 +34,10 @@ def file_names(env_id: str) -> tuple[str, str]:
 
 
 def pretrained(env_id: str, directory: str | Path | None = None) -> NormalizedPolicy:
-    """The shipped PPO policy for `env_id` ("Puba-Reach-v3" or "Puba-Track-v3").
+    """The shipped policy for `env_id` ("Puba-Reach-v3" or "Puba-Track-v3").
 
-    The policy was trained on the shipped learned dynamics model; `predict(obs,
+    Both were taught on MuJoCo physics by a 3D controller (`puba-distill`) and are scored on
+    the shipped learned dynamics model and on MuJoCo in the README; `predict(obs,
     deterministic=True)` takes raw observations, (obs_dim,) or (n, obs_dim). `directory`
     reads the same files from elsewhere (as `puba-train --export DIR` writes them).
     """
