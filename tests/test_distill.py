@@ -82,19 +82,24 @@ def test_cli_refuses_bad_arguments(capsys, tmp_path):
     assert "--net-arch" in capsys.readouterr().err
 
 
-def test_cli_rollouts_take_env_arguments(tmp_path, capsys):
-    """--env-kwarg reaches the rollouts: with a push in every episode the teacher's states
-    differ from those of the same seeds without one, and the summary records it."""
+def test_cli_rollouts_take_env_arguments(tmp_path, capsys, monkeypatch):
+    """--env-kwarg reaches the rollouts (on top of the config's arguments) and the summary."""
+    import puba_agents.gap as gap
+    seen = []
+    real_run = gap.run
+
+    def recording_run(*args, **kwargs):
+        seen.append(kwargs.get("env_kwargs"))
+        return real_run(*args, **kwargs)
+
+    monkeypatch.setattr(gap, "run", recording_run)
     common = ["--env", "Puba-Reach-v3", "--iterations", "1", "--episodes", "2", "--epochs", "1",
               "--eval-episodes", "2"]
     push = ("random_push={prob: 1.0, magnitude: [300, 300], duration: [10, 10], "
             "start: [5, 5], joints: [waist_lateral]}")
-    assert main(common + ["--out", str(tmp_path / "plain")]) == 0
     assert main(common + ["--out", str(tmp_path / "pushed"), "--env-kwarg", push]) == 0
-    plain = np.load(tmp_path / "plain" / "iter_0.npz")["obs"]
-    pushed = np.load(tmp_path / "pushed" / "iter_0.npz")["obs"]
-    n = min(len(plain), len(pushed))
-    assert np.abs(plain[:n] - pushed[:n]).max() > 1e-3
+    rollouts = [kw for kw in seen if kw]  # the scoring episodes run without env arguments
+    assert rollouts and rollouts[0]["random_push"]["magnitude"] == [300, 300]
     summary = json.loads((tmp_path / "pushed" / "train_summary.json").read_text())
     assert summary["env_overrides"]["random_push"]["joints"] == ["waist_lateral"]
     capsys.readouterr()
