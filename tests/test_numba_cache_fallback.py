@@ -44,22 +44,28 @@ def unwritable_copy(tmp_path_factory):
     return root
 
 
-@pytest.mark.parametrize("home", ["unset", "unusable"])
-def test_envs_run_without_a_writable_numba_cache(unwritable_copy, home):
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("HOME", "NUMBA_CACHE_DIR", "XDG_CACHE_HOME", "PYTHONPATH")}
-    env["PYTHONPATH"] = str(unwritable_copy)
-    if home == "unusable":
-        env["HOME"] = str(unwritable_copy / "puba_env" / "__pycache__")  # a file
-    proc = subprocess.run([sys.executable, "-c", SCRIPT.format(root=str(unwritable_copy))],
-                          env=env, cwd=unwritable_copy, capture_output=True, text=True,
-                          timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "stepped" in proc.stdout
-    warned = proc.stderr.count("no writable cache directory")
-    # With HOME unset numba may still find the account's home directory through the password
-    # database (and cache there); with an unusable HOME there is nowhere left to cache.
-    if home == "unusable":
-        assert warned == 1, proc.stderr[-3000:]
-    else:
-        assert warned <= 1
+def test_envs_run_without_a_writable_numba_cache(unwritable_copy):
+    """HOME unset and HOME unusable, each in its own interpreter; the two compile side by side
+    (each compiles every kernel from scratch)."""
+    procs = {}
+    for home in ("unset", "unusable"):
+        env = {k: v for k, v in os.environ.items()
+               if k not in ("HOME", "NUMBA_CACHE_DIR", "XDG_CACHE_HOME", "PYTHONPATH")}
+        env["PYTHONPATH"] = str(unwritable_copy)
+        if home == "unusable":
+            env["HOME"] = str(unwritable_copy / "puba_env" / "__pycache__")  # a file
+        procs[home] = subprocess.Popen(
+            [sys.executable, "-c", SCRIPT.format(root=str(unwritable_copy))], env=env,
+            cwd=unwritable_copy, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for home, proc in procs.items():
+        out, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, (home, err[-3000:])
+        assert "stepped" in out, home
+        warned = err.count("no writable cache directory")
+        # With HOME unset numba may still find the account's home directory through the
+        # password database (and cache there); with an unusable HOME there is nowhere left
+        # to cache.
+        if home == "unusable":
+            assert warned == 1, err[-3000:]
+        else:
+            assert warned <= 1
