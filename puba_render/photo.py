@@ -14,8 +14,8 @@ the subject. Without such a network, PUBA warps the photo itself:
   camera looks shorter, not thinner), clipped. Only the moved capsules show texture, so no
   part is pulled through the wrong bone's map. Layers are drawn far to near. The head layer
   passes from the neck's map to the head's below the chin, not by distance, so face and hair
-  turn as one piece, and the head keeps its size (a nod squashes it by 15 % at most). A layer
-  cut by the photo's border (hair above a portrait's top) continues the border's pixels.
+  turn as one piece. A layer cut by the photo's border (hair above a portrait's top)
+  continues the border's pixels.
 * **The vacated area is inpainted once.** The layers' capsules are inpainted (Telea, at
   reduced resolution when large) and the base image shows that fill as far as each layer's
   matte takes the photo away, so a limb that moves away reveals the body or background behind
@@ -49,24 +49,10 @@ WARP_KEYPOINTS: tuple[int, ...] = tuple(
 
 
 NECK_RADIUS = 0.35  # of the thorax-to-nose length
-HEAD_STRETCH = (0.85, 1.05)  # the head's texture is scaled along its axis no further
 #: Along the head's axis, in nose-to-crown lengths from the nose (negative: towards the
 #: thorax), where the head layer passes from the neck's map (below) to the head's (above).
 #: The chin lies about 0.65 below the nose, so face and hair move as one piece.
 HEAD_BLEND = (-1.0, -0.7)
-#: Projected length over the photo's below which a `Bone.steady` bone follows its steady
-#: segment's turn instead of its own: fully below the first, not at all above the second.
-FORESHORTENED = (0.3, 0.6)
-
-
-def _angle(u: np.ndarray, v: np.ndarray) -> float:
-    """Signed angle (rad) turning direction u into direction v."""
-    return float(np.arctan2(u[0] * v[1] - u[1] * v[0], u[0] * v[0] + u[1] * v[1]))
-
-
-def _turned(u: np.ndarray, angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([c * u[0] - s * u[1], s * u[0] + c * u[1]])
 
 TORSO_WARP_KEYPOINTS: tuple[int, ...] = tuple(
     _K[n] for n in ("hip", "r_hip", "l_hip", "spine", "thorax", "l_shoulder", "r_shoulder")
@@ -84,20 +70,6 @@ class Bone:
     end: int
     radius: float
     extension: float = 0.0
-    #: Limits of the stretch along the bone (its projected length over the photo's); ``None``
-    #: takes the animator's ``max_stretch``.
-    min_stretch: float = 0.25
-    max_stretch: float | None = None
-    #: Keypoints (start, end) of a segment whose turn this bone follows when its own 2D
-    #: direction is unreliable: a head nodding towards the camera leaves a short nose-to-crown
-    #: vector that can point anywhere.
-    steady: tuple[int, int] | None = None
-
-    def stretch(self, rest_length: float, length: float, default_max: float) -> float:
-        """The clamped stretch along the bone for a projected ``length`` (a collapsed bone
-        gets the least stretch allowed)."""
-        hi = default_max if self.max_stretch is None else self.max_stretch
-        return float(np.clip(length / rest_length, self.min_stretch, hi))
 
 
 def _segment_distance(px: np.ndarray, py: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -250,11 +222,7 @@ class PhotoAnimator:
             r_head = 0.9 * head_len if head_radius is None else float(head_radius)
             r_neck = min(NECK_RADIUS * neck_len, 0.6 * r_head) if neck_radius is None else float(neck_radius)
             chains["head"] = (Bone("neck", _K["thorax"], _K["nose"], r_neck),
-                              # A head keeps its size: a nod shortens nose-to-crown in 2D,
-                              # but squashing the face by as much reads as a deformed face.
-                              Bone("head", _K["nose"], _K["head"], r_head, 0.15,
-                                   min_stretch=HEAD_STRETCH[0], max_stretch=HEAD_STRETCH[1],
-                                   steady=(_K["thorax"], _K["nose"])))
+                              Bone("head", _K["nose"], _K["head"], r_head, 0.15))
         # One layer per chain of shown bones, cut out together so that joints bend smoothly.
         depth = {"head": 1.0, "l": 0.0, "r": 0.0} if layer_depth is None else layer_depth
         self._arms: list[_SkinnedLayer] = []
@@ -348,23 +316,11 @@ class PhotoAnimator:
         v0 = self.rest[bone.end] - self.rest[bone.start]
         v1 = keypoints[bone.end] - keypoints[bone.start]
         L0, L1 = float(np.hypot(*v0)), float(np.hypot(*v1))
-        u0 = v0 / L0
         # A collapsed bone keeps its direction; the clamp sets its length.
-        u1 = v1 / L1 if L1 >= 1e-6 else u0
-        ratio = L1 / L0
-        if bone.steady is not None and ratio < FORESHORTENED[1]:
-            s0 = self.rest[bone.steady[1]] - self.rest[bone.steady[0]]
-            s1 = keypoints[bone.steady[1]] - keypoints[bone.steady[0]]
-            if np.hypot(*s0) > 1e-6 and np.hypot(*s1) > 1e-6:
-                lo, hi = FORESHORTENED
-                w = float(np.clip((ratio - lo) / (hi - lo), 0.0, 1.0))
-                w = w * w * (3.0 - 2.0 * w)
-                steady = _angle(s0, s1)
-                own = steady + np.angle(np.exp(1j * (_angle(u0, u1) - steady)))
-                u1 = _turned(u0, steady + w * (own - steady))
+        u1 = v1 / L1 if L1 >= 1e-6 else v0 / L0
         # Clamp the stretch: keypoint noise can make a bone almost vanish for a frame, and a
         # near-singular map would squash its texture to a line.
-        return u1, bone.stretch(L0, L1, self.max_stretch)
+        return u1, float(np.clip(L1 / L0, 0.25, self.max_stretch))
 
     def bone_matrix(self, bone: Bone, keypoints: np.ndarray) -> np.ndarray:
         """The 2x3 affine map (photo pixels) taking the bone's rest pose to its pose in ``keypoints``."""

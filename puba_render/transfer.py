@@ -19,7 +19,11 @@ The same textures show any squeeze too: the lower torso, the chest (spine to tho
 shoulders) and the face (nose to head top) shorten to no less than ``rigid_shrink`` (0.95). A
 real face that nods or a chest that turns does foreshorten, but a flat photo squeezed along
 the bone reads as a squashed face or chest, not as a turn; their bones still turn freely. The
-neck is left free, since a nod shows mostly as the nose closing in on the thorax.
+neck is left free, since a nod shows mostly as the nose closing in on the thorax. A nod towards
+the camera also shortens the canonical nose-to-crown bone, whose direction then says little
+(at a fifth of its length it can point anywhere): foreshortened below ``FORESHORTENED[1]`` of
+its start length, the face's bone blends its turn into the neck's, and below
+``FORESHORTENED[0]`` it follows the neck's alone, so the face does not spin.
 """
 
 from __future__ import annotations
@@ -30,8 +34,18 @@ from puba_env.skeleton import KEYPOINT_INDEX, NUM_KEYPOINTS, PARENTS
 from puba_render.fit import tree_order
 
 
+#: Length over start length of the face's canonical bone below which its turn blends into
+#: its parent's (the neck's): fully below the first, not at all above the second.
+FORESHORTENED = (0.3, 0.6)
+
+
 def _angle(v: np.ndarray) -> np.ndarray:
     return np.arctan2(v[..., 1], v[..., 0])
+
+
+def _wrapped(a: float) -> float:
+    """An angle difference brought into (-pi, pi]."""
+    return float(np.angle(np.exp(1j * a)))
 
 
 class BoneTransfer:
@@ -64,6 +78,7 @@ class BoneTransfer:
         self._len0 = np.linalg.norm(v0, axis=1)
         self._ang0 = _angle(v0)
         self._reliable = self._len0 >= float(min_bone_px)
+        self._face = np.array([c == KEYPOINT_INDEX["head"] for c in self._order])
         self._photo_bone = self.photo_start[self._order] - self.photo_start[[PARENTS[c] for c in self._order]]
         self._gain = np.ones(len(self._order))
         if scale is not None:
@@ -84,7 +99,11 @@ class BoneTransfer:
             if self._reliable[j]:
                 L = float(np.hypot(v[0], v[1]))
                 k = np.clip(L / self._len0[j], self._lo[j], self._hi[j])
-                th = float(np.angle(np.exp(1j * (_angle(v) - self._ang0[j])))) * self._gain[j]
+                th = _wrapped(_angle(v) - self._ang0[j]) * self._gain[j]
+                if self._face[j] and L < FORESHORTENED[1] * self._len0[j]:
+                    lo, hi = FORESHORTENED
+                    w = float(np.clip((L / self._len0[j] - lo) / (hi - lo), 0.0, 1.0))
+                    th = turn[p] + w * w * (3.0 - 2.0 * w) * _wrapped(th - turn[p])
             else:
                 k, th = 1.0, turn[p]
             turn[c] = th

@@ -242,13 +242,15 @@ def test_head_cut_by_the_photo_edge_moves_without_a_hard_edge():
 
 
 def test_nodding_head_does_not_spin_the_face():
-    """A nod towards the camera leaves a short nose-to-crown vector pointing sideways: the face
-    then turns with the neck (here not at all), not by the vector's 90 degrees."""
+    """A nod towards the camera leaves a short canonical nose-to-crown vector pointing
+    sideways: the photo's face then turns with the neck (here not at all), not by the
+    vector's 90 degrees (canonical motion -> `BoneTransfer` -> renderer, as animations run)."""
+    from puba_render.transfer import BoneTransfer
     img, kp, marks = face_person()
     anim = PhotoAnimator(img, kp)
-    new = kp.copy()
-    new[K["head"]] = kp[K["nose"]] + (4.0, 0.0)  # a fifth of its length, pointing right
-    frame = anim.render(new)
+    canonical = kp.copy()
+    canonical[K["head"]] = kp[K["nose"]] + (4.0, 0.0)  # a fifth of its length, pointing right
+    frame = anim.render(BoneTransfer(kp, kp)(canonical))
     _, mouth = colour_centroid(frame, 1)
     _, eyes = colour_centroid(frame, 2)
     assert eyes[1] < mouth[1] - 8  # still upright: eyes above the mouth
