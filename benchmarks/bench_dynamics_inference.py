@@ -75,10 +75,11 @@ def main() -> None:
         x0 = rng.uniform(60, 200, (B, auto.num_keypoints, 2))
         dx0 = rng.normal(0, 0.5, (B, auto.num_keypoints, 2))
         a = rng.normal(0, 5, (B, auto.num_dofs))
+        q0 = rng.normal(0, 0.3, (B, auto.num_dofs))  # read only by a pose_input model
         rates = []
         for name in names:
             m = models[name]
-            h = m.initial_hidden(x0, dx0)
+            h = m.initial_hidden(x0, dx0, q0, np.zeros_like(q0))
             dx = np.empty((B, 2 * m.num_keypoints), dtype=m.dtype)
             rates.append(_rate(lambda m=m, h=h, dx=dx: m.advance(h, a, dx), B, args.seconds))
         print(f"{B:>6} " + " ".join(f"{r:>12,.0f}" for r in rates))

@@ -46,7 +46,7 @@ def _train(args: argparse.Namespace) -> int:
         return 2
     cfg = TrainConfig(data=args.data, out=args.out, arch=args.arch, hidden=args.hidden,
                       action_size=args.action_size,
-                      layers=args.layers, mlp_hidden=args.mlp_hidden,
+                      layers=args.layers, mlp_hidden=args.mlp_hidden, pose_input=args.pose_input,
                       mlp_layers=args.mlp_layers, window=args.window, batch=args.batch,
                       lr=args.lr, epochs=args.epochs, epoch_windows=args.epoch_windows,
                       patience=args.patience, minutes=args.minutes, resume=args.resume,
@@ -162,6 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="draw --focus-share of every epoch's windows from these sources "
                         "(e.g. policy: the policies' own rollouts)")
     t.add_argument("--focus-share", type=float, default=0.4)
+    t.add_argument("--pose-input", action="store_true",
+                   help="GRU: h_0 also reads the start's joint angles and velocities (v4's "
+                        "model); a 2D --init model gains them with zero weights")
     t.set_defaults(func=_train)
 
     e = sub.add_parser("eval", help="the paper's ablation evaluation (synthetic/mocap/idle)")

@@ -54,13 +54,17 @@ class EvalWindows:
     dx0: np.ndarray  # (N, K, 2)
     torque: np.ndarray  # (N, T, D)
     x: np.ndarray  # (N, T, K, 2)
+    qpos0: np.ndarray | None = None  # (N, D) the start's 3D pose, for pose_input models
+    qvel0: np.ndarray | None = None  # (N, D)
 
 
 def _dataset_windows(ds: Dataset, starts: np.ndarray, steps: int) -> EvalWindows:
     rows = starts[:, None] + np.arange(steps + 1)
     kp = ds["keypoints"].astype(np.float64)
     return EvalWindows(x0=kp[starts], dx0=ds["dx"][starts].astype(np.float64),
-                       torque=ds["action"][rows[:, :-1]], x=kp[rows[:, 1:]])
+                       torque=ds["action"][rows[:, :-1]], x=kp[rows[:, 1:]],
+                       qpos0=ds["qpos"][starts].astype(np.float64),
+                       qvel0=ds["qvel"][starts].astype(np.float64))
 
 
 def setup_windows(ds: Dataset, setup: str, steps: int = 50, stride: int = 50,
@@ -81,7 +85,8 @@ def setup_windows(ds: Dataset, setup: str, steps: int = 50, stride: int = 50,
     kp = ds["keypoints"].astype(np.float64)
     if len(starts) == 0:
         return EvalWindows(np.zeros((0,) + kp.shape[1:]), np.zeros((0,) + kp.shape[1:]),
-                           np.zeros((0, steps, D)), np.zeros((0, steps) + kp.shape[1:]))
+                           np.zeros((0, steps, D)), np.zeros((0, steps) + kp.shape[1:]),
+                           np.zeros((0, D)), np.zeros((0, D)))
     sim = Simulator(agent)
     try:
         torque = np.zeros((len(starts), steps, D))
@@ -89,7 +94,8 @@ def setup_windows(ds: Dataset, setup: str, steps: int = 50, stride: int = 50,
     finally:
         sim.close()
     return EvalWindows(x0=kp[starts], dx0=ds["dx"][starts].astype(np.float64), torque=torque,
-                       x=agent.keypoints(qs[:, 1:]))
+                       x=agent.keypoints(qs[:, 1:]), qpos0=ds["qpos"][starts].astype(np.float64),
+                       qvel0=ds["qvel"][starts].astype(np.float64))
 
 
 @torch.no_grad()
@@ -99,9 +105,8 @@ def predict(model: DynamicsNet, w: EvalWindows, batch: int = 1024) -> np.ndarray
     outs = []
     for i in range(0, len(w.x0), batch):
         sl = slice(i, i + batch)
-        x, _ = model.rollout(torch.as_tensor(w.x0[sl], dtype=torch.float32),
-                             torch.as_tensor(w.dx0[sl], dtype=torch.float32),
-                             torch.as_tensor(w.torque[sl], dtype=torch.float32))
+        t = lambda a: None if a is None else torch.as_tensor(a[sl], dtype=torch.float32)  # noqa: E731
+        x, _ = model.rollout(t(w.x0), t(w.dx0), t(w.torque), t(w.qpos0), t(w.qvel0))
         outs.append(x.double().numpy())
     if not outs:
         return np.zeros_like(w.x)

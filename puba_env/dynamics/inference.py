@@ -19,6 +19,7 @@ reference). Usage:
 
     model = DynamicsModel.load()                  # shipped default weights
     h = model.initial_hidden(x0, dx0)             # (B, 13, 2) px each -> (B, H)
+    h = model.initial_hidden(x0, dx0, q0, qd0)    # v4's model also reads the 3D start (B, 14)
     h, dx = model.step(h, torque)                 # (B, 14) N·m -> (B, H), (B, 13, 2) px
 
 With more than one GRU layer the hidden state is (B, layers, H). The single-step MLP ablation
@@ -119,6 +120,8 @@ class DynamicsModel:
         self.num_keypoints: int = checkpoint.config.num_keypoints
         self.num_dofs: int = checkpoint.config.num_dofs
         self.num_layers: int = checkpoint.config.num_layers if self.arch == "gru" else 1
+        #: Whether `initial_hidden` needs the start's joint angles and velocities.
+        self.pose_input: bool = bool(checkpoint.config.pose_input)
         self.dtype = np.dtype(dtype)
         net = checkpoint.model
         n = net.norm.get()
@@ -132,9 +135,13 @@ class DynamicsModel:
         if isinstance(net, GRUDynamics):
             self.hidden_size: int = checkpoint.config.hidden_size
             # [x, dx] normalisation folded into FC_h: s0_n = s0 * inv + off.
-            inv = np.concatenate([1.0 / n.x_scale.reshape(-1), 1.0 / n.dx_scale.reshape(-1)])
-            off = np.concatenate([-n.x_center.reshape(-1) / n.x_scale.reshape(-1),
-                                  np.zeros(2 * K)])
+            inv = [1.0 / n.x_scale.reshape(-1), 1.0 / n.dx_scale.reshape(-1)]
+            off = [-n.x_center.reshape(-1) / n.x_scale.reshape(-1), np.zeros(2 * K)]
+            if self.pose_input:  # [q, qd] normalisation folded in the same way
+                pn = net.pose_norm.numpy()
+                inv += [1.0 / pn["q_scale"], 1.0 / pn["qvel_scale"]]
+                off += [-pn["q_center"] / pn["q_scale"], np.zeros(self.num_dofs)]
+            inv, off = np.concatenate(inv), np.concatenate(off)
             W, b = sd["fc_h.weight"], sd["fc_h.bias"]
             self._Wh = (W * inv).T.astype(f)
             self._bh = (b + W @ off).astype(f)
@@ -201,8 +208,11 @@ class DynamicsModel:
             return (self.num_layers, self.hidden_size)
         return (self.hidden_size,)
 
-    def initial_hidden(self, x0: np.ndarray, dx0: np.ndarray) -> np.ndarray:
-        """Hidden state from start keypoints and offsets, both (B, K, 2) in pixels."""
+    def initial_hidden(self, x0: np.ndarray, dx0: np.ndarray, qpos0: np.ndarray | None = None,
+                       qvel0: np.ndarray | None = None) -> np.ndarray:
+        """Hidden state from start keypoints and offsets, both (B, K, 2) in pixels, and for a
+        `pose_input` model the start's joint angles (B, D) rad and velocities (B, D) rad/s
+        (other models ignore them)."""
         K = self.num_keypoints
         x0 = self._as(x0, (K, 2), "x0")
         dx0 = self._as(dx0, (K, 2), "dx0")
@@ -212,7 +222,18 @@ class DynamicsModel:
         x0, dx0 = x0.reshape(len(x0), 2 * K), dx0.reshape(len(dx0), 2 * K)
         if self.arch == "mlp":
             return np.concatenate([x0, dx0], axis=1)
-        s0 = np.concatenate([x0, dx0], axis=1)
+        parts = [x0, dx0]
+        if self.pose_input:
+            if qpos0 is None or qvel0 is None:
+                raise ValueError("this model starts from the body's 3D pose too: pass qpos0 "
+                                 "and qvel0 (B, num_dofs), e.g. from puba_env.ik")
+            D = self.num_dofs
+            qpos0, qvel0 = self._as(qpos0, (D,), "qpos0"), self._as(qvel0, (D,), "qvel0")
+            if len(qpos0) != len(x0) or len(qvel0) != len(x0):
+                raise ValueError(f"batch sizes differ: x0 has {len(x0)}, qpos0 {len(qpos0)}, "
+                                 f"qvel0 {len(qvel0)}")
+            parts += [qpos0, qvel0]
+        s0 = np.concatenate(parts, axis=1)
         h = np.tanh(s0 @ self._Wh + self._bh)
         if self.num_layers > 1:
             return h.reshape(len(h), self.num_layers, self.hidden_size)
@@ -311,11 +332,12 @@ class DynamicsModel:
         dx_new = np.tanh(v) * self._dx_scale_flat
         return np.concatenate([x + dx_new, dx_new], axis=1), dx_new
 
-    def rollout(self, x0: np.ndarray, dx0: np.ndarray, torque: np.ndarray
+    def rollout(self, x0: np.ndarray, dx0: np.ndarray, torque: np.ndarray,
+                qpos0: np.ndarray | None = None, qvel0: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray]:
         """States 1..T: torque (B, T, D) -> x, dx of shape (B, T, K, 2) px."""
         torque = np.asarray(torque, dtype=self.dtype)
-        h = self.initial_hidden(x0, dx0)
+        h = self.initial_hidden(x0, dx0, qpos0, qvel0)
         x = np.asarray(x0, dtype=self.dtype)
         xs, dxs = [], []
         for t in range(torque.shape[1]):

@@ -7,6 +7,13 @@ Following the paper's "Dynamic Model" section, with s_0 = (x_0, dx_0):
     dx_t  = tanh(W_dx h_t + b_dx)                         (normalised into [-1, 1])
     x_t   = x_0 + sum_{t' <= t} dx_t'
 
+With `pose_input` (v4's model), h_0 also reads the proxy body's joint angles and velocities
+(q_0, qd_0): a 2D start state fits many 3D poses (an arm raised towards the camera and one
+hanging foreshortened look alike) that fall in different ways, and the envs always know the
+3D start (the start pool holds it; a start given only as keypoints is lifted by 2D IK).
+
+    h_0   = tanh(W_h [x_0, dx_0, q_0, qd_0] + b_h)
+
 The recurrence never sees its own predictions, so a "free rollout" of a window is one call of
 `torch.nn.GRU` over the whole torque sequence; that is what makes multi-step training cheap.
 
@@ -46,6 +53,9 @@ class ModelConfig:
     #: MLP ablation only: width and number of hidden layers.
     mlp_hidden: int = 512
     mlp_layers: int = 3
+    #: GRU only: h_0 also reads the start's joint angles and velocities (normalised by the
+    #: joint ranges and the data's joint speeds, `PoseNormalizer`).
+    pose_input: bool = False
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHS:
@@ -56,6 +66,8 @@ class ModelConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.action_size < 0:
             raise ValueError(f"action_size must be >= 0, got {self.action_size}")
+        if self.pose_input and self.arch != "gru":
+            raise ValueError("pose_input applies to the GRU model only")
 
     @property
     def embed_size(self) -> int:
@@ -156,6 +168,32 @@ class Normalizer(nn.Module):
         return (a - self.torque_mean) / self.torque_std
 
 
+class PoseNormalizer(nn.Module):
+    """Joint angles to [-1, 1] over their ranges, joint velocities in units of the data's
+    per-DoF speed; buffers, so they travel inside `state_dict`."""
+
+    def __init__(self, num_dofs: int) -> None:
+        super().__init__()
+        self.register_buffer("q_center", torch.zeros(num_dofs))
+        self.register_buffer("q_scale", torch.ones(num_dofs))
+        self.register_buffer("qvel_scale", torch.ones(num_dofs))
+
+    def set(self, lower: np.ndarray, upper: np.ndarray, qvel_scale: np.ndarray) -> None:
+        lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+        with torch.no_grad():
+            self.q_center.copy_(torch.as_tensor(0.5 * (lower + upper)))
+            self.q_scale.copy_(torch.as_tensor(np.maximum(0.5 * (upper - lower), 1e-3)))
+            self.qvel_scale.copy_(torch.as_tensor(np.maximum(
+                np.asarray(qvel_scale, dtype=np.float64), 1e-2)))
+
+    def numpy(self) -> dict[str, np.ndarray]:
+        return {n: getattr(self, n).detach().cpu().double().numpy().copy()
+                for n in ("q_center", "q_scale", "qvel_scale")}
+
+    def forward(self, qpos: torch.Tensor, qvel: torch.Tensor) -> torch.Tensor:
+        return torch.cat([(qpos - self.q_center) / self.q_scale, qvel / self.qvel_scale], dim=1)
+
+
 class DynamicsNet(nn.Module):
     """Common interface of both architectures (pixels and N·m in and out)."""
 
@@ -166,11 +204,14 @@ class DynamicsNet(nn.Module):
         self.config = config
         self.norm = Normalizer(config.num_keypoints, config.num_dofs)
 
-    def rollout(self, x0: torch.Tensor, dx0: torch.Tensor, torque: torch.Tensor
+    def rollout(self, x0: torch.Tensor, dx0: torch.Tensor, torque: torch.Tensor,
+                qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """Predict states 1..T from s_0 and torques a_0..a_{T-1}.
 
-        x0, dx0: (B, K, 2) px; torque: (B, T, D) N·m. Returns x, dx of shape (B, T, K, 2) px.
+        x0, dx0: (B, K, 2) px; torque: (B, T, D) N·m; qpos0, qvel0: (B, D) rad, rad/s, the
+        start's 3D pose (read by `pose_input` models, required there, ignored otherwise).
+        Returns x, dx of shape (B, T, K, 2) px.
         """
         raise NotImplementedError
 
@@ -191,16 +232,30 @@ class GRUDynamics(DynamicsNet):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__(config)
         K, D, H, L = config.num_keypoints, config.num_dofs, config.hidden_size, config.num_layers
-        self.fc_h = nn.Linear(4 * K, L * H)
+        self.fc_h = nn.Linear(4 * K + (2 * D if config.pose_input else 0), L * H)
+        if config.pose_input:
+            self.pose_norm = PoseNormalizer(D)
         self.fc_a = nn.Linear(D, config.embed_size)
         self.gru = nn.GRU(config.embed_size, H, num_layers=L, batch_first=True)
         self.fc_dx = nn.Linear(H, 2 * K)
 
-    def initial_hidden(self, x0: torch.Tensor, dx0: torch.Tensor) -> torch.Tensor:
-        """h_0 = tanh(W_h [x_0, dx_0] + b_h) as (num_layers, B, H), the layout of nn.GRU."""
+    def initial_hidden(self, x0: torch.Tensor, dx0: torch.Tensor,
+                       qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None
+                       ) -> torch.Tensor:
+        """h_0 = tanh(W_h [x_0, dx_0(, q_0, qd_0)] + b_h) as (num_layers, B, H), the layout
+        of nn.GRU."""
         B = x0.shape[0]
-        s0 = torch.cat([self.norm.x_in(x0).reshape(B, -1), self.norm.dx_in(dx0).reshape(B, -1)],
-                       dim=1)
+        parts = [self.norm.x_in(x0).reshape(B, -1), self.norm.dx_in(dx0).reshape(B, -1)]
+        if self.config.pose_input:
+            D = self.config.num_dofs
+            if qpos0 is None or qvel0 is None:
+                raise ValueError("this model starts from the body's 3D pose too: pass qpos0 "
+                                 "and qvel0 (B, num_dofs)")
+            if qpos0.shape != (B, D) or qvel0.shape != (B, D):
+                raise ValueError(f"qpos0 and qvel0 must be ({B}, {D}), got "
+                                 f"{tuple(qpos0.shape)} and {tuple(qvel0.shape)}")
+            parts.append(self.pose_norm(qpos0.to(x0.dtype), qvel0.to(x0.dtype)))
+        s0 = torch.cat(parts, dim=1)
         h = torch.tanh(self.fc_h(s0))
         return h.reshape(B, self.config.num_layers, self.config.hidden_size).transpose(0, 1) \
             .contiguous()
@@ -213,10 +268,11 @@ class GRUDynamics(DynamicsNet):
         dxn = torch.tanh(self.fc_dx(hs))
         return dxn.reshape(hs.shape[0], hs.shape[1], self.config.num_keypoints, 2), h_last
 
-    def rollout(self, x0: torch.Tensor, dx0: torch.Tensor, torque: torch.Tensor
+    def rollout(self, x0: torch.Tensor, dx0: torch.Tensor, torque: torch.Tensor,
+                qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         self._check(x0, dx0, torque)
-        dxn, _ = self.rollout_normalized(self.initial_hidden(x0, dx0), torque)
+        dxn, _ = self.rollout_normalized(self.initial_hidden(x0, dx0, qpos0, qvel0), torque)
         dx = dxn * self.norm.dx_scale
         return x0.unsqueeze(1) + torch.cumsum(dx, dim=1), dx
 
@@ -243,7 +299,8 @@ class MLPDynamics(DynamicsNet):
                          self.norm.torque_in(torque)], dim=1)
         return torch.tanh(self.net(inp)).reshape(B, self.config.num_keypoints, 2)
 
-    def rollout(self, x0: torch.Tensor, dx0: torch.Tensor, torque: torch.Tensor
+    def rollout(self, x0: torch.Tensor, dx0: torch.Tensor, torque: torch.Tensor,
+                qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         self._check(x0, dx0, torque)
         x, dx = x0, dx0
@@ -272,7 +329,7 @@ def renormalize(model: GRUDynamics, norm: NormStats) -> None:
     # W (x - c0) / s0 = W (s1 / s0) (x - c1) / s1 + W (c1 - c0) / s0
     b += W[:, :n2] @ ((t(norm.x_center) - t(old.x_center)) / t(old.x_scale))
     W[:, :n2] *= t(norm.x_scale) / t(old.x_scale)
-    W[:, n2:] *= t(norm.dx_scale) / t(old.dx_scale)
+    W[:, n2:2 * n2] *= t(norm.dx_scale) / t(old.dx_scale)  # pose columns (if any) follow
     Wa, ba = model.fc_a.weight, model.fc_a.bias
     ba += Wa @ ((t(norm.torque_mean) - t(old.torque_mean)) / t(old.torque_std))
     Wa *= t(norm.torque_std) / t(old.torque_std)
@@ -331,7 +388,31 @@ def widen(model: GRUDynamics, config: ModelConfig, seed: int = 0) -> GRUDynamics
             else:  # fc_dx.bias
                 p.copy_(q)
         big.norm.set(model.norm.get())
+        if config.pose_input:
+            big.pose_norm.load_state_dict(model.pose_norm.state_dict())
     return big
+
+
+def with_pose_input(model: GRUDynamics) -> GRUDynamics:
+    """A `pose_input` GRU that computes exactly what `model` computes: the new columns of
+    FC_h, which read the joint angles and velocities, start at zero, so fine-tuning starts
+    from the trained 2D model and learns what the 3D start adds. Its `pose_norm` is left
+    for the caller to set."""
+    if not isinstance(model, GRUDynamics):
+        raise TypeError("with_pose_input applies to the GRU model")
+    if model.config.pose_input:
+        return model
+    from dataclasses import replace
+    new = GRUDynamics(replace(model.config, pose_input=True))
+    src = model.state_dict()
+    with torch.no_grad():
+        for name, p in new.state_dict().items():
+            if name == "fc_h.weight":
+                p.zero_()
+                p[:, :src[name].shape[1]] = src[name]
+            elif name in src:
+                p.copy_(src[name])
+    return new
 
 
 def build_model(config: ModelConfig, norm: NormStats | None = None) -> DynamicsNet:
@@ -375,11 +456,13 @@ def random_torques(shape: tuple[int, int, int], limit: torch.Tensor,
 def rollout_loss(model: DynamicsNet, x: torch.Tensor, dx: torch.Tensor, torque: torch.Tensor,
                  bone_max: torch.Tensor | None = None, bone_weight: float = 0.0,
                  probe_torque: torch.Tensor | None = None,
-                 dx_loss_scale: torch.Tensor | None = None
+                 dx_loss_scale: torch.Tensor | None = None,
+                 qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None
                  ) -> tuple[torch.Tensor, dict[str, float]]:
     """The paper's loss: MSE of keypoints plus MSE of offsets over a free rollout.
 
-    x, dx: (B, T + 1, K, 2) px, ground truth with index 0 the start state; torque: (B, T, D).
+    x, dx: (B, T + 1, K, 2) px, ground truth with index 0 the start state; torque: (B, T, D);
+    qpos0, qvel0: (B, D) the start's 3D pose, for `pose_input` models.
     Keypoint errors are measured in units of `loss_x_scale` (half the image), offsets in units
     of `dx_scale` (the network's output space), so both terms are O(1) for a bad model.
     `dx_loss_scale` (K, 2) px replaces `dx_scale` in the offset term: `dx_scale` must cover
@@ -391,7 +474,7 @@ def rollout_loss(model: DynamicsNet, x: torch.Tensor, dx: torch.Tensor, torque: 
     rollout from the first B' start states under those torques (no ground truth needed: no
     torque may stretch a bone), which covers torques that the data does not.
     """
-    xp, dxp = model.rollout(x[:, 0], dx[:, 0], torque)
+    xp, dxp = model.rollout(x[:, 0], dx[:, 0], torque, qpos0, qvel0)
     n = model.norm
     lx = (((xp - x[:, 1:]) / n.loss_x_scale) ** 2).mean()
     ldx = (((dxp - dx[:, 1:]) / (n.dx_scale if dx_loss_scale is None else dx_loss_scale))
@@ -402,13 +485,15 @@ def rollout_loss(model: DynamicsNet, x: torch.Tensor, dx: torch.Tensor, torque: 
         lb = bone_excess(xp, bone_max)
         if probe_torque is not None:
             nb = probe_torque.shape[0]
-            xq, _ = model.rollout(x[:nb, 0], dx[:nb, 0], probe_torque)
+            xq, _ = model.rollout(x[:nb, 0], dx[:nb, 0], probe_torque,
+                                  None if qpos0 is None else qpos0[:nb],
+                                  None if qvel0 is None else qvel0[:nb])
             lb = lb + bone_excess(xq, bone_max)
         loss = loss + bone_weight * lb
         parts["loss_bone"] = float(lb.detach())
     return loss, {"loss": float(loss.detach()), **parts}
 
 
-__all__ = ["ARCHS", "ModelConfig", "NormStats", "Normalizer", "DynamicsNet", "GRUDynamics",
-           "MLPDynamics", "build_model", "count_parameters", "rollout_loss", "bone_excess",
-           "random_torques", "renormalize"]
+__all__ = ["ARCHS", "ModelConfig", "NormStats", "Normalizer", "PoseNormalizer", "DynamicsNet",
+           "GRUDynamics", "MLPDynamics", "build_model", "count_parameters", "rollout_loss",
+           "bone_excess", "random_torques", "renormalize", "widen", "with_pose_input"]

@@ -29,7 +29,7 @@ from puba_env.dynamics.checkpoint import (CheckpointError, load_checkpoint, make
                                           save_atomic)
 from puba_env.dynamics.model import (DynamicsNet, ModelConfig, NormStats, build_model,
                                      count_parameters, random_torques, renormalize,
-                                     rollout_loss, widen)
+                                     rollout_loss, widen, with_pose_input)
 
 
 @dataclass
@@ -78,6 +78,9 @@ class TrainConfig:
     #: rollouts, which are few beside the base data but are where the model must be right).
     focus_sources: tuple[str, ...] | None = None
     focus_share: float = 0.0
+    #: GRU only: h_0 also reads the start's joint angles and velocities (`ModelConfig`); a
+    #: 2D `init` model gains the inputs with zero weights, so it starts as it was.
+    pose_input: bool = False
 
     @property
     def train_window(self) -> int:
@@ -96,10 +99,13 @@ class Windows:
     def __len__(self) -> int:
         return int(self.starts.numel())
 
-    def batch(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def batch(self, idx: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """x, dx (n, T + 1, K, 2), torques (n, T, D), start joint angles and velocities
+        (n, D)."""
         rows = self.starts[idx][:, None] + self.offsets
         f = self.frames
-        return f["x"][rows], f["dx"][rows], f["a"][rows[:, :-1]]
+        s = rows[:, 0]
+        return f["x"][rows], f["dx"][rows], f["a"][rows[:, :-1]], f["qpos"][s], f["qvel"][s]
 
 
 def frame_tensors(ds: Dataset) -> dict[str, torch.Tensor]:
@@ -109,7 +115,9 @@ def frame_tensors(ds: Dataset) -> dict[str, torch.Tensor]:
     act[~np.isfinite(act)] = 0.0
     return {"x": torch.from_numpy(np.ascontiguousarray(ds["keypoints"], dtype=np.float32)),
             "dx": torch.from_numpy(np.ascontiguousarray(ds["dx"], dtype=np.float32)),
-            "a": torch.from_numpy(act)}
+            "a": torch.from_numpy(act),
+            "qpos": torch.from_numpy(np.ascontiguousarray(ds["qpos"], dtype=np.float32)),
+            "qvel": torch.from_numpy(np.ascontiguousarray(ds["qvel"], dtype=np.float32))}
 
 
 def check_sources(sources: tuple[str, ...] | None) -> tuple[str, ...] | None:
@@ -138,9 +146,9 @@ def validation_metrics(model: DynamicsNet, windows: Windows, batch: int = 512,
     tot_loss, tot_l2, n = 0.0, 0.0, 0
     for i in range(0, len(windows), batch):
         idx = torch.arange(i, min(i + batch, len(windows)))
-        x, dx, a = windows.batch(idx)
-        loss, _ = rollout_loss(model, x, dx, a, dx_loss_scale=loss_scale)
-        xp, _ = model.rollout(x[:, 0], dx[:, 0], a)
+        x, dx, a, q, qd = windows.batch(idx)
+        loss, _ = rollout_loss(model, x, dx, a, dx_loss_scale=loss_scale, qpos0=q, qvel0=qd)
+        xp, _ = model.rollout(x[:, 0], dx[:, 0], a, q, qd)
         tot_loss += float(loss) * len(idx)
         tot_l2 += float(torch.linalg.norm(xp - x[:, 1:], dim=-1).mean()) * len(idx)
         n += len(idx)
@@ -208,14 +216,18 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
     mcfg = ModelConfig(arch=cfg.arch, num_keypoints=ds["keypoints"].shape[1],
                        num_dofs=agent.num_dofs, hidden_size=cfg.hidden, num_layers=cfg.layers,
                        action_size=cfg.action_size,
-                       mlp_hidden=cfg.mlp_hidden, mlp_layers=cfg.mlp_layers)
+                       mlp_hidden=cfg.mlp_hidden, mlp_layers=cfg.mlp_layers,
+                       pose_input=cfg.pose_input)
     norm = NormStats.from_stats(ds.stats, agent.torque_limit,
                                 image_size=(agent.camera.width, agent.camera.height))
     last_path, best_path = out / "last.pt", out / "best.pt"
     if cfg.init and not (cfg.resume and last_path.is_file()):
         init = load_checkpoint(cfg.init)
         model = init.model
-        if init.config != mcfg:
+        if mcfg.pose_input and not init.config.pose_input:
+            model = with_pose_input(model)
+            log(f"{cfg.init}: added the 3D start pose to h_0's inputs (zero weights)")
+        if model.config != mcfg:
             # A larger hidden state or torque embedding starts from the smaller trained model.
             try:
                 model = widen(model, mcfg, seed=cfg.seed)
@@ -230,6 +242,9 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         log(f"initialised from {cfg.init}")
     else:
         model = build_model(mcfg, norm)
+    if mcfg.pose_input and not (cfg.init and load_checkpoint(cfg.init).config.pose_input):
+        qvel = np.asarray(ds["qvel"])[ds["split"] == 0]
+        model.pose_norm.set(agent.lower, agent.upper, np.std(qvel, axis=0))
     bone_max = None
     if cfg.bone_weight > 0:
         from puba_env.bones import load_bone_limits
@@ -301,12 +316,12 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         run_loss, run_n, out_of_time = 0.0, 0, False
         bar = _progress(range(nb), nb, f"epoch {epoch}", cfg.progress)
         for b in bar:
-            x, dx, a = train_w.batch(perm[b * cfg.batch:(b + 1) * cfg.batch])
+            x, dx, a, q, qd = train_w.batch(perm[b * cfg.batch:(b + 1) * cfg.batch])
             # A quarter of the batch is enough to keep every torque in check.
             probe = random_torques((max(1, a.shape[0] // 4),) + tuple(a.shape[1:]), limit,
                                    gen) if bone_max is not None and T > 1 else None
             loss, parts = rollout_loss(model, x, dx, a, bone_max, cfg.bone_weight, probe,
-                                       dx_loss_scale=loss_scale)
+                                       dx_loss_scale=loss_scale, qpos0=q, qvel0=qd)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip > 0:

@@ -30,6 +30,21 @@ class Backend(Protocol):
         """Next keypoints (B, 13, 2) of all envs from keypoints x and torques (B, 14)."""
 
 
+def lift_start(ik, x0: np.ndarray, dx0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Joint angles and velocities (n, 14) of start states given only as keypoints (n, 13, 2)
+    and offsets: 2D inverse kinematics with the rest pose as depth prior; a start in motion
+    gets its velocities from the pose one step earlier, lifted from the same solution."""
+    x0, dx0 = np.asarray(x0, dtype=np.float64), np.asarray(dx0, dtype=np.float64)
+    qpos0 = np.stack([ik.solve_2d(k).qpos for k in x0]) if len(x0) else \
+        np.zeros((0, ik.agent.num_dofs))
+    qvel0 = np.zeros_like(qpos0)
+    for i, (k, d) in enumerate(zip(x0, dx0)):
+        if np.any(d != 0):
+            prev = ik.solve_2d(k - d, q_init=qpos0[i], q_prior=qpos0[i], restarts=0).qpos
+            qvel0[i] = (qpos0[i] - prev) * FPS
+    return qpos0, qvel0
+
+
 class LearnedBackend:
     """The GRU dynamics model: the hidden state is the only per-env memory.
 
@@ -37,6 +52,10 @@ class LearnedBackend:
     body can project (`puba_env.bones`); `bone_counts` counts, per bone, the env-steps where
     the projection had to shorten it, and in its last entry the env-steps with any bone
     shortened.
+
+    A model that reads the 3D start (`pose_input`, v4's) gets the start pool's joint angles,
+    or for a start given only as keypoints those lifted by `lift_start`, as the MuJoCo
+    backend lifts them; the keypoints stay as given.
     """
 
     name = "learned"
@@ -49,6 +68,7 @@ class LearnedBackend:
         self.model = DynamicsModel.load(model_path, num_threads=num_threads)
         self.h: np.ndarray | None = None
         self._dx: np.ndarray | None = None
+        self._ik = None  # made on the first start given only as keypoints
         # The envs clip keypoints into keypoint_range after the step; projecting inside it
         # keeps that clipping from lengthening a bone again.
         self._project = BoneProjection(load_bone_limits(), *(keypoint_range or (None, None))) \
@@ -62,7 +82,12 @@ class LearnedBackend:
         self._dx = np.zeros((num_envs, 2 * m.num_keypoints), dtype=m.dtype)
 
     def reset(self, idx, x0, dx0, qpos0, qvel0):
-        self.h[idx] = self.model.initial_hidden(x0, dx0)
+        if self.model.pose_input and qpos0 is None:
+            if self._ik is None:
+                from puba_env.ik import InverseKinematics
+                self._ik = InverseKinematics(ProxyAgent())
+            qpos0, qvel0 = lift_start(self._ik, x0, dx0)
+        self.h[idx] = self.model.initial_hidden(x0, dx0, qpos0, qvel0)
         return np.asarray(x0, dtype=np.float64)
 
     def step(self, x, torque):
@@ -99,15 +124,7 @@ class MujocoBackend:
 
     def reset(self, idx, x0, dx0, qpos0, qvel0):
         if qpos0 is None:
-            qpos0 = np.stack([self.ik.solve_2d(k).qpos for k in np.asarray(x0)])
-            qvel0 = np.zeros_like(qpos0)
-            # A start in motion: the pose one step earlier, lifted from the same solution,
-            # gives the joint velocities.
-            for i, (k, d) in enumerate(zip(np.asarray(x0), np.asarray(dx0))):
-                if np.any(d != 0):
-                    prev = self.ik.solve_2d(k - d, q_init=qpos0[i], q_prior=qpos0[i],
-                                            restarts=0).qpos
-                    qvel0[i] = (qpos0[i] - prev) * FPS
+            qpos0, qvel0 = lift_start(self.ik, x0, dx0)
         self.qpos[idx] = qpos0
         self.qvel[idx] = qvel0
         return self.agent.keypoints(self.qpos[idx])
