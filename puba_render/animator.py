@@ -228,6 +228,9 @@ class Animator:
             # A re-plan within a segment carries the motion on; only a new segment (and the
             # photo itself) starts at rest.
             options["offsets"] = self._canonical[-1] - self._canonical[-2]
+        elif t0 == 0:
+            # The photo's own start: the fitted body, not a fresh lift of its keypoints.
+            options["qpos"] = self.fit.qpos
         try:
             self._obs, info = env.reset(seed=self.seed + t0, options=options)
         except ValueError as exc:

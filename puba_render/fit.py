@@ -51,15 +51,17 @@ class BodyFit:
 
 
 def identity_fit(canonical: np.ndarray) -> BodyFit:
-    """A `BodyFit` that takes canonical keypoints (13, 2) as they are (no IK, identity map),
-    for simulating from a canonical start."""
+    """A `BodyFit` that takes canonical keypoints (13, 2) as they are (identity map), for
+    simulating from a canonical start; its joint angles are the keypoints lifted by 2D IK,
+    as the envs lift a start given only as keypoints."""
     kp = np.asarray(canonical, np.float64)
     if kp.shape != (NUM_KEYPOINTS, 2) or not np.all(np.isfinite(kp)):
         raise ValueError(f"canonical keypoints must be finite with shape ({NUM_KEYPOINTS}, 2)")
-    agent, _ = _solver()
+    agent, ik = _solver()
+    q = ik.solve_2d(kp).qpos
     return BodyFit(photo_keypoints=kp.copy(), given=np.ones(NUM_KEYPOINTS, bool), canonical=kp.copy(),
-                   qpos=agent.rest_qpos(), mapping=PoseMapping.identity(), residual_px=0.0,
-                   depth=agent.camera.depth(agent.landmarks(agent.rest_qpos())))
+                   qpos=q, mapping=PoseMapping.identity(), residual_px=0.0,
+                   depth=agent.camera.depth(agent.landmarks(q)))
 
 
 @lru_cache(maxsize=1)

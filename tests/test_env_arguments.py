@@ -74,6 +74,12 @@ def test_reset_options_are_checked(kw):
         ({"keypoints": kp, "offsets": np.zeros((12, 2))}, "shape"),
         ({"keypoints": kp, "offsets": np.full((13, 2), np.nan)}, "finite"),
         ({"keypoints": kp, "offsets": np.full((13, 2), 100.0)}, "in one step"),
+        ({"qpos": np.zeros(13)}, "14 finite joint angles"),
+        ({"qpos": np.full(14, np.nan)}, "14 finite joint angles"),
+        ({"qpos": np.full(14, 5.0)}, "outside its range"),
+        ({"qvel": np.zeros(14)}, "needs 'qpos'"),
+        ({"qpos": np.zeros(14), "qvel": np.full(14, 80.0)}, "at most"),
+        ({"keypoints": kp, "offsets": np.zeros((13, 2)), "qpos": np.zeros(14)}, "need 'qvel'"),
     ]
     for options, match in cases:
         with pytest.raises(BAD, match=match):
@@ -256,3 +262,23 @@ def test_a_start_in_motion_moves_on(dynamics, tiny_model):
         assert np.abs(first["rest"]).mean() < 0.25 * np.abs(dx0).mean()
     else:  # the tiny model is not accurate, but it is told the start moves
         assert not np.allclose(first["moving"], first["rest"])
+
+
+@pytest.mark.parametrize("dynamics", ["learned", "mujoco"])
+def test_a_start_given_as_a_3d_pose(dynamics):
+    """reset(options={"qpos", "qvel"}) starts from that body pose: the keypoints are its
+    projection, and joint velocities set the start's offsets."""
+    env = gym.make("Puba-Reach-v3", dynamics=dynamics)
+    agent = env.unwrapped.core.agent
+    q = agent.rest_qpos().copy()
+    q[agent.dof_index("r_shoulder_flex")] = 0.8
+    q[agent.dof_index("r_elbow")] = 0.5
+    _, info = env.reset(seed=0, options={"qpos": q})
+    np.testing.assert_allclose(info["keypoints"], agent.keypoints(q), atol=1e-4)
+    assert np.allclose(env.unwrapped.core.dx, 0.0)
+    qd = np.zeros(14)
+    qd[agent.dof_index("r_elbow")] = 2.0
+    env.reset(seed=0, options={"qpos": q, "qvel": qd})
+    expect = agent.keypoints(q) - agent.keypoints(q - qd * agent.dt)
+    np.testing.assert_allclose(env.unwrapped.core.dx, expect[None], atol=1e-4)
+    assert np.abs(expect).max() > 0.5

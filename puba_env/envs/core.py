@@ -164,6 +164,8 @@ class CoreConfig:
 #: Largest per-step keypoint offset a reset may start with (canonical px): a quarter of the
 #: image in 20 ms; the training data's fastest steps move about 30.
 MAX_START_OFFSET_PX = 64.0
+#: Joint speeds a reset option 'qvel' may give, rad/s (people's fastest arm motion is ~20).
+MAX_START_QVEL = 50.0
 
 DEFAULT_HORIZON = 50  # the paper's episode length, and the registered max_episode_steps
 
@@ -225,6 +227,7 @@ class PubaCore:
         self.num_envs = B = check.integer("num_envs", num_envs, lo=1)
         self.config = config
         self.agent = ProxyAgent()
+        self.agent_fps = 1.0 / self.agent.dt
         self.dof_names = self.agent.dof_names
         self.torque_limit = self.agent.torque_limit.astype(np.float64)
         self.pool = load_pool(config.pool_path)
@@ -365,19 +368,22 @@ class PubaCore:
     def seed(self, b: int, seed: int | None) -> None:
         self.rngs[b] = np.random.default_rng(seed)
 
-    def _check_options(self, options: Any
-                       ) -> tuple[np.ndarray | None, np.ndarray | None, Any, list[Push] | None]:
-        """(start keypoints or None, their offsets or None, targets or None, pushes or None)
-        of reset options, all checked before any env state changes."""
+    def _check_options(self, options: Any) -> tuple:
+        """(start keypoints or None, their offsets or None, targets or None, pushes or None,
+        start joint angles or None, start joint velocities or None) of reset options, all
+        checked before any env state changes."""
         if options is None:
             options = {}
         if not isinstance(options, Mapping):
             raise TypeError(f"reset options must be a dict, got {type(options).__name__}")
-        unknown = set(options) - {"keypoints", "offsets", "targets", "pushes"}
+        unknown = set(options) - {"keypoints", "offsets", "targets", "pushes", "qpos", "qvel"}
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; "
-                             f"known: keypoints, offsets, targets, pushes")
+                             f"known: keypoints, offsets, targets, pushes, qpos, qvel")
+        qpos0, qvel0 = self._check_pose_options(options)
         kp = options.get("keypoints")
+        if kp is None and qpos0 is not None:
+            kp = self.agent.keypoints(qpos0)
         x0 = None
         if kp is not None:
             x0 = self._check_points(kp, (NUM_KEYPOINTS, 2), "reset option 'keypoints' "
@@ -413,7 +419,45 @@ class PubaCore:
             pushes = [Push.parse(p) for p in given]
             for p in pushes:
                 self._push_vector(p)
-        return x0, dx0, targets, pushes
+        if qpos0 is not None:
+            if dx0 is not None and options.get("qvel") is None:
+                raise ValueError("reset options 'offsets' and 'qpos' need 'qvel' too (the "
+                                 "joint velocities of that motion)")
+            if dx0 is None and np.any(qvel0 != 0):
+                # The keypoints' motion over the last step, as the data measures it.
+                prev = self.agent.clip_qpos(qpos0 - qvel0 / self.agent_fps)
+                dx0 = self.agent.keypoints(qpos0) - self.agent.keypoints(prev)
+        return x0, dx0, targets, pushes, qpos0, qvel0
+
+    def _check_pose_options(self, options: Mapping[str, Any]
+                            ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Reset options 'qpos' (14,) rad and 'qvel' (14,) rad/s, checked."""
+        q = options.get("qpos")
+        if q is None:
+            if options.get("qvel") is not None:
+                raise ValueError("reset option 'qvel' needs 'qpos' (the pose it moves from)")
+            return None, None
+        D = self.agent.num_dofs
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (D,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"reset option 'qpos' must be {D} finite joint angles in rad "
+                             f"({', '.join(self.dof_names)}), got shape {q.shape}")
+        tol = 1e-6
+        out = np.nonzero((q < self.agent.lower - tol) | (q > self.agent.upper + tol))[0]
+        if out.size:
+            i = int(out[0])
+            raise ValueError(f"reset option 'qpos': {self.dof_names[i]} = {q[i]:.3f} rad lies "
+                             f"outside its range [{self.agent.lower[i]:.3f}, "
+                             f"{self.agent.upper[i]:.3f}]")
+        v = options.get("qvel")
+        v = np.zeros(D) if v is None else np.asarray(v, dtype=np.float64)
+        if v.shape != (D,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"reset option 'qvel' must be {D} finite joint velocities in "
+                             f"rad/s, got shape {v.shape}")
+        if float(np.abs(v).max()) > MAX_START_QVEL:
+            raise ValueError(f"reset option 'qvel' reaches {float(np.abs(v).max()):.1f} rad/s; "
+                             f"at most {MAX_START_QVEL:.0f}")
+        return q, v
 
     def _check_points(self, arr: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
         return check_points(arr, shape, what, (self.width, self.height))
@@ -422,7 +466,8 @@ class PubaCore:
               options: Mapping[str, Any] | None = None) -> None:
         """Start new episodes in envs `idx` (draws from each env's own generator)."""
         idx = np.asarray(idx, dtype=np.int64)
-        x_user, dx_user, user_targets, user_pushes = self._check_options(options)
+        x_user, dx_user, user_targets, user_pushes, q_user, qd_user = \
+            self._check_options(options)
         part = self.part
         # Each env draws from its own generator in a fixed order (start pose, targets, push),
         # so the loops go env by env; the array work is done once for all of them.
@@ -434,8 +479,13 @@ class PubaCore:
         if x_user is not None:
             x0 = np.repeat(x_user[None], idx.size, axis=0)
             dx0 = np.zeros_like(x0) if dx_user is None else np.repeat(dx_user[None], idx.size, 0)
-            x0 = self.backend.reset(idx, x0, dx0, None, None)
-            self.q_estimate[idx] = self.agent.rest_qpos()
+            if q_user is None:
+                x0 = self.backend.reset(idx, x0, dx0, None, None)
+                self.q_estimate[idx] = self.agent.rest_qpos()
+            else:
+                x0 = self.backend.reset(idx, x0, dx0, np.repeat(q_user[None], idx.size, 0),
+                                        np.repeat(qd_user[None], idx.size, 0))
+                self.q_estimate[idx] = q_user
         else:
             x0 = part.keypoints[ks].astype(np.float64)
             dx0 = part.dx[ks].astype(np.float64)

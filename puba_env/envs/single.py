@@ -80,8 +80,11 @@ _COMMON_DOC = """
     offsets, and targets drawn independently from the same pool. `reset(options=...)` accepts
     `"keypoints"`: (13, 2) canonical pixels, at rest unless `"offsets"` (13, 2) px, the
     keypoints' motion in the last step, say how they are moving (a re-plan in mid-motion;
-    MuJoCo lifts both to joint angles and velocities); `"targets"`: see below; and
-    `"pushes"`: a list of push dicts replacing the configured schedule for that episode.
+    MuJoCo lifts both to joint angles and velocities); `"qpos"` (14,) rad and `"qvel"`
+    (14,) rad/s: the start's 3D pose (the keypoints default to its projection, the offsets to
+    its motion over the last step; MuJoCo and a `pose_input` model read it, and without it
+    lift the keypoints by 2D IK); `"targets"`: see below; and `"pushes"`: a list of push
+    dicts replacing the configured schedule for that episode.
 
     ## Episode end
 
