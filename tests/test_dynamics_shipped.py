@@ -26,25 +26,26 @@ def test_shipped_weights_load_and_match_torch(agent):
                    * rng.uniform(0.3, 0.7, (3, agent.num_dofs))])
     x0 = agent.keypoints(q)
     dx0 = np.zeros_like(x0)
+    qd = np.zeros_like(q)  # the 3D start, which a pose_input model reads
     torque = rng.normal(0, 1, (4, 50, agent.num_dofs)) * np.asarray(model.stats["torque_std"])
     with torch.no_grad():
         xt, _ = ck.model.rollout(*(torch.tensor(v, dtype=torch.float32)
-                                   for v in (x0, dx0, torque)))
-    xn, _ = model.rollout(x0, dx0, torque)
+                                   for v in (x0, dx0, torque, q, qd)))
+    xn, _ = model.rollout(x0, dx0, torque, q, qd)
     # float32 rounding, amplified by 50 recurrent steps, stays far below a pixel.
     np.testing.assert_allclose(xn, xt.numpy(), atol=1e-3)
     # float64 numpy follows the float32 torch model to 1e-5 px per offset over 50 steps.
-    _, dx64 = DynamicsModel.load(dtype=np.float64, backend="numpy").rollout(x0, dx0, torque)
+    _, dx64 = DynamicsModel.load(dtype=np.float64, backend="numpy").rollout(x0, dx0, torque,
+                                                                             q, qd)
     with torch.no_grad():
         _, dxt = ck.model.rollout(*(torch.tensor(v, dtype=torch.float32)
-                                    for v in (x0, dx0, torque)))
+                                    for v in (x0, dx0, torque, q, qd)))
     np.testing.assert_allclose(dx64, dxt.numpy(), atol=1e-5, rtol=0)
     # One float32 numpy step from torch's own hidden state matches torch's step to 1e-5 px.
     net = ck.model
     m32 = DynamicsModel.load(backend="numpy")
     with torch.no_grad():
-        h = net.initial_hidden(torch.tensor(x0, dtype=torch.float32),
-                               torch.tensor(dx0, dtype=torch.float32))
+        h = net.initial_hidden(*(torch.tensor(v, dtype=torch.float32) for v in (x0, dx0, q, qd)))
         for t in range(0, 50, 7):
             a = torch.tensor(torque[:, t:t + 1], dtype=torch.float32)
             dxn, h_next = net.rollout_normalized(h, a)

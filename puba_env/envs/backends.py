@@ -35,14 +35,22 @@ def lift_start(ik, x0: np.ndarray, dx0: np.ndarray) -> tuple[np.ndarray, np.ndar
     and offsets: 2D inverse kinematics with the rest pose as depth prior; a start in motion
     gets its velocities from the pose one step earlier, lifted from the same solution."""
     x0, dx0 = np.asarray(x0, dtype=np.float64), np.asarray(dx0, dtype=np.float64)
-    qpos0 = np.stack([ik.solve_2d(k).qpos for k in x0]) if len(x0) else \
-        np.zeros((0, ik.agent.num_dofs))
-    qvel0 = np.zeros_like(qpos0)
-    for i, (k, d) in enumerate(zip(x0, dx0)):
+    D = ik.agent.num_dofs
+    if len(x0) == 0:
+        return np.zeros((0, D)), np.zeros((0, D))
+    # Envs reset with the same user pose (a vector env's reset options) are solved once.
+    flat = np.concatenate([x0.reshape(len(x0), -1), dx0.reshape(len(dx0), -1)], axis=1)
+    uniq, inverse = np.unique(flat, axis=0, return_inverse=True)
+    K2 = x0[0].size
+    qpos0, qvel0 = np.zeros((len(uniq), D)), np.zeros((len(uniq), D))
+    for i, row in enumerate(uniq):
+        k, d = row[:K2].reshape(x0.shape[1:]), row[K2:].reshape(x0.shape[1:])
+        qpos0[i] = ik.solve_2d(k).qpos
         if np.any(d != 0):
             prev = ik.solve_2d(k - d, q_init=qpos0[i], q_prior=qpos0[i], restarts=0).qpos
             qvel0[i] = (qpos0[i] - prev) * FPS
-    return qpos0, qvel0
+    inverse = inverse.reshape(-1)
+    return qpos0[inverse], qvel0[inverse]
 
 
 class LearnedBackend:
