@@ -110,7 +110,7 @@ def test_trained_pose_model_routes_agree_and_demand_the_pose(pose_model):
 
 def test_envs_give_a_pose_model_the_start_pool_or_lifted_pose(pose_model):
     import puba_env  # noqa: F401
-    env = gym.make("Puba-Reach-v3", model_path=str(pose_model))
+    env = gym.make("Puba-Reach-v4", model_path=str(pose_model))
     core = env.unwrapped.core
     backend = core.backend
     env.reset(seed=0)
@@ -133,4 +133,66 @@ def test_envs_give_a_pose_model_the_start_pool_or_lifted_pose(pose_model):
     np.testing.assert_allclose(backend.h[:1], expect, atol=1e-5)
     assert not np.allclose(backend.h[:1], model.initial_hidden(
         x0, np.zeros_like(x0), core.agent.rest_qpos()[None], np.zeros((1, D))), atol=1e-4)
+    env.close()
+
+
+def test_an_optional_pose_model_starts_from_keypoints_alone():
+    torch.manual_seed(3)
+    flat = build_model(ModelConfig(hidden_size=16, action_size=8), _norm()).eval()
+    p = with_pose_input(flat)
+    p.pose_norm.set(-np.ones(D), np.ones(D), np.full(D, 2.0))
+    with torch.no_grad():
+        p.fc_h.weight[:, 4 * K:] = torch.randn(16, 2 * D) * 0.3
+    o = with_pose_input(p, optional=True).eval()
+    assert o.config.pose_optional and o.fc_h.in_features == 4 * K + 2 * D + 1
+    x0, dx0, a, q, qd = _inputs(B=3, seed=4)
+    with torch.no_grad():
+        # With the pose, the pose model's function; without (None or NaN rows), the 2D one's.
+        assert torch.allclose(o.rollout(x0, dx0, a, q, qd)[0], p.rollout(x0, dx0, a, q, qd)[0])
+        x2d, _ = flat.rollout(x0, dx0, a)
+        assert torch.allclose(o.rollout(x0, dx0, a)[0], x2d, atol=1e-5)
+        qn, qdn = q.clone(), qd.clone()
+        qn[1] = float("nan")
+        qdn[1] = float("nan")
+        mixed, _ = o.rollout(x0, dx0, a, qn, qdn)
+        assert torch.allclose(mixed[1], x2d[1], atol=1e-5)
+        assert torch.allclose(mixed[0], p.rollout(x0, dx0, a, q, qd)[0][0], atol=1e-5)
+    with pytest.raises(ValueError, match="finite"):
+        p.rollout(x0, dx0, a, qn, qdn)
+    with pytest.raises(ValueError, match="pose_optional needs pose_input"):
+        ModelConfig(pose_optional=True)
+
+
+def test_pose_dropout_training_and_numpy_routes(pose_model, tmp_path):
+    from puba_env.dynamics.checkpoint import load_checkpoint
+    from puba_env.dynamics.inference import DynamicsModel
+    from puba_env.dynamics.train import TrainConfig, train
+    data = pose_model.parent.parent / "data"
+    logs: list[str] = []
+    train(TrainConfig(data=str(data), out=str(tmp_path / "opt"), epochs=1, epoch_windows=20,
+                      window=10, batch=10, progress=False, val_max_windows=8, threads=1,
+                      hidden=16, action_size=8, pose_input=True, pose_dropout=0.5,
+                      init=str(pose_model)), log=logs.append)
+    assert any("whether it is known" in m for m in logs)
+    path = tmp_path / "opt" / "best.pt"
+    ck = load_checkpoint(path)
+    assert ck.config.pose_optional
+    x0, dx0, a, q, qd = (t.double().numpy() for t in _inputs(B=3, T=8, seed=5))
+    q[2], qd[2] = np.nan, np.nan
+    net = ck.model.double()
+    with torch.no_grad():
+        ref, _ = net.rollout(*(torch.as_tensor(v) for v in (x0, dx0, a, q, qd)))
+        ref2d, _ = net.rollout(*(torch.as_tensor(v) for v in (x0, dx0, a)))
+    for backend in ("numba", "numpy", "torch"):
+        m = DynamicsModel.load(path, dtype=np.float64, backend=backend)
+        np.testing.assert_allclose(m.rollout(x0, dx0, a, q, qd)[0], ref.numpy(), atol=1e-8)
+        np.testing.assert_allclose(m.rollout(x0, dx0, a)[0], ref2d.numpy(), atol=1e-8)
+    # The envs start it from keypoints alone: the 2D start, no IK guess.
+    env = gym.make("Puba-Reach-v4", model_path=str(path))
+    core = env.unwrapped.core
+    env.reset(seed=0)
+    x = core.x[:1].copy()
+    env.reset(seed=1, options={"keypoints": x[0]})
+    np.testing.assert_allclose(core.backend.h[:1], core.backend.model.initial_hidden(
+        x, np.zeros_like(x)), atol=1e-6)
     env.close()

@@ -47,6 +47,7 @@ def _train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(data=args.data, out=args.out, arch=args.arch, hidden=args.hidden,
                       action_size=args.action_size,
                       layers=args.layers, mlp_hidden=args.mlp_hidden, pose_input=args.pose_input,
+                      pose_dropout=args.pose_dropout,
                       mlp_layers=args.mlp_layers, window=args.window, batch=args.batch,
                       lr=args.lr, epochs=args.epochs, epoch_windows=args.epoch_windows,
                       patience=args.patience, minutes=args.minutes, resume=args.resume,
@@ -165,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--pose-input", action="store_true",
                    help="GRU: h_0 also reads the start's joint angles and velocities (v4's "
                         "model); a 2D --init model gains them with zero weights")
+    t.add_argument("--pose-dropout", type=float, default=0.0,
+                   help="with --pose-input: share of windows trained without their 3D pose, "
+                        "so that the model also starts from keypoints alone")
     t.set_defaults(func=_train)
 
     e = sub.add_parser("eval", help="the paper's ablation evaluation (synthetic/mocap/idle)")

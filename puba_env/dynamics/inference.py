@@ -122,6 +122,8 @@ class DynamicsModel:
         self.num_layers: int = checkpoint.config.num_layers if self.arch == "gru" else 1
         #: Whether `initial_hidden` needs the start's joint angles and velocities.
         self.pose_input: bool = bool(checkpoint.config.pose_input)
+        #: Whether such a model also starts without a pose (from keypoints alone).
+        self.pose_optional: bool = bool(checkpoint.config.pose_optional)
         self.dtype = np.dtype(dtype)
         net = checkpoint.model
         n = net.norm.get()
@@ -135,16 +137,30 @@ class DynamicsModel:
         if isinstance(net, GRUDynamics):
             self.hidden_size: int = checkpoint.config.hidden_size
             # [x, dx] normalisation folded into FC_h: s0_n = s0 * inv + off.
-            inv = [1.0 / n.x_scale.reshape(-1), 1.0 / n.dx_scale.reshape(-1)]
-            off = [-n.x_center.reshape(-1) / n.x_scale.reshape(-1), np.zeros(2 * K)]
-            if self.pose_input:  # [q, qd] normalisation folded in the same way
-                pn = net.pose_norm.numpy()
-                inv += [1.0 / pn["q_scale"], 1.0 / pn["qvel_scale"]]
-                off += [-pn["q_center"] / pn["q_scale"], np.zeros(self.num_dofs)]
-            inv, off = np.concatenate(inv), np.concatenate(off)
+            inv = np.concatenate([1.0 / n.x_scale.reshape(-1), 1.0 / n.dx_scale.reshape(-1)])
+            off = np.concatenate([-n.x_center.reshape(-1) / n.x_scale.reshape(-1),
+                                  np.zeros(2 * K)])
             W, b = sd["fc_h.weight"], sd["fc_h.bias"]
-            self._Wh = (W * inv).T.astype(f)
-            self._bh = (b + W @ off).astype(f)
+            self._Wh = (W[:, :4 * K] * inv).T.astype(f)
+            self._bh = (b + W[:, :4 * K] @ off).astype(f)
+            if self.pose_input:
+                # The pose block's normalisation folded in the same way; its constant part
+                # (centring, and the "known" column) goes to a bias added only where the
+                # pose is known.
+                D = self.num_dofs
+                pn = net.pose_norm.numpy()
+                inv_q = np.concatenate([1.0 / pn["q_scale"], 1.0 / pn["qvel_scale"]])
+                off_q = np.concatenate([-pn["q_center"] / pn["q_scale"], np.zeros(D)])
+                Wq = W[:, 4 * K:4 * K + 2 * D]
+                self._Whq = (Wq * inv_q).T.astype(f)
+                bq = Wq @ off_q
+                if self.pose_optional:
+                    bq = bq + W[:, 4 * K + 2 * D]
+                    self._bh = (b + W[:, :4 * K] @ off).astype(f)
+                else:  # the pose is always there: its constant joins the bias
+                    self._bh = (self._bh + bq).astype(f)
+                    bq = np.zeros_like(bq)
+                self._bhq = bq.astype(f)
             W, b = sd["fc_a.weight"], sd["fc_a.bias"]
             self._Wa = (W / n.torque_std).T.astype(f)
             self._ba = (b - W @ (n.torque_mean / n.torque_std)).astype(f)
@@ -222,19 +238,25 @@ class DynamicsModel:
         x0, dx0 = x0.reshape(len(x0), 2 * K), dx0.reshape(len(dx0), 2 * K)
         if self.arch == "mlp":
             return np.concatenate([x0, dx0], axis=1)
-        parts = [x0, dx0]
+        pre = np.concatenate([x0, dx0], axis=1) @ self._Wh + self._bh
         if self.pose_input:
             if qpos0 is None or qvel0 is None:
-                raise ValueError("this model starts from the body's 3D pose too: pass qpos0 "
-                                 "and qvel0 (B, num_dofs), e.g. from puba_env.ik")
-            D = self.num_dofs
-            qpos0, qvel0 = self._as(qpos0, (D,), "qpos0"), self._as(qvel0, (D,), "qvel0")
-            if len(qpos0) != len(x0) or len(qvel0) != len(x0):
-                raise ValueError(f"batch sizes differ: x0 has {len(x0)}, qpos0 {len(qpos0)}, "
-                                 f"qvel0 {len(qvel0)}")
-            parts += [qpos0, qvel0]
-        s0 = np.concatenate(parts, axis=1)
-        h = np.tanh(s0 @ self._Wh + self._bh)
+                if not self.pose_optional:
+                    raise ValueError("this model starts from the body's 3D pose too: pass "
+                                     "qpos0 and qvel0 (B, num_dofs), e.g. from puba_env.ik")
+            else:
+                D = self.num_dofs
+                qpos0, qvel0 = self._as(qpos0, (D,), "qpos0"), self._as(qvel0, (D,), "qvel0")
+                if len(qpos0) != len(x0) or len(qvel0) != len(x0):
+                    raise ValueError(f"batch sizes differ: x0 has {len(x0)}, qpos0 "
+                                     f"{len(qpos0)}, qvel0 {len(qvel0)}")
+                known = np.isfinite(qpos0).all(axis=1) & np.isfinite(qvel0).all(axis=1)
+                if not self.pose_optional and not known.all():
+                    raise ValueError("qpos0 and qvel0 must be finite for this model (it has "
+                                     "no 2D-only start; see pose_optional)")
+                q = np.nan_to_num(np.concatenate([qpos0, qvel0], axis=1))
+                pre += known[:, None] * (q @ self._Whq + self._bhq)
+        h = np.tanh(pre)
         if self.num_layers > 1:
             return h.reshape(len(h), self.num_layers, self.hidden_size)
         return h

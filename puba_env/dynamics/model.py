@@ -14,6 +14,12 @@ hanging foreshortened look alike) that fall in different ways, and the envs alwa
 
     h_0   = tanh(W_h [x_0, dx_0, q_0, qd_0] + b_h)
 
+With `pose_optional` as well the pose block carries a "known" column, [q_0, qd_0, 1] or
+zeros where no 3D pose is known: then h_0 is the 2D model's tanh(W_h [x_0, dx_0] + b_h).
+Trained with some windows' poses dropped (`--pose-dropout`), one model serves starts from
+the start pool (the true 3D state) and starts given only as keypoints, whose 3D pose 2D IK
+can only guess (an arm's mirror pose, a joint speed from two guesses).
+
 The recurrence never sees its own predictions, so a "free rollout" of a window is one call of
 `torch.nn.GRU` over the whole torque sequence; that is what makes multi-step training cheap.
 
@@ -56,6 +62,8 @@ class ModelConfig:
     #: GRU only: h_0 also reads the start's joint angles and velocities (normalised by the
     #: joint ranges and the data's joint speeds, `PoseNormalizer`).
     pose_input: bool = False
+    #: With pose_input: h_0 works without a pose too (a "known" input column, see above).
+    pose_optional: bool = False
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHS:
@@ -68,6 +76,8 @@ class ModelConfig:
             raise ValueError(f"action_size must be >= 0, got {self.action_size}")
         if self.pose_input and self.arch != "gru":
             raise ValueError("pose_input applies to the GRU model only")
+        if self.pose_optional and not self.pose_input:
+            raise ValueError("pose_optional needs pose_input")
 
     @property
     def embed_size(self) -> int:
@@ -232,7 +242,8 @@ class GRUDynamics(DynamicsNet):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__(config)
         K, D, H, L = config.num_keypoints, config.num_dofs, config.hidden_size, config.num_layers
-        self.fc_h = nn.Linear(4 * K + (2 * D if config.pose_input else 0), L * H)
+        pose_cols = (2 * D + int(config.pose_optional)) if config.pose_input else 0
+        self.fc_h = nn.Linear(4 * K + pose_cols, L * H)
         if config.pose_input:
             self.pose_norm = PoseNormalizer(D)
         self.fc_a = nn.Linear(D, config.embed_size)
@@ -242,23 +253,38 @@ class GRUDynamics(DynamicsNet):
     def initial_hidden(self, x0: torch.Tensor, dx0: torch.Tensor,
                        qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None
                        ) -> torch.Tensor:
-        """h_0 = tanh(W_h [x_0, dx_0(, q_0, qd_0)] + b_h) as (num_layers, B, H), the layout
-        of nn.GRU."""
+        """h_0 = tanh(W_h [x_0, dx_0(, q_0, qd_0(, known))] + b_h) as (num_layers, B, H),
+        the layout of nn.GRU. A `pose_optional` model takes qpos0 None, or NaN rows, as
+        "no 3D pose known"."""
         B = x0.shape[0]
         parts = [self.norm.x_in(x0).reshape(B, -1), self.norm.dx_in(dx0).reshape(B, -1)]
         if self.config.pose_input:
-            D = self.config.num_dofs
-            if qpos0 is None or qvel0 is None:
-                raise ValueError("this model starts from the body's 3D pose too: pass qpos0 "
-                                 "and qvel0 (B, num_dofs)")
-            if qpos0.shape != (B, D) or qvel0.shape != (B, D):
-                raise ValueError(f"qpos0 and qvel0 must be ({B}, {D}), got "
-                                 f"{tuple(qpos0.shape)} and {tuple(qvel0.shape)}")
-            parts.append(self.pose_norm(qpos0.to(x0.dtype), qvel0.to(x0.dtype)))
+            parts.append(self._pose_block(B, qpos0, qvel0, x0.dtype))
         s0 = torch.cat(parts, dim=1)
         h = torch.tanh(self.fc_h(s0))
         return h.reshape(B, self.config.num_layers, self.config.hidden_size).transpose(0, 1) \
             .contiguous()
+
+    def _pose_block(self, B: int, qpos0: torch.Tensor | None, qvel0: torch.Tensor | None,
+                    dtype: torch.dtype) -> torch.Tensor:
+        D, optional = self.config.num_dofs, self.config.pose_optional
+        if qpos0 is None or qvel0 is None:
+            if not optional:
+                raise ValueError("this model starts from the body's 3D pose too: pass qpos0 "
+                                 "and qvel0 (B, num_dofs)")
+            qpos0 = torch.full((B, D), float("nan"), dtype=dtype)
+            qvel0 = qpos0
+        if qpos0.shape != (B, D) or qvel0.shape != (B, D):
+            raise ValueError(f"qpos0 and qvel0 must be ({B}, {D}), got "
+                             f"{tuple(qpos0.shape)} and {tuple(qvel0.shape)}")
+        qpos0, qvel0 = qpos0.to(dtype), qvel0.to(dtype)
+        known = torch.isfinite(qpos0).all(dim=1) & torch.isfinite(qvel0).all(dim=1)
+        if not optional and not bool(known.all()):
+            raise ValueError("qpos0 and qvel0 must be finite for this model (it has no "
+                             "2D-only start; see pose_optional)")
+        k = known.to(dtype)[:, None]
+        block = self.pose_norm(torch.nan_to_num(qpos0), torch.nan_to_num(qvel0)) * k
+        return torch.cat([block, k], dim=1) if optional else block
 
     def rollout_normalized(self, h0: torch.Tensor, torque: torch.Tensor
                            ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -393,17 +419,19 @@ def widen(model: GRUDynamics, config: ModelConfig, seed: int = 0) -> GRUDynamics
     return big
 
 
-def with_pose_input(model: GRUDynamics) -> GRUDynamics:
-    """A `pose_input` GRU that computes exactly what `model` computes: the new columns of
-    FC_h, which read the joint angles and velocities, start at zero, so fine-tuning starts
-    from the trained 2D model and learns what the 3D start adds. Its `pose_norm` is left
-    for the caller to set."""
+def with_pose_input(model: GRUDynamics, optional: bool = False) -> GRUDynamics:
+    """A `pose_input` GRU (`pose_optional` if `optional`) that computes exactly what `model`
+    computes wherever `model` is defined: the new columns of FC_h, which read the joint
+    angles and velocities (and whether they are known), start at zero, so fine-tuning starts
+    from the trained model and learns what the 3D start adds. Applied to a 2D model, its
+    `pose_norm` is left for the caller to set."""
     if not isinstance(model, GRUDynamics):
         raise TypeError("with_pose_input applies to the GRU model")
-    if model.config.pose_input:
+    c = model.config
+    if c.pose_input and (c.pose_optional or not optional):
         return model
     from dataclasses import replace
-    new = GRUDynamics(replace(model.config, pose_input=True))
+    new = GRUDynamics(replace(c, pose_input=True, pose_optional=optional))
     src = model.state_dict()
     with torch.no_grad():
         for name, p in new.state_dict().items():
@@ -462,7 +490,8 @@ def rollout_loss(model: DynamicsNet, x: torch.Tensor, dx: torch.Tensor, torque: 
     """The paper's loss: MSE of keypoints plus MSE of offsets over a free rollout.
 
     x, dx: (B, T + 1, K, 2) px, ground truth with index 0 the start state; torque: (B, T, D);
-    qpos0, qvel0: (B, D) the start's 3D pose, for `pose_input` models.
+    qpos0, qvel0: (B, D) the start's 3D pose, for `pose_input` models (NaN rows: unknown,
+    for `pose_optional` ones).
     Keypoint errors are measured in units of `loss_x_scale` (half the image), offsets in units
     of `dx_scale` (the network's output space), so both terms are O(1) for a bad model.
     `dx_loss_scale` (K, 2) px replaces `dx_scale` in the offset term: `dx_scale` must cover

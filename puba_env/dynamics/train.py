@@ -81,6 +81,9 @@ class TrainConfig:
     #: GRU only: h_0 also reads the start's joint angles and velocities (`ModelConfig`); a
     #: 2D `init` model gains the inputs with zero weights, so it starts as it was.
     pose_input: bool = False
+    #: With pose_input: this share of every batch's windows starts without its 3D pose, so
+    #: the model (then `pose_optional`) also learns the 2D-only start it gets from keypoints.
+    pose_dropout: float = 0.0
 
     @property
     def train_window(self) -> int:
@@ -217,16 +220,21 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
                        num_dofs=agent.num_dofs, hidden_size=cfg.hidden, num_layers=cfg.layers,
                        action_size=cfg.action_size,
                        mlp_hidden=cfg.mlp_hidden, mlp_layers=cfg.mlp_layers,
-                       pose_input=cfg.pose_input)
+                       pose_input=cfg.pose_input, pose_optional=cfg.pose_dropout > 0)
+    if cfg.pose_dropout > 0 and not (cfg.pose_input and cfg.pose_dropout < 1):
+        raise ValueError(f"pose_dropout must lie in [0, 1) and needs pose_input, got "
+                         f"{cfg.pose_dropout}")
     norm = NormStats.from_stats(ds.stats, agent.torque_limit,
                                 image_size=(agent.camera.width, agent.camera.height))
     last_path, best_path = out / "last.pt", out / "best.pt"
     if cfg.init and not (cfg.resume and last_path.is_file()):
         init = load_checkpoint(cfg.init)
         model = init.model
-        if mcfg.pose_input and not init.config.pose_input:
-            model = with_pose_input(model)
-            log(f"{cfg.init}: added the 3D start pose to h_0's inputs (zero weights)")
+        if mcfg.pose_input and (not init.config.pose_input or
+                                (mcfg.pose_optional and not init.config.pose_optional)):
+            model = with_pose_input(model, optional=mcfg.pose_optional)
+            log(f"{cfg.init}: added the 3D start pose{' and whether it is known' if mcfg.pose_optional else ''} "
+                f"to h_0's inputs (zero weights)")
         if model.config != mcfg:
             # A larger hidden state or torque embedding starts from the smaller trained model.
             try:
@@ -317,6 +325,11 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         bar = _progress(range(nb), nb, f"epoch {epoch}", cfg.progress)
         for b in bar:
             x, dx, a, q, qd = train_w.batch(perm[b * cfg.batch:(b + 1) * cfg.batch])
+            if cfg.pose_dropout > 0:
+                drop = torch.rand(len(q), generator=gen) < cfg.pose_dropout
+                q, qd = q.clone(), qd.clone()
+                q[drop] = float("nan")
+                qd[drop] = float("nan")
             # A quarter of the batch is enough to keep every torque in check.
             probe = random_torques((max(1, a.shape[0] // 4),) + tuple(a.shape[1:]), limit,
                                    gen) if bone_max is not None and T > 1 else None

@@ -61,9 +61,11 @@ class LearnedBackend:
     the projection had to shorten it, and in its last entry the env-steps with any bone
     shortened.
 
-    A model that reads the 3D start (`pose_input`, v4's) gets the start pool's joint angles,
-    or for a start given only as keypoints those lifted by `lift_start`, as the MuJoCo
-    backend lifts them; the keypoints stay as given.
+    A model that reads the 3D start (`pose_input`, v4's) gets the start pool's joint angles
+    and velocities, or those of reset option `qpos`. A start given only as keypoints starts
+    a `pose_optional` model (v4's) from the keypoints alone, as it was trained to; other
+    pose models get the pose lifted by `lift_start`, as the MuJoCo backend lifts it. The
+    keypoints stay as given.
     """
 
     name = "learned"
@@ -90,7 +92,7 @@ class LearnedBackend:
         self._dx = np.zeros((num_envs, 2 * m.num_keypoints), dtype=m.dtype)
 
     def reset(self, idx, x0, dx0, qpos0, qvel0):
-        if self.model.pose_input and qpos0 is None:
+        if self.model.pose_input and not self.model.pose_optional and qpos0 is None:
             if self._ik is None:
                 from puba_env.ik import InverseKinematics
                 self._ik = InverseKinematics(ProxyAgent())

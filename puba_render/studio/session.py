@@ -148,7 +148,8 @@ class StudioSession:
     def _animator(self, dynamics: str) -> LiveAnimator:
         start = self.fit.photo_keypoints[list(WRISTS)].copy()
         return LiveAnimator(self.photo, self.fit.photo_keypoints, [Segment("reach", ENDLESS, start, "live")],
-                            policy=self.policy, model_path=self.model_path, dynamics=dynamics,
+                            policy=self.policy, dynamics=dynamics,
+                            model_path=self.model_path if dynamics == "learned" else None,
                             smooth=False, fit=self.fit, renderer=self.renderer)
 
     def reset(self) -> None:
