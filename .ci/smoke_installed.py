@@ -21,7 +21,7 @@ if (root / "setup.cfg").exists():
     sys.exit(f"puba_env was imported from a source tree ({root}), not from the installation")
 print("puba_env from", puba_env.__file__)
 
-for env_id in ("Puba-Reach-v4", "Puba-Track-v4"):
+for env_id in ("Puba-Reach-v3", "Puba-Track-v3"):
     env = gym.make(env_id)
     obs, info = env.reset(seed=0)
     for _ in range(60):
@@ -38,7 +38,7 @@ for env_id in ("Puba-Reach-v4", "Puba-Track-v4"):
 
 from puba_agents import pretrained  # noqa: E402  (the shipped policies load from the wheel)
 
-for env_id in ("Puba-Reach-v4", "Puba-Track-v4"):
+for env_id in ("Puba-Reach-v3", "Puba-Track-v3"):
     pretrained(env_id)
 
 with tempfile.TemporaryDirectory() as tmp:

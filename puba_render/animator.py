@@ -22,14 +22,14 @@ import gymnasium as gym
 import numpy as np
 
 import puba_env  # noqa: F401  (registers the envs)
-from puba_env.envs.core import Push
+from puba_env.envs.core import MAX_START_QVEL, Push
 from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_env.skeleton import L_WRIST, NUM_KEYPOINTS, R_WRIST
 from puba_render.fit import BodyFit, fit_body
 from puba_render.photo import PhotoAnimator
 from puba_render.transfer import BoneTransfer
 
-ENV_IDS = {"reach": "Puba-Reach-v4", "track": "Puba-Track-v4"}
+ENV_IDS = {"reach": "Puba-Reach-v3", "track": "Puba-Track-v3"}
 WRISTS = (R_WRIST, L_WRIST)
 REPLAN_STEPS = 50
 SMOOTH_HALF = 5  # the paper's window of 11 frames
@@ -141,6 +141,7 @@ class Animator:
         self._episode_step = 0
         self._obs = None
         self._env = None
+        self._last_env = None  # the env whose episode ran last (kept past its truncation)
         self._emitted = 0
 
     # -- set-up helpers ------------------------------------------------------------------
@@ -228,6 +229,9 @@ class Animator:
             # A re-plan within a segment carries the motion on; only a new segment (and the
             # photo itself) starts at rest.
             options["offsets"] = self._canonical[-1] - self._canonical[-2]
+            pose = self._pose_now(env, x)
+            if pose is not None:
+                options["qpos"], options["qvel"] = pose
         elif t0 == 0:
             # The photo's own start: the fitted body, not a fresh lift of its keypoints.
             options["qpos"] = self.fit.qpos
@@ -239,8 +243,27 @@ class Animator:
             self._error[0] = float(np.asarray(info["task_error_px"]).reshape(-1)[0])
         self._targets.append(np.asarray(targets, np.float64)[:n + 1] if seg.kind == "track"
                              else np.asarray(targets, np.float64))
-        self._env = env
+        self._env = self._last_env = env
         self._episode_step = 0
+
+    def _pose_now(self, env, x: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The body's 3D state where the running episode of `env` stands, for a re-plan that
+        goes on from it: MuJoCo's own, or, for a model that reads the 3D start, the joint
+        angles tracked by 2D IK from the episode's start pose (continuity keeps them off the
+        mirror poses a fresh fit can pick). None where there is nothing to carry on."""
+        core = env.unwrapped.core
+        if self._last_env is not env or not np.allclose(core.x[0], x):
+            return None  # another env ran, or the body left the image and was clipped
+        agent, backend = core.agent, core.backend
+        if getattr(backend, "qpos", None) is not None:
+            q, qd = backend.qpos[0].copy(), backend.qvel[0].copy()
+        elif getattr(getattr(backend, "model", None), "pose_input", False):
+            q = core.joint_angles(0)
+            prev = core._ik.solve_2d(core.x[0] - core.dx[0], q_init=q, q_prior=q).qpos
+            qd = (q - prev) / agent.dt
+        else:
+            return None
+        return agent.clip_qpos(q), np.clip(qd, -MAX_START_QVEL, MAX_START_QVEL)
 
     def simulate_step(self) -> bool:
         """Advance the dynamics one step; False once the plan is done."""

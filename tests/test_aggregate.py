@@ -13,7 +13,7 @@ def tiny_policies(tmp_path_factory, tiny_model):
     from puba_agents.train import train
     root = tmp_path_factory.mktemp("pol")
     out = {}
-    for env_id in ("Puba-Reach-v4", "Puba-Track-v4"):
+    for env_id in ("Puba-Reach-v3", "Puba-Track-v3"):
         res = train(env_id, timesteps=1024, n_envs=16, model_path=tiny_model,
                     out=root / env_id, eval_freq=10**9, eval_episodes=4, progress=False,
                     env_overrides={"random_push": None})
@@ -22,17 +22,17 @@ def tiny_policies(tmp_path_factory, tiny_model):
 
 
 def test_replay_on_the_same_backend_is_exact(tiny_model):
-    closed = run("Puba-Track-v4", OUTorque(0.6, 1), 6, seed=3, model_path=tiny_model)
-    again = run("Puba-Track-v4", Replay(closed.actions), 6, seed=3, model_path=tiny_model)
+    closed = run("Puba-Track-v3", OUTorque(0.6, 1), 6, seed=3, model_path=tiny_model)
+    again = run("Puba-Track-v3", Replay(closed.actions), 6, seed=3, model_path=tiny_model)
     assert mean_distance(closed, again) == 0.0
-    mj = run("Puba-Track-v4", Replay(closed.actions), 6, seed=3, dynamics="mujoco")
+    mj = run("Puba-Track-v3", Replay(closed.actions), 6, seed=3, dynamics="mujoco")
     np.testing.assert_allclose(mj.keypoints[:, 0], closed.keypoints[:, 0], atol=1e-4)  # same start
     assert mean_distance(closed, mj) > 0.0
 
 
 def test_mujoco_rollouts_record_states_that_replay(agent):
     from puba_env.simulation import Simulator
-    r = run("Puba-Reach-v4", BangBang(2), 4, dynamics="mujoco", pool_split="train")
+    r = run("Puba-Reach-v3", BangBang(2), 4, dynamics="mujoco", pool_split="train")
     nq, _ = Simulator(agent).step(r.qpos[:, :-1].reshape(-1, 14), r.qvel[:, :-1].reshape(-1, 14),
                                   r.torque.reshape(-1, 14))
     np.testing.assert_allclose(nq, r.qpos[:, 1:].reshape(-1, 14), atol=1e-9)
@@ -46,8 +46,8 @@ def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies):
     generate(data, GenerateConfig(frames=1000, frames_per_shard=1000, seed=1), progress=False,
              log=lambda s: None)
     args = ["--data", str(data), "--out", str(tmp_path / "agg"), "--rounds", "1",
-            "--model", str(tiny_model), "--reach", str(tiny_policies["Puba-Reach-v4"]),
-            "--track", str(tiny_policies["Puba-Track-v4"]), "--episodes", "6",
+            "--model", str(tiny_model), "--reach", str(tiny_policies["Puba-Reach-v3"]),
+            "--track", str(tiny_policies["Puba-Track-v3"]), "--episodes", "6",
             "--dyn-minutes", "0.02", "--policy-steps", "512", "--report-episodes", "3"]
     assert main(args) == 0
     r1 = tmp_path / "agg" / "round_1"
@@ -58,7 +58,7 @@ def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies):
     assert pol.sum() == 2 * 6 * 51
     assert (~pol).sum() == len(load_dataset(data))
     rep = json.loads((r1 / "report.done.json").read_text())
-    assert set(rep["policies"]) == {"Puba-Reach-v4", "Puba-Track-v4"}
+    assert set(rep["policies"]) == {"Puba-Reach-v3", "Puba-Track-v3"}
     # Held-out errors of the round's model on the base data, per setup that has test windows.
     assert set(rep["heldout"]) <= {"synthetic", "mocap", "idle"}
     assert all(np.isfinite(v) and v > 0 for v in rep["heldout"].values())

@@ -164,8 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(e.g. policy: the policies' own rollouts)")
     t.add_argument("--focus-share", type=float, default=0.4)
     t.add_argument("--pose-input", action="store_true",
-                   help="GRU: h_0 also reads the start's joint angles and velocities (v4's "
-                        "model); a 2D --init model gains them with zero weights")
+                   help="GRU: h_0 also reads the start's joint angles and velocities; a 2D "
+                        "--init model gains them with zero weights")
     t.add_argument("--pose-dropout", type=float, default=0.0,
                    help="with --pose-input: share of windows trained without their 3D pose, "
                         "so that the model also starts from keypoints alone")

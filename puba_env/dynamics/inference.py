@@ -19,7 +19,7 @@ reference). Usage:
 
     model = DynamicsModel.load()                  # shipped default weights
     h = model.initial_hidden(x0, dx0)             # (B, 13, 2) px each -> (B, H)
-    h = model.initial_hidden(x0, dx0, q0, qd0)    # v4's model also reads the 3D start (B, 14)
+    h = model.initial_hidden(x0, dx0, q0, qd0)    # a pose_input model also reads the 3D start
     h, dx = model.step(h, torque)                 # (B, 14) N·m -> (B, H), (B, 13, 2) px
 
 With more than one GRU layer the hidden state is (B, layers, H). The single-step MLP ablation
