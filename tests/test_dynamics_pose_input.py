@@ -196,3 +196,10 @@ def test_pose_dropout_training_and_numpy_routes(pose_model, tmp_path):
     np.testing.assert_allclose(core.backend.h[:1], core.backend.model.initial_hidden(
         x, np.zeros_like(x)), atol=1e-6)
     env.close()
+
+
+def test_pose_dropout_flag_is_checked(tmp_path, capsys):
+    from puba_env.dynamics.cli import main
+    for extra in (["--pose-dropout", "0.3"], ["--pose-input", "--pose-dropout", "1.5"]):
+        assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "o")] + extra) == 2
+        assert "--pose-dropout must lie in [0, 1) and needs --pose-input" in capsys.readouterr().err

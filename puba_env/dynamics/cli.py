@@ -58,6 +58,10 @@ def _train(args: argparse.Namespace) -> int:
                       dx_loss_quantile=quantile,
                       focus_sources=tuple(args.focus_sources) if args.focus_sources else None,
                       focus_share=args.focus_share if args.focus_sources else 0.0)
+    if not 0.0 <= args.pose_dropout < 1.0 or (args.pose_dropout > 0 and not args.pose_input):
+        print(f"puba-dynamics: error: --pose-dropout must lie in [0, 1) and needs --pose-input, "
+              f"got {args.pose_dropout}", file=sys.stderr)
+        return 2
     if not 0.0 <= args.focus_share < 1.0:
         print(f"puba-dynamics: error: --focus-share must lie in [0, 1), got "
               f"{args.focus_share}", file=sys.stderr)
