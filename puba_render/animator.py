@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 import puba_env  # noqa: F401  (registers the envs)
-from puba_env.envs.core import MAX_START_QVEL, Push
+from puba_env.envs.core import Push
 from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_env.skeleton import L_WRIST, NUM_KEYPOINTS, R_WRIST
 from puba_render.fit import BodyFit, fit_body
@@ -248,22 +248,15 @@ class Animator:
 
     def _pose_now(self, env, x: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """The body's 3D state where the running episode of `env` stands, for a re-plan that
-        goes on from it: MuJoCo's own, or, for a model that reads the 3D start, the joint
-        angles tracked by 2D IK from the episode's start pose (continuity keeps them off the
-        mirror poses a fresh fit can pick). None where there is nothing to carry on."""
+        goes on from it (`PubaCore.body_state`: MuJoCo's own, or joint angles tracked by 2D
+        IK from the episode's start pose, whose continuity keeps them off the mirror poses a
+        fresh fit can pick). None where the dynamics would not read it or there is nothing
+        to carry on."""
         core = env.unwrapped.core
-        if self._last_env is not env or not np.allclose(core.x[0], x):
+        if not core.backend.reads_pose or self._last_env is not env \
+                or not np.allclose(core.x[0], x):
             return None  # another env ran, or the body left the image and was clipped
-        agent, backend = core.agent, core.backend
-        if getattr(backend, "qpos", None) is not None:
-            q, qd = backend.qpos[0].copy(), backend.qvel[0].copy()
-        elif getattr(getattr(backend, "model", None), "pose_input", False):
-            q = core.joint_angles(0)
-            prev = core._ik.solve_2d(core.x[0] - core.dx[0], q_init=q, q_prior=q).qpos
-            qd = (q - prev) / agent.dt
-        else:
-            return None
-        return agent.clip_qpos(q), np.clip(qd, -MAX_START_QVEL, MAX_START_QVEL)
+        return core.body_state(0)
 
     def simulate_step(self) -> bool:
         """Advance the dynamics one step; False once the plan is done."""

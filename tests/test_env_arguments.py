@@ -282,3 +282,26 @@ def test_a_start_given_as_a_3d_pose(dynamics):
     expect = agent.keypoints(q) - agent.keypoints(q - qd * agent.dt)
     np.testing.assert_allclose(env.unwrapped.core.dx, expect[None], atol=1e-4)
     assert np.abs(expect).max() > 0.5
+
+
+def test_a_reset_from_body_state_goes_on_as_if_uninterrupted():
+    """On MuJoCo, `body_state` handed back to reset continues the motion exactly (what the
+    animator's re-plans do)."""
+    a = gym.make("Puba-Reach-v3", dynamics="mujoco", passive=True)
+    b = gym.make("Puba-Reach-v3", dynamics="mujoco", passive=True)
+    a.reset(seed=3)
+    b.reset(seed=3)
+    zero = np.zeros(14, np.float32)
+    for _ in range(5):
+        a.step(zero)
+        b.step(zero)
+    core = b.unwrapped.core
+    assert core.backend.reads_pose
+    q, qd = core.body_state(0)
+    assert np.abs(qd).max() > 0.01  # it is moving
+    b.reset(seed=4, options={"keypoints": core.x[0].copy(), "offsets": core.dx[0].copy(),
+                             "qpos": q, "qvel": qd})
+    for _ in range(3):
+        _, _, _, _, ia = a.step(zero)
+        _, _, _, _, ib = b.step(zero)
+    np.testing.assert_allclose(ib["keypoints"], ia["keypoints"], atol=1e-3)

@@ -145,8 +145,8 @@ class DynamicsModel:
             self._bh = (b + W[:, :4 * K] @ off).astype(f)
             if self.pose_input:
                 # The pose block's normalisation folded in the same way; its constant part
-                # (centring, and the "known" column) goes to a bias added only where the
-                # pose is known.
+                # (centring, and the "known" column) is a bias added only where the pose is
+                # known.
                 D = self.num_dofs
                 pn = net.pose_norm.numpy()
                 inv_q = np.concatenate([1.0 / pn["q_scale"], 1.0 / pn["qvel_scale"]])
@@ -156,10 +156,6 @@ class DynamicsModel:
                 bq = Wq @ off_q
                 if self.pose_optional:
                     bq = bq + W[:, 4 * K + 2 * D]
-                    self._bh = (b + W[:, :4 * K] @ off).astype(f)
-                else:  # the pose is always there: its constant joins the bias
-                    self._bh = (self._bh + bq).astype(f)
-                    bq = np.zeros_like(bq)
                 self._bhq = bq.astype(f)
             W, b = sd["fc_a.weight"], sd["fc_a.bias"]
             self._Wa = (W / n.torque_std).T.astype(f)

@@ -227,8 +227,10 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
     norm = NormStats.from_stats(ds.stats, agent.torque_limit,
                                 image_size=(agent.camera.width, agent.camera.height))
     last_path, best_path = out / "last.pt", out / "best.pt"
+    pose_norm_known = False  # from an init model that already reads the pose
     if cfg.init and not (cfg.resume and last_path.is_file()):
         init = load_checkpoint(cfg.init)
+        pose_norm_known = init.config.pose_input
         model = init.model
         if mcfg.pose_input and (not init.config.pose_input or
                                 (mcfg.pose_optional and not init.config.pose_optional)):
@@ -250,7 +252,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         log(f"initialised from {cfg.init}")
     else:
         model = build_model(mcfg, norm)
-    if mcfg.pose_input and not (cfg.init and load_checkpoint(cfg.init).config.pose_input):
+    if mcfg.pose_input and not pose_norm_known:  # (a resumed run loads its own below)
         qvel = np.asarray(ds["qvel"])[ds["split"] == 0]
         model.pose_norm.set(agent.lower, agent.upper, np.std(qvel, axis=0))
     bone_max = None

@@ -19,6 +19,8 @@ class Backend(Protocol):
     """Batched dynamics over B envs: keypoints in, keypoints out, torques in N·m."""
 
     name: str
+    #: Whether the start's 3D pose (reset options `qpos`, `qvel`) changes what it does.
+    reads_pose: bool
 
     def allocate(self, num_envs: int) -> None: ...
 
@@ -69,6 +71,8 @@ class LearnedBackend:
     """
 
     name = "learned"
+    #: Whether the start's 3D pose (reset options `qpos`, `qvel`) changes what the backend does.
+    reads_pose: bool = False
 
     def __init__(self, model_path: str | Path | None = None, num_threads: int = 1,
                  bone_limits: bool = True,
@@ -76,6 +80,7 @@ class LearnedBackend:
         from puba_env.bones import BONES, BoneProjection, load_bone_limits
         from puba_env.dynamics.inference import DynamicsModel
         self.model = DynamicsModel.load(model_path, num_threads=num_threads)
+        self.reads_pose = self.model.pose_input
         self.h: np.ndarray | None = None
         self._dx: np.ndarray | None = None
         self._ik = None  # made on the first start given only as keypoints
@@ -118,6 +123,7 @@ class MujocoBackend:
     """
 
     name = "mujoco"
+    reads_pose = True
 
     def __init__(self, agent: ProxyAgent | None = None, num_threads: int = 1) -> None:
         from puba_env.ik import InverseKinematics

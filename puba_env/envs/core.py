@@ -227,7 +227,6 @@ class PubaCore:
         self.num_envs = B = check.integer("num_envs", num_envs, lo=1)
         self.config = config
         self.agent = ProxyAgent()
-        self.agent_fps = 1.0 / self.agent.dt
         self.dof_names = self.agent.dof_names
         self.torque_limit = self.agent.torque_limit.astype(np.float64)
         self.pool = load_pool(config.pool_path)
@@ -425,7 +424,7 @@ class PubaCore:
                                  "joint velocities of that motion)")
             if dx0 is None and np.any(qvel0 != 0):
                 # The keypoints' motion over the last step, as the data measures it.
-                prev = self.agent.clip_qpos(qpos0 - qvel0 / self.agent_fps)
+                prev = self.agent.clip_qpos(qpos0 - qvel0 * self.agent.dt)
                 dx0 = self.agent.keypoints(qpos0) - self.agent.keypoints(prev)
         return x0, dx0, targets, pushes, qpos0, qvel0
 
@@ -551,6 +550,18 @@ class PubaCore:
                               q_prior=self.q_estimate[b]).qpos
         self.q_estimate[b] = q
         return q
+
+    def body_state(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Joint angles and velocities of env b now, for a reset that goes on from here (reset
+        options `qpos`, `qvel`): exact on MuJoCo; on the learned model `joint_angles` and the
+        pose one step earlier, fitted from them (velocities clipped to what a reset takes)."""
+        qvel = getattr(self.backend, "qvel", None)
+        if qvel is not None:
+            return self.agent.clip_qpos(self.backend.qpos[b]), \
+                np.clip(qvel[b], -MAX_START_QVEL, MAX_START_QVEL)
+        q = self.joint_angles(b)
+        prev = self._ik.solve_2d(self.x[b] - self.dx[b], q_init=q, q_prior=q).qpos
+        return q, np.clip((q - prev) / self.agent.dt, -MAX_START_QVEL, MAX_START_QVEL)
 
     def refresh_targets(self, idx: np.ndarray) -> None:
         """Recompute envs idx's current targets and task error from x, t and targets."""
