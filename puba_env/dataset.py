@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 SOURCES: tuple[str, ...] = ("mocap", "noise", "reach", "passive", "ou", "bangbang", "push",
-                            "policy")
+                            "policy", "rest")
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 ARRAYS: tuple[str, ...] = ("qpos", "qvel", "action", "keypoints", "dx", "episode", "source",
                            "family", "split")

@@ -105,3 +105,33 @@ def test_inspect_reports_coverage(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "histogram over the range" in out and "r_shoulder_rot" in out
     assert "bangbang" in out and "ou" in out
+
+
+def test_holding_torque_holds_a_pose_still(builder, agent):
+    lib = MotionLibrary(agent)
+    q, _ = builder.spread_states(20, lib)
+    q = q[np.all(np.abs([builder.holding_torque(x) for x in q]) < agent.torque_limit, axis=1)]
+    assert len(q) >= 5
+    hold = np.stack([builder.holding_torque(x) for x in q])
+    held, _ = builder.sim.step(q, np.zeros_like(q), hold)
+    fell, _ = builder.sim.step(q, np.zeros_like(q), np.zeros_like(hold))
+    assert np.abs(held - q).max() < 1e-9
+    assert np.abs(fell - q).max() > 1e-5  # without it, gravity moves them
+
+
+def test_rest_mix_starts_every_window_at_rest(tmp_path):
+    generate(tmp_path, GenerateConfig(frames=4000, frames_per_shard=4000, seed=6, mix="rest"),
+             progress=False, log=lambda s: None)
+    ds = load_dataset(tmp_path)
+    assert {SOURCES[s] for s in np.unique(ds["source"])} == set(MIXES["rest"])
+    rest = ds["source"] == SOURCES.index("rest")
+    ep = ds["episode"][rest]
+    first = np.nonzero(rest)[0][np.r_[True, ep[1:] != ep[:-1]]]
+    assert len(first) >= 20
+    assert np.all(ds["qvel"][first] == 0) and np.all(ds["dx"][first] == 0)
+    # Zero torque (the person lets go) and the holding torques are both there.
+    act = ds["action"][first]
+    let_go = np.all(act == 0, axis=1)
+    assert 0.1 < let_go.mean() < 0.5
+    moved = np.array([np.abs(ds["keypoints"][f + 10] - ds["keypoints"][f]).max() for f in first])
+    assert np.median(moved[~let_go]) < np.median(moved[let_go])

@@ -199,6 +199,7 @@ def _bones(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from puba_env.datagen.pipeline import MIXES
     parser = argparse.ArgumentParser(prog="puba-data", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -214,9 +215,11 @@ def main(argv: list[str] | None = None) -> int:
                                        "{\"l_wrist\": \"hand_left\"}); overrides detection")
     g.add_argument("--h36m", help="Human3.6M data_3d_h36m.npz to add as mocap")
     g.add_argument("--frames-per-shard", type=int, default=20000)
-    g.add_argument("--mix", choices=("coverage", "paper"), default="coverage",
+    g.add_argument("--mix", choices=tuple(MIXES), default="coverage",
                    help="coverage (default): the whole range of motion and of torques, "
-                        "pushes; paper: the paper's mocap/noise/reach/passive mix")
+                        "pushes; paper: the paper's mocap/noise/reach/passive mix; rest: "
+                        "starts at rest under zero, holding and near-holding torques (to "
+                        "add to a coverage dataset)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
     i = sub.add_parser("inspect", help="counts per source and split, coverage of the joint "

@@ -51,6 +51,10 @@ MIXES: dict[str, dict[str, float]] = {
     "paper": {"mocap": 0.3, "noise": 0.4, "reach": 0.2, "passive": 0.1},
     "coverage": {"mocap": 0.28, "noise": 0.2, "reach": 0.1, "passive": 0.08, "ou": 0.2,
                  "bangbang": 0.08, "push": 0.06},
+    # Starts at rest, which is how a photo or the studio starts an episode and how a held
+    # pose looks at every re-plan, but which the other mixes visit in only ~2 % of windows.
+    # Meant to be added to a coverage dataset for fine-tuning, not used alone.
+    "rest": {"mocap": 0.3, "rest": 0.7},
 }
 #: Joints that impulse pushes act on (the paper pushes the waist; the neck takes head pushes).
 PUSH_JOINTS: tuple[str, ...] = ("waist_flex", "waist_lateral", "waist_twist", "neck_flex",
@@ -242,13 +246,14 @@ class ShardBuilder:
         torques = make_torque(np.stack(base))
         return self._simulate_states(np.stack(q0), np.stack(v0), torques, source, labels)
 
-    def ou_torques(self, base: np.ndarray) -> np.ndarray:
+    def ou_torques(self, base: np.ndarray, std_range: tuple[float, float] = (0.03, 0.8)
+                   ) -> np.ndarray:
         """Smooth random torques: an Ornstein-Uhlenbeck process per DoF around `base`, with
-        a correlation of 0.7-0.97 per step and a stationary std from 3% to 80% of the
-        torque limit (log-uniform), so every torque scale up to the limits is visited."""
+        a correlation of 0.7-0.97 per step and a stationary std from 3% to 80% (`std_range`)
+        of the torque limit (log-uniform), so every torque scale up to the limits is visited."""
         n, W, D = base.shape
         rho = self.rng.uniform(0.7, 0.97, (n, 1))
-        std = np.exp(self.rng.uniform(np.log(0.03), np.log(0.8), (n, 1)))
+        std = np.exp(self.rng.uniform(np.log(std_range[0]), np.log(std_range[1]), (n, 1)))
         innov = std * np.sqrt(1.0 - rho ** 2)
         u = np.empty((n, W, D))
         u[:, 0] = self.rng.normal(0.0, 1.0, (n, D)) * std
@@ -283,6 +288,42 @@ class ShardBuilder:
             dur = int(self.rng.integers(3, 16))
             out[b, start:start + dur, d] += self.rng.choice([-1, 1]) * self.rng.uniform(50, 400)
         return out
+
+    def holding_torque(self, q: np.ndarray) -> np.ndarray:
+        """The torque (N·m, within the limits) that holds pose q still: exact inverse
+        dynamics of the pose repeated, i.e. gravity and the passive springs balanced."""
+        return inverse_dynamics(self.agent, np.stack([q, q, q])).torque[0]
+
+    def rest_windows(self, episodes: list[Episode], n: int, library: MotionLibrary
+                     ) -> list[Episode]:
+        """n windows that start at rest (zero joint velocity, so zero 2D velocity): 70 % at
+        data poses, 30 % at poses spread over the joint ranges. A quarter each under zero
+        torque (the person lets go), the exact holding torque (stays still), the holding
+        torque plus a smooth tremor of 1-10 % of the limit, and the holding torque scaled by
+        0.5-1.5 per DoF plus tremor (sags or rises slowly)."""
+        if n <= 0:
+            return []
+        W, D = self.config.window, self.agent.num_dofs
+        n_spread = int(round(0.3 * n))
+        starts = self._starts(episodes, n - n_spread, 1)
+        q0 = [episodes[i].qpos[t] for i, t in starts]
+        labels = [(episodes[i].family, episodes[i].split) for i, _ in starts]
+        if n_spread:
+            qs, _ = self.spread_states(n_spread, library)
+            q0 += list(qs)
+            spread = DATA_FAMILIES.index("spread")
+            labels += [(spread, assign_split(self.rng)) for _ in range(n_spread)]
+        if not q0:
+            return []
+        q0 = np.stack(q0)
+        hold = np.stack([self.holding_torque(q) for q in q0])
+        kind = self.rng.integers(4, size=len(q0))
+        gain = np.where(kind[:, None] == 3, self.rng.uniform(0.5, 1.5, (len(q0), D)), 1.0)
+        gain = np.where(kind[:, None] == 0, 0.0, gain)
+        base = np.repeat((hold * gain)[:, None], W, axis=1)
+        tremor = self.ou_torques(np.zeros_like(base), std_range=(0.01, 0.1)) \
+            * (kind >= 2)[:, None, None]
+        return self._simulate_states(q0, np.zeros_like(q0), base + tremor, "rest", labels)
 
     def _simulate_states(self, q0: np.ndarray, v0: np.ndarray, torques: np.ndarray,
                          source: str, labels: list[tuple[int, int]]) -> list[Episode]:
@@ -331,9 +372,10 @@ class ShardBuilder:
         mix = self.config.source_mix
         per = {s: mix[s] / mix["mocap"] * n_mocap for s in mix}
         W = self.config.window + 1
-        out = self.noise_windows(mocap, int(per["noise"] / W))
-        out += self.reaches(mocap, int(per["reach"] / 90), library)
-        out += self.passive_windows(mocap, int(per["passive"] / W))
+        out = self.noise_windows(mocap, int(per.get("noise", 0) / W))
+        out += self.reaches(mocap, int(per.get("reach", 0) / 90), library)
+        out += self.passive_windows(mocap, int(per.get("passive", 0) / W))
+        out += self.rest_windows(mocap, int(per.get("rest", 0) / W), library)
         for source, make in (("ou", self.ou_torques), ("bangbang", self.bangbang_torques),
                              ("push", self.push_torques)):
             if source in mix:
