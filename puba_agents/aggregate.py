@@ -90,16 +90,18 @@ def rollouts_to_episodes(rollout, split_rng: np.random.Generator):
     return out
 
 
-def collect(env_id: str, policy, model_path, episodes: int, seed: int, noise: float
-            ) -> list:
-    """True transitions where the policy drives the body (see the module docstring)."""
+def collect(env_id: str, policy, model_path, episodes: int, seed: int, noise: float,
+            rest_share: float = 0.0) -> list:
+    """True transitions where the policy drives the body (see the module docstring);
+    `rest_share` of the policy's own episodes on physics start at rest (`gap.run`)."""
     from puba_agents.baselines import PolicyController
     from puba_agents.gap import NoisyPolicy, Replay, run
     rng = np.random.default_rng([seed, 7])
     half = episodes // 2
     # 1. The policy on physics, exploring and pushed.
     on_mj = run(env_id, NoisyPolicy(policy, noise, seed), half, seed=seed, dynamics="mujoco",
-                env_kwargs={"random_push": COLLECT_PUSH}, pool_split="train")
+                env_kwargs={"random_push": COLLECT_PUSH}, pool_split="train",
+                rest_share=rest_share)
     # 2. Its actions on the learned model, replayed on physics from the same starts.
     closed = run(env_id, PolicyController(policy, deterministic=False), episodes - half,
                  seed=seed + half, dynamics="learned", model_path=model_path,
@@ -148,12 +150,13 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
                dyn_minutes: float = 10.0, dyn_lr: float = 5e-4,
                policy_steps: int | dict[str, int] = 1_000_000,
                report_episodes: int = 200, seed: int = 0, dyn_epochs: int = 200,
-               focus_share: float = 0.4,
+               focus_share: float = 0.4, rest_share: float = 0.0,
                log: Callable[[str], None] = _log) -> list[dict[str, Any]]:
     """Run (or resume) `rounds` rounds; returns the per-round reports.
 
     `policy_steps`: PPO steps added per round, for both policies or per env id; with 0 a
-    policy is kept as it is (the round then refits only the model to it).
+    policy is kept as it is (the round then refits only the model to it). `rest_share`: the
+    share of the collected episodes on physics that start at rest (`collect`).
     """
     from puba_agents.gap import format_report, gap_report
     from puba_env.agent import ProxyAgent
@@ -204,7 +207,7 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
             for j, env_id in enumerate(ENVS):
                 pol = _load_policy(cur_pol[env_id], env_id)
                 eps = collect(env_id, pol, str(cur_model), episodes, seed=seed + 100_000 * k
-                              + 10_000 * j, noise=noise)
+                              + 10_000 * j, noise=noise, rest_share=rest_share)
                 arrays = episodes_to_arrays(agent, eps, first_id=(1000 + 10 * k + j) * 1_000_000)
                 write_npz_atomic(rdir / f"policy_{env_id}.npz", **arrays)
                 info[env_id] = int(arrays["episode"].shape[0])
@@ -229,7 +232,11 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
                                         lr=dyn_lr, minutes=dyn_minutes, epoch_windows=50_000,
                                         batch=256, patience=4, resume=True, threads=2,
                                         progress=False, seed=seed + k, epochs=dyn_epochs,
-                                        focus_sources=("policy",), focus_share=focus_share),
+                                        # Starts at rest (`puba-data generate --mix
+                                        # rest`), where a base dataset has them, are as
+                                        # rare and as needed as the policies' rollouts.
+                                        focus_sources=("policy", "rest"),
+                                        focus_share=focus_share),
                             log=log)
             _mark(rdir / "dyn.done.json", {k2: summary[k2] for k2 in
                                             ("stop_reason", "epochs", "best_val",
@@ -318,6 +325,10 @@ def main(argv: list[str] | None = None) -> int:
                          "Track, so more steps fill the time Track takes)")
     ap.add_argument("--track-steps", type=float, default=None,
                     help="steps for the Track policy instead")
+    ap.add_argument("--rest-share", type=float, default=0.0,
+                    help="share of the episodes collected on physics that start at rest, as "
+                         "a photo or the studio starts a person (half of Reach's holding the "
+                         "wrists still)")
     ap.add_argument("--report-episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
@@ -326,6 +337,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"puba-aggregate: error: --{name.replace('_', '-')} is too small: "
                   f"{getattr(args, name)}", file=sys.stderr)
             return 2
+    if not 0.0 <= args.rest_share <= 1.0:
+        print(f"puba-aggregate: error: --rest-share must lie in [0, 1], got "
+              f"{args.rest_share}", file=sys.stderr)
+        return 2
     if not 0.0 <= args.focus_share < 1.0:
         print(f"puba-aggregate: error: --focus-share must lie in [0, 1), got "
               f"{args.focus_share}", file=sys.stderr)
@@ -345,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
                    episodes=args.episodes, noise=args.noise, dyn_minutes=args.dyn_minutes,
                    dyn_lr=args.dyn_lr,
                    policy_steps=dict(zip(ENVS, (int(args.reach_steps), int(args.track_steps)))),
-                   focus_share=args.focus_share,
+                   focus_share=args.focus_share, rest_share=args.rest_share,
                    report_episodes=args.report_episodes, seed=args.seed)
     except (FileNotFoundError, ValueError) as exc:
         print(f"puba-aggregate: error: {exc}", file=sys.stderr)

@@ -122,10 +122,16 @@ class NoisyPolicy:
 
 def run(env_id: str, controller, episodes: int, seed: int = 0, dynamics: str = "learned",
         model_path=None, pushes: Sequence = (), env_kwargs: dict[str, Any] | None = None,
-        bone_limits: bool = True, pool_split: str = "test") -> Rollout:
+        bone_limits: bool = True, pool_split: str = "test", rest_share: float = 0.0
+        ) -> Rollout:
     """Run `controller.act(obs, core)` on episodes seeded `seed .. seed + N - 1` (start
     poses and targets from the `pool_split` part of the pool; `env_kwargs` may add e.g.
-    `random_push`)."""
+    `random_push`).
+
+    `rest_share` of the episodes (the first ones) start at rest from their start pose, as a
+    photo or the studio starts a person; in every other one of those, Reach holds the wrists
+    where they are (the studio's idle person) instead of its drawn targets.
+    """
     from puba_agents.evaluate import _all_targets
     from puba_env.envs.core import PubaCore, make_config
     if env_id not in ENV_TASKS:
@@ -136,6 +142,13 @@ def run(env_id: str, controller, episodes: int, seed: int = 0, dynamics: str = "
         model_path=model_path if dynamics == "learned" else None, pushes=tuple(pushes),
         bone_limits=bone_limits, **kw))
     core.reset(np.arange(episodes), seeds=[seed + i for i in range(episodes)])
+    if not 0.0 <= rest_share <= 1.0:
+        raise ValueError(f"rest_share must lie in [0, 1], got {rest_share}")
+    for i in range(int(round(rest_share * episodes))):
+        opts = {"keypoints": core.x[i].copy(), "qpos": core.q_estimate[i].copy()}
+        if ENV_TASKS[env_id] == "reach" and i % 2:
+            opts["targets"] = core.x[i][[KEYPOINT_INDEX["r_wrist"], KEYPOINT_INDEX["l_wrist"]]]
+        core.reset([i], seeds=[seed + i], options=opts)
     T = core.config.horizon
     N = episodes
     kps = np.empty((N, T + 1) + core.x.shape[1:])

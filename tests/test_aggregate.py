@@ -38,6 +38,22 @@ def test_mujoco_rollouts_record_states_that_replay(agent):
     np.testing.assert_allclose(nq, r.qpos[:, 1:].reshape(-1, 14), atol=1e-9)
 
 
+def test_rest_starts_begin_still_and_half_of_reachs_hold(tiny_model):
+    from puba_agents.baselines import ZeroTorque
+    r = run("Puba-Reach-v3", ZeroTorque(), 6, seed=3, dynamics="mujoco", pool_split="train",
+            rest_share=0.5)
+    moving = np.abs(r.qvel[:, 0]).max(axis=1)
+    assert np.all(moving[:3] == 0) and np.all(moving[3:] > 0)
+    wrists = r.keypoints[:, 0, [12, 9]]
+    held = np.abs(wrists - r.targets[:, 0]).max(axis=(1, 2))
+    assert held[1] == 0 and held[0] > 1 and held[2] > 1
+    # A rest start is the same pose as the drawn start, only still.
+    drawn = run("Puba-Reach-v3", ZeroTorque(), 6, seed=3, dynamics="mujoco", pool_split="train")
+    np.testing.assert_allclose(r.qpos[:, 0], drawn.qpos[:, 0], atol=1e-9)
+    with pytest.raises(ValueError, match="rest_share"):
+        run("Puba-Reach-v3", ZeroTorque(), 2, model_path=tiny_model, rest_share=1.5)
+
+
 def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies):
     from puba_agents.aggregate import main
     from puba_env.datagen.pipeline import GenerateConfig, generate
@@ -48,7 +64,8 @@ def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies):
     args = ["--data", str(data), "--out", str(tmp_path / "agg"), "--rounds", "1",
             "--model", str(tiny_model), "--reach", str(tiny_policies["Puba-Reach-v3"]),
             "--track", str(tiny_policies["Puba-Track-v3"]), "--episodes", "6",
-            "--dyn-minutes", "0.02", "--policy-steps", "512", "--report-episodes", "3"]
+            "--dyn-minutes", "0.02", "--policy-steps", "512", "--report-episodes", "3",
+            "--rest-share", "0.5"]
     assert main(args) == 0
     r1 = tmp_path / "agg" / "round_1"
     for stage in ("collect", "dyn", "policies", "report"):
@@ -85,5 +102,8 @@ def test_bad_arguments_are_refused(capsys):
     assert main(["--data", "d", "--out", "o", "--model", "m", "--reach", "r", "--track", "t",
                  "--noise", "nan"]) == 2
     assert "--noise" in capsys.readouterr().err
+    assert main(["--data", "d", "--out", "o", "--model", "m", "--reach", "r", "--track", "t",
+                 "--rest-share", "2"]) == 2
+    assert "--rest-share" in capsys.readouterr().err
     assert main(["--data", "d", "--out", "o", "--model", "missing.pt", "--reach", "r",
                  "--track", "t", "--rounds", "1"]) == 2
