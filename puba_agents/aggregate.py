@@ -70,9 +70,9 @@ def _policy_zip(run_dir: Path) -> Path:
 
 
 def _load_policy(run_dir: Path, env_id: str):
-    """A run's final policy from its pickle-free copy (`policy.pt`, `obs_stats.npz`)."""
+    """A run's final policy from its pickle-free copy (`policy.pt`, `obs_stats.npz`), or
+    the shipped one for `pretrained`."""
     from puba_agents.evaluate import load_policy
-    _policy_zip(run_dir)
     return load_policy(str(run_dir), env_id)
 
 
@@ -164,13 +164,17 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
     from puba_env.dataset import write_npz_atomic
     from puba_env.dynamics.train import TrainConfig, train
     data, out = Path(data), Path(out)
+    cur_pol = {e: Path(p) for e, p in policies.items()}
+    steps = policy_steps if isinstance(policy_steps, dict) else {e: policy_steps for e in ENVS}
+    steps = {e: int(steps[e]) for e in ENVS}
+    for e in ENVS:
+        _load_policy(cur_pol[e], e)  # a missing policy fails before any work
+        if steps[e] > 0:
+            _policy_zip(cur_pol[e])  # fine-tuning resumes from the run's SB3 zip
     out.mkdir(parents=True, exist_ok=True)
     agent = ProxyAgent()
     reports: list[dict[str, Any]] = []
     cur_model = Path(model)
-    cur_pol = {e: Path(p) for e, p in policies.items()}
-    steps = policy_steps if isinstance(policy_steps, dict) else {e: policy_steps for e in ENVS}
-    steps = {e: int(steps[e]) for e in ENVS}
 
     def report(rdir: Path, k: int) -> dict:
         marker = rdir / "report.done.json"
@@ -308,8 +312,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="folder for the rounds")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--model", required=True, help="the starting dynamics checkpoint")
-    ap.add_argument("--reach", required=True, help="starting Reach policy (puba-train run)")
-    ap.add_argument("--track", required=True, help="starting Track policy (puba-train run)")
+    ap.add_argument("--reach", required=True, help="starting Reach policy (puba-train run; "
+                                                   "'pretrained' with --policy-steps 0)")
+    ap.add_argument("--track", required=True, help="starting Track policy (puba-train run; "
+                                                   "'pretrained' with --policy-steps 0)")
     ap.add_argument("--episodes", type=int, default=4000,
                     help="episodes collected per policy per round")
     ap.add_argument("--noise", type=float, default=0.15, help="exploration noise (action units)")

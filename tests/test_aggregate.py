@@ -105,5 +105,10 @@ def test_bad_arguments_are_refused(capsys):
     assert main(["--data", "d", "--out", "o", "--model", "m", "--reach", "r", "--track", "t",
                  "--rest-share", "2"]) == 2
     assert "--rest-share" in capsys.readouterr().err
+    # A policy that is not there fails before any work; fine-tuning needs its SB3 run.
+    for reach, steps in (("nowhere", "0"), ("pretrained", "100")):
+        assert main(["--data", "d", "--out", "o", "--model", "m", "--reach", reach, "--track",
+                     "pretrained", "--rounds", "1", "--policy-steps", steps]) == 2
+        assert "puba-aggregate: error:" in capsys.readouterr().err
     assert main(["--data", "d", "--out", "o", "--model", "missing.pt", "--reach", "r",
                  "--track", "t", "--rounds", "1"]) == 2
