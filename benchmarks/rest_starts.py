@@ -1,0 +1,121 @@
+"""How the learned world behaves where a photo or the studio starts a person: at rest.
+
+Every figure is printed beside MuJoCo physics from the same fitted start:
+
+- **let go**: zero torque from the fitted body of two real photos (scikit-image's astronaut
+  and camera man, hand-placed keypoints in `tests/data`) and of the demo person cut at the
+  chest: the first step's largest keypoint motion (photo px) and the distance to physics
+  (canonical px) after 1, 10 and 50 steps;
+- **hold**: the shipped Reach policy told to keep the wrists where they are, from 48 test
+  start poses at rest, 1 s: the median wrist drift (canonical px);
+- **studio idle**: the studio's built-in person left alone (the Reach policy re-planned every
+  50 steps): the larger wrist drift after 1, 2, 3 and 5 s (canonical px).
+
+    python benchmarks/rest_starts.py [--model-path P]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import puba_env  # noqa: F401  (registers the envs)
+from puba_agents.shipped import pretrained
+from puba_env.pool import WRISTS
+from puba_env.skeleton import KEYPOINT_INDEX as K
+from puba_render.demo_person import demo_person
+from puba_render.fit import BodyFit, fit_body
+from puba_render.pose_io import parse_pose
+from puba_render.studio.session import StudioSession, demo_photo
+
+ENV = "Puba-Reach-v3"
+DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
+HOLD_STARTS = 48
+
+
+def photo_fits() -> dict[str, BodyFit]:
+    fits = {}
+    for name in ("astronaut", "camera"):
+        kp, conf = parse_pose(json.loads((DATA / f"{name}_coco17.json").read_text()))
+        fits[name] = fit_body(kp, conf)
+    _, kp = demo_person(512)
+    kp, conf = kp.copy(), np.ones(len(kp))
+    for name in ("hip", "r_hip", "l_hip"):  # a chest-up portrait: no hips in the frame
+        kp[K[name]], conf[K[name]] = np.nan, 0.0
+    fits["demo, chest up"] = fit_body(kp, conf)
+    return fits
+
+
+def let_go(fit: BodyFit, kw: dict, steps: int = 50) -> np.ndarray:
+    env = gym.make(ENV, passive=True, **kw)
+    _, info = env.reset(seed=0, options={"keypoints": fit.canonical, "qpos": fit.qpos})
+    xs = [info["keypoints"]]
+    for _ in range(steps):
+        _, _, _, _, info = env.step(np.zeros(14, np.float32))
+        xs.append(info["keypoints"])
+    return np.array(xs)
+
+
+def hold(policy, kw: dict) -> np.ndarray:
+    env = gym.make(ENV, pool_split="test", **kw)
+    wr = list(WRISTS)
+    out = []
+    for i in range(HOLD_STARTS):
+        env.reset(seed=1000 + i)
+        core = env.unwrapped.core
+        x0, q0 = core.x[0].copy(), core.q_estimate[0].copy()
+        obs, info = env.reset(seed=1000 + i, options={"keypoints": x0, "qpos": q0,
+                                                      "targets": x0[wr]})
+        for _ in range(50):
+            obs, *_, info = env.step(policy.predict(obs, deterministic=True)[0])
+        out.append(np.linalg.norm(info["keypoints"][wr] - x0[wr], axis=1).mean())
+    return np.array(out)
+
+
+def studio_idle(policy, model_path: str | None) -> dict[str, np.ndarray]:
+    photo, kp = demo_photo()
+    s = StudioSession(photo, kp, policy, model_path=model_path)
+    s.set_side_by_side(True)
+    wr = list(WRISTS)
+    start = {d: s.keypoints(d)[wr].copy() for d in s.animators}
+    drift = {d: [] for d in s.animators}
+    for _ in range(250):
+        s.step()
+        for d in s.animators:
+            drift[d].append(np.linalg.norm(s.keypoints(d)[wr] - start[d], axis=1).max())
+    return {d: np.array(v)[[49, 99, 149, 249]] for d, v in drift.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model-path", default=None, help="dynamics checkpoint (default: shipped)")
+    args = ap.parse_args()
+    learned = {} if args.model_path is None else {"model_path": args.model_path}
+    mujoco = {"dynamics": "mujoco"}
+    print("| let go (zero torque) | first step, learned / physics (photo px) | "
+          "off physics after 1 / 10 / 50 steps (canonical px) |\n|---|---|---|")
+    for name, fit in photo_fits().items():
+        x, p = let_go(fit, learned), let_go(fit, mujoco)
+        s = fit.mapping.scale_x
+        first = np.linalg.norm(x[1] - x[0], axis=1).max() / s
+        pfirst = np.linalg.norm(p[1] - p[0], axis=1).max() / s
+        off = np.linalg.norm(x - p, axis=2).max(axis=1)
+        print(f"| {name} | {first:.2f} / {pfirst:.2f} | {off[1]:.2f} / {off[10]:.2f} / "
+              f"{off[50]:.2f} |")
+    policy = pretrained(ENV)
+    h, hp = hold(policy, learned), hold(policy, mujoco)
+    print(f"\nhold the wrists still from {HOLD_STARTS} test poses at rest, 1 s, median wrist "
+          f"drift: learned {np.median(h):.2f} px, MuJoCo {np.median(hp):.2f} px")
+    idle = studio_idle(policy, args.model_path)
+    print("studio, the demo person left alone, wrist drift at 1 / 2 / 3 / 5 s: "
+          + "; ".join(f"{d} " + " / ".join(f"{v:.1f}" for v in idle[d]) + " px"
+                      for d in ("learned", "mujoco")))
+
+
+if __name__ == "__main__":
+    main()
