@@ -17,6 +17,11 @@ PUBA therefore stores a policy as two files that hold plain data only:
 
 Loading an SB3 zip or a VecNormalize pickle needs `trust=True` (`--trust-pickle` on the
 command lines); `puba-export-policy` converts such a run to the safe format once.
+
+A policy read from the safe files acts deterministically in numpy (`MlpActor`), so that the
+renderer and the studio start without importing Stable-Baselines3 or building its policy
+(together about a second); SB3's policy is built the first time something needs it (sampled
+actions, training, saving).
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from __future__ import annotations
 import io
 import pickle
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -39,6 +44,52 @@ _ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "GELU", "SiLU", "Sigmoid", "
 #: `ActorCriticPolicy` arguments stored in a safe file; all are plain JSON-like values.
 _ARCH_KEYS = ("net_arch", "log_std_init", "ortho_init", "use_sde", "full_std", "use_expln",
               "squash_output", "share_features_extractor", "normalize_images")
+
+
+#: numpy forms of the activations, for acting without SB3 (GELU is left to SB3's policy).
+_NP_ACTIVATIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "Tanh": np.tanh,
+    "ReLU": lambda x: np.maximum(x, 0.0),
+    "ELU": lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, 0.0))),
+    "LeakyReLU": lambda x: np.where(x > 0, x, 0.01 * x),
+    "SiLU": lambda x: x / (1.0 + np.exp(-x)),
+    "Sigmoid": lambda x: 1.0 / (1.0 + np.exp(-x)),
+    "Identity": lambda x: x,
+}
+
+
+class MlpActor:
+    """The deterministic action of SB3's MLP `ActorCriticPolicy` (flattened observation,
+    the actor's layers, `action_net`, clipped to the action bounds), in float32 numpy."""
+
+    def __init__(self, state_dict: dict[str, Any], activation: str, low: np.ndarray,
+                 high: np.ndarray) -> None:
+        sd = {k: np.asarray(v.detach().cpu().numpy() if hasattr(v, "detach") else v,
+                            dtype=np.float32) for k, v in state_dict.items()}
+        prefix = "mlp_extractor.policy_net."
+        idx = sorted({int(k[len(prefix):].split(".")[0]) for k in sd if k.startswith(prefix)})
+        try:
+            self.layers = [(sd[f"{prefix}{i}.weight"].T.copy(), sd[f"{prefix}{i}.bias"])
+                           for i in idx]
+            self.layers.append((sd["action_net.weight"].T.copy(), sd["action_net.bias"]))
+        except KeyError as exc:
+            raise ValueError(f"not an MLP actor-critic state dict (no {exc})") from None
+        for (w0, _), (w1, _) in zip(self.layers, self.layers[1:]):
+            if w0.shape[1] != w1.shape[0]:
+                raise ValueError(f"layer sizes do not chain: {w0.shape} then {w1.shape}")
+        if self.layers[-1][0].shape[1] != len(low):
+            raise ValueError(f"the actor outputs {self.layers[-1][0].shape[1]} actions, the "
+                             f"action space has {len(low)}")
+        self.activation = _NP_ACTIVATIONS[activation]
+        self.low, self.high = np.asarray(low, np.float32), np.asarray(high, np.float32)
+        self.obs_dim = self.layers[0][0].shape[0]
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        h = np.asarray(obs, dtype=np.float32)
+        for w, b in self.layers[:-1]:
+            h = self.activation(h @ w + b)
+        w, b = self.layers[-1]
+        return np.clip(h @ w + b, self.low, self.high)
 
 
 class UntrustedFileError(ValueError):
@@ -62,9 +113,17 @@ class NormalizedPolicy:
 
     def __init__(self, policy, obs_mean: np.ndarray | None, obs_var: np.ndarray | None,
                  clip_obs: float = 10.0, epsilon: float = 1e-8, env_id: str | None = None,
-                 path: Path | None = None) -> None:
-        self.policy = policy
-        self.policy.set_training_mode(False)
+                 path: Path | None = None, *, actor: MlpActor | None = None,
+                 spaces: tuple[Any, Any] | None = None,
+                 build: Callable[[], Any] | None = None) -> None:
+        """`policy`: SB3's policy, or None with `build` (makes it when first needed),
+        `spaces` (observation, action) and usually `actor` (deterministic actions)."""
+        if policy is None and (build is None or spaces is None):
+            raise ValueError("a NormalizedPolicy without an SB3 policy needs build and spaces")
+        self._policy = policy
+        if policy is not None:
+            policy.set_training_mode(False)
+        self._build, self._spaces, self._actor = build, spaces, actor
         self.obs_mean = None if obs_mean is None else np.asarray(obs_mean, dtype=np.float64)
         self.obs_var = None if obs_var is None else np.asarray(obs_var, dtype=np.float64)
         self.clip_obs = float(clip_obs)
@@ -73,12 +132,20 @@ class NormalizedPolicy:
         self.path = path
 
     @property
+    def policy(self):
+        """SB3's `ActorCriticPolicy` (built from the safe file's weights on first use)."""
+        if self._policy is None:
+            self._policy = self._build()
+            self._policy.set_training_mode(False)
+        return self._policy
+
+    @property
     def observation_space(self):
-        return self.policy.observation_space
+        return self._spaces[0] if self._policy is None else self._policy.observation_space
 
     @property
     def action_space(self):
-        return self.policy.action_space
+        return self._spaces[1] if self._policy is None else self._policy.action_space
 
     # -- loading ------------------------------------------------------------------------------
     @classmethod
@@ -122,7 +189,6 @@ class NormalizedPolicy:
                   env_id: str | None = None) -> "NormalizedPolicy":
         """From PUBA's pickle-free files (see the module docstring); no code can run."""
         from gymnasium import spaces
-        from stable_baselines3.common.policies import ActorCriticPolicy
         policy_path = Path(policy_path)
         try:
             payload = torch.load(policy_path, map_location="cpu", weights_only=True)
@@ -142,24 +208,43 @@ class NormalizedPolicy:
                                dtype=np.float32)
         act_space = spaces.Box(payload["act_low"].numpy(), payload["act_high"].numpy(),
                                dtype=np.float32)
-        # The weights are overwritten right away and the policy only acts, so skip the
-        # orthogonal initialisation and the optimiser (building torch's first optimiser
-        # imports its compiler stack, about a second).
-        arch["ortho_init"] = False
-        policy = ActorCriticPolicy(obs_space, act_space, lambda _: 0.0,
-                                   activation_fn=getattr(torch.nn, act),
-                                   optimizer_class=_NoOptimizer, **arch)
-        try:
-            policy.load_state_dict(payload["state_dict"])
-        except RuntimeError as exc:
-            raise ValueError(f"{policy_path}: weights do not fit the stored architecture "
-                             f"({exc})") from exc
+        state = payload["state_dict"]
+
+        def build():
+            from stable_baselines3.common.policies import ActorCriticPolicy
+            # The weights are overwritten right away and the policy only acts, so skip the
+            # orthogonal initialisation and the optimiser (building torch's first optimiser
+            # imports its compiler stack, about a second).
+            policy = ActorCriticPolicy(obs_space, act_space, lambda _: 0.0,
+                                       activation_fn=getattr(torch.nn, act),
+                                       optimizer_class=_NoOptimizer,
+                                       **{**arch, "ortho_init": False})
+            try:
+                policy.load_state_dict(state)
+            except RuntimeError as exc:
+                raise ValueError(f"{policy_path}: weights do not fit the stored architecture "
+                                 f"({exc})") from exc
+            return policy
+
+        actor = None
+        if act in _NP_ACTIVATIONS and not arch.get("use_sde") \
+                and not arch.get("squash_output"):
+            try:
+                actor = MlpActor(state, act, act_space.low, act_space.high)
+            except ValueError as exc:
+                raise ValueError(f"{policy_path}: weights do not fit the stored architecture "
+                                 f"({exc})") from exc
+            if actor.obs_dim != obs_space.shape[0]:
+                raise ValueError(f"{policy_path}: weights do not fit the stored architecture "
+                                 f"(the actor takes {actor.obs_dim} observations, the space "
+                                 f"has {obs_space.shape[0]})")
         mean = var = None
         clip, eps = 10.0, 1e-8
         if stats_path is not None:
             mean, var, clip, eps = load_obs_stats(stats_path, obs_space.shape[0])
-        return cls(policy, mean, var, clip, eps, env_id=env_id or payload.get("env_id"),
-                   path=policy_path)
+        return cls(None if actor is not None else build(), mean, var, clip, eps,
+                   env_id=env_id or payload.get("env_id"), path=policy_path, actor=actor,
+                   spaces=(obs_space, act_space), build=build)
 
     @classmethod
     def from_model(cls, model, vec_normalize=None) -> "NormalizedPolicy":
@@ -226,10 +311,12 @@ class NormalizedPolicy:
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, None]:
         obs = np.asarray(observation)
-        dim = self.policy.observation_space.shape[0]
+        dim = self.observation_space.shape[0]
         if obs.shape[-1:] != (dim,) or obs.ndim not in (1, 2):
             raise ValueError(f"observation must have shape ({dim},) or (n, {dim}), "
                              f"got {obs.shape}")
+        if deterministic and self._actor is not None:
+            return self._actor(self.normalize(obs)), None
         with torch.no_grad():
             actions, _ = self.policy.predict(self.normalize(obs), deterministic=deterministic)
         return actions, None

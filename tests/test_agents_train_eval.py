@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 import yaml
 
 from puba_agents.config import default_config_path, load_config
@@ -234,7 +235,8 @@ def test_resume_refuses_pickles_without_trust(tiny_run, tiny_model, capsys):
 
 
 def test_run_folder_safe_policy_equals_sb3(tiny_run):
-    """The run's policy.pt + obs_stats.npz act exactly like its model.zip + vecnormalize.pkl."""
+    """The run's policy.pt + obs_stats.npz act like its model.zip + vecnormalize.pkl (the safe
+    file's deterministic actions are computed in numpy, SB3's in torch: float32 round-off)."""
     from puba_agents.evaluate import load_policy
     from puba_agents.policy import NormalizedPolicy, UntrustedFileError
     res, _ = tiny_run
@@ -242,7 +244,14 @@ def test_run_folder_safe_policy_equals_sb3(tiny_run):
     assert safe.path.name == "policy.pt"
     sb3 = NormalizedPolicy.load(res.model_path, res.vecnormalize_path, trust=True)
     obs = np.random.default_rng(3).normal(size=(16, 56)).astype(np.float32)
-    assert np.array_equal(safe.predict(obs)[0], sb3.predict(obs)[0])
+    np.testing.assert_allclose(safe.predict(obs)[0], sb3.predict(obs)[0], atol=1e-6)
+    # Sampled actions come from SB3's policy, built from the same weights on first use.
+    assert safe._policy is None
+    safe.policy  # built first: building draws from torch's generator too
+    torch.manual_seed(0)
+    a = safe.predict(obs, deterministic=False)[0]
+    torch.manual_seed(0)
+    np.testing.assert_array_equal(a, sb3.predict(obs, deterministic=False)[0])
     with pytest.raises(UntrustedFileError, match="trust"):
         load_policy(str(res.model_path), "Puba-Reach-v3")
     with pytest.raises(UntrustedFileError, match="puba-export-policy"):
@@ -267,7 +276,10 @@ def test_convert_sb3_run_to_safe_format(tiny_run, tmp_path, capsys):
     pol = puba_agents.pretrained("Puba-Reach-v3", directory=dest)
     sb3 = NormalizedPolicy.load(res.model_path, res.vecnormalize_path, trust=True)
     obs = np.random.default_rng(4).normal(size=(8, 56)).astype(np.float32)
-    assert np.array_equal(pol.predict(obs)[0], sb3.predict(obs)[0])
+    np.testing.assert_allclose(pol.predict(obs)[0], sb3.predict(obs)[0], atol=1e-6)
+    np.testing.assert_array_equal(  # the same weights, bit for bit
+        pol.policy.action_net.weight.detach().numpy(),
+        sb3.policy.action_net.weight.detach().numpy())
     with np.load(dest / "reach_obs_stats.npz", allow_pickle=False) as z:
         assert np.array_equal(z["mean"], sb3.obs_mean)
     # Another policy exported over it without curves or summary leaves none of the old ones.
