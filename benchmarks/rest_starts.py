@@ -7,7 +7,9 @@ Every figure is printed beside MuJoCo physics from the same fitted start:
   chest: the first step's largest keypoint motion (photo px) and the distance to physics
   (canonical px) after 1, 10 and 50 steps;
 - **hold**: the shipped Reach policy told to keep the wrists where they are, from 48 test
-  start poses at rest, 1 s: the median wrist drift (canonical px);
+  start poses at rest, 1 s: the median wrist drift (canonical px); and from 40 others for 5 s,
+  re-planned every 50 steps from where the body is (as the studio does): the median drift
+  and the share of poses that drift more than 20 px;
 - **studio idle**: the studio's built-in person left alone (the Reach policy re-planned every
   50 steps): the larger wrist drift after 1, 2, 3 and 5 s (canonical px).
 
@@ -76,6 +78,32 @@ def hold(policy, kw: dict) -> np.ndarray:
     return np.array(out)
 
 
+def long_hold(policy, kw: dict, starts: int = 40, episodes: int = 5) -> np.ndarray:
+    """Wrist drift (starts, episodes) at the end of each 50-step episode of a 5-s hold."""
+    env = gym.make(ENV, pool_split="test", **kw)
+    core = env.unwrapped.core
+    wr = list(WRISTS)
+    out = []
+    for i in range(starts):
+        env.reset(seed=2000 + i)
+        x0, q0 = core.x[0].copy(), core.q_estimate[0].copy()
+        opts = {"keypoints": x0, "qpos": q0, "targets": x0[wr]}
+        xs, drift = [x0], []
+        for k in range(episodes):
+            obs, info = env.reset(seed=2000 + i + 100 * k, options=opts)
+            for _ in range(50):
+                obs, *_, info = env.step(policy.predict(obs, deterministic=True)[0])
+                xs.append(info["keypoints"])
+            drift.append(np.linalg.norm(xs[-1][wr] - x0[wr], axis=1).max())
+            # Go on from where the body is, moving as it moves (MuJoCo also keeps its 3D state).
+            opts = {"keypoints": np.clip(xs[-1], 0.0, np.array([core.width, core.height]) - 1e-3),
+                    "offsets": xs[-1] - xs[-2], "targets": x0[wr]}
+            if core.backend.reads_pose:
+                opts["qpos"], opts["qvel"] = core.body_state(0)
+        out.append(drift)
+    return np.array(out)
+
+
 def studio_idle(policy, model_path: str | None) -> dict[str, np.ndarray]:
     photo, kp = demo_photo()
     s = StudioSession(photo, kp, policy, model_path=model_path)
@@ -111,6 +139,10 @@ def main() -> None:
     h, hp = hold(policy, learned), hold(policy, mujoco)
     print(f"\nhold the wrists still from {HOLD_STARTS} test poses at rest, 1 s, median wrist "
           f"drift: learned {np.median(h):.2f} px, MuJoCo {np.median(hp):.2f} px")
+    lh, lhp = long_hold(policy, learned)[:, -1], long_hold(policy, mujoco)[:, -1]
+    print(f"the same for 5 s, re-planned every 50 steps, {len(lh)} test poses: median "
+          f"{np.median(lh):.1f} px, {np.mean(lh > 20):.0%} above 20 px; MuJoCo "
+          f"{np.median(lhp):.1f} px, {np.mean(lhp > 20):.0%}")
     idle = studio_idle(policy, args.model_path)
     print("studio, the demo person left alone, wrist drift at 1 / 2 / 3 / 5 s: "
           + "; ".join(f"{d} " + " / ".join(f"{v:.1f}" for v in idle[d]) + " px"
