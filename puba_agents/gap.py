@@ -134,6 +134,8 @@ def run(env_id: str, controller, episodes: int, seed: int = 0, dynamics: str = "
     """
     from puba_agents.evaluate import _all_targets
     from puba_env.envs.core import PubaCore, make_config
+    if not 0.0 <= rest_share <= 1.0:
+        raise ValueError(f"rest_share must lie in [0, 1], got {rest_share}")
     if env_id not in ENV_TASKS:
         raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(ENV_TASKS)}")
     kw = dict(env_kwargs or {})
@@ -142,8 +144,6 @@ def run(env_id: str, controller, episodes: int, seed: int = 0, dynamics: str = "
         model_path=model_path if dynamics == "learned" else None, pushes=tuple(pushes),
         bone_limits=bone_limits, **kw))
     core.reset(np.arange(episodes), seeds=[seed + i for i in range(episodes)])
-    if not 0.0 <= rest_share <= 1.0:
-        raise ValueError(f"rest_share must lie in [0, 1], got {rest_share}")
     for i in range(int(round(rest_share * episodes))):
         opts = {"keypoints": core.x[i].copy(), "qpos": core.q_estimate[i].copy()}
         if ENV_TASKS[env_id] == "reach" and i % 2:

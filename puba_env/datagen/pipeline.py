@@ -290,8 +290,9 @@ class ShardBuilder:
         return out
 
     def holding_torque(self, q: np.ndarray) -> np.ndarray:
-        """The torque (N·m, within the limits) that holds pose q still: exact inverse
-        dynamics of the pose repeated, i.e. gravity and the passive springs balanced."""
+        """The torque (N·m) that holds pose q still: exact inverse dynamics of the pose
+        repeated, i.e. gravity and the passive springs balanced. Where it exceeds a limit,
+        the simulated windows clip it and the pose sags."""
         return inverse_dynamics(self.agent, np.stack([q, q, q])).torque[0]
 
     def rest_windows(self, episodes: list[Episode], n: int, library: MotionLibrary
