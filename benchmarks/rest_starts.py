@@ -78,9 +78,12 @@ def hold(policy, kw: dict) -> np.ndarray:
     return np.array(out)
 
 
-def long_hold(policy, kw: dict, starts: int = 40, episodes: int = 5) -> np.ndarray:
-    """Wrist drift (starts, episodes) at the end of each 50-step episode of a 5-s hold."""
-    env = gym.make(ENV, pool_split="test", **kw)
+def long_hold(policy, kw: dict, starts: int = 40, seconds: int = 5, replan: bool = True
+              ) -> np.ndarray:
+    """Wrist drift (starts, seconds) after each second of a hold re-planned every 50 steps,
+    or (`replan=False`) of one episode as long as the hold."""
+    steps = 50 * seconds
+    env = gym.make(ENV, pool_split="test", max_episode_steps=50 if replan else steps, **kw)
     core = env.unwrapped.core
     wr = list(WRISTS)
     out = []
@@ -88,19 +91,20 @@ def long_hold(policy, kw: dict, starts: int = 40, episodes: int = 5) -> np.ndarr
         env.reset(seed=2000 + i)
         x0, q0 = core.x[0].copy(), core.q_estimate[0].copy()
         opts = {"keypoints": x0, "qpos": q0, "targets": x0[wr]}
-        xs, drift = [x0], []
-        for k in range(episodes):
-            obs, info = env.reset(seed=2000 + i + 100 * k, options=opts)
-            for _ in range(50):
-                obs, *_, info = env.step(policy.predict(obs, deterministic=True)[0])
-                xs.append(info["keypoints"])
-            drift.append(np.linalg.norm(xs[-1][wr] - x0[wr], axis=1).max())
-            # Go on from where the body is, moving as it moves (MuJoCo also keeps its 3D state).
+        xs = [x0]
+        for t in range(steps):
+            if t == 0 or (replan and t % 50 == 0):
+                obs, info = env.reset(seed=2000 + i + 2 * t, options=opts)
+            obs, *_, info = env.step(policy.predict(obs, deterministic=True)[0])
+            xs.append(info["keypoints"])
+            # A re-plan goes on from where the body is, moving as it moves (MuJoCo also
+            # keeps its 3D state).
             opts = {"keypoints": np.clip(xs[-1], 0.0, np.array([core.width, core.height]) - 1e-3),
                     "offsets": xs[-1] - xs[-2], "targets": x0[wr]}
-            if core.backend.reads_pose:
+            if replan and (t + 1) % 50 == 0 and core.backend.reads_pose:
                 opts["qpos"], opts["qvel"] = core.body_state(0)
-        out.append(drift)
+        out.append([np.linalg.norm(xs[50 * k][wr] - x0[wr], axis=1).max()
+                    for k in range(1, seconds + 1)])
     return np.array(out)
 
 
@@ -143,6 +147,9 @@ def main() -> None:
     print(f"the same for 5 s, re-planned every 50 steps, {len(lh)} test poses: median "
           f"{np.median(lh):.1f} px, {np.mean(lh > 20):.0%} above 20 px; MuJoCo "
           f"{np.median(lhp):.1f} px, {np.mean(lhp > 20):.0%}")
+    one = long_hold(policy, learned, replan=False)[:, -1]
+    print(f"the same in one 250-step episode (the learned model's state carried on): median "
+          f"{np.median(one):.1f} px, {np.mean(one > 20):.0%} above 20 px")
     idle = studio_idle(policy, args.model_path)
     print("studio, the demo person left alone, wrist drift at 1 / 2 / 3 / 5 s: "
           + "; ".join(f"{d} " + " / ".join(f"{v:.1f}" for v in idle[d]) + " px"
