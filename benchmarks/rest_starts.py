@@ -62,39 +62,23 @@ def let_go(fit: BodyFit, kw: dict, steps: int = 50) -> np.ndarray:
     return np.array(xs)
 
 
-def hold(policy, kw: dict) -> np.ndarray:
-    env = gym.make(ENV, pool_split="test", **kw)
-    wr = list(WRISTS)
-    out = []
-    for i in range(HOLD_STARTS):
-        env.reset(seed=1000 + i)
-        core = env.unwrapped.core
-        x0, q0 = core.x[0].copy(), core.q_estimate[0].copy()
-        obs, info = env.reset(seed=1000 + i, options={"keypoints": x0, "qpos": q0,
-                                                      "targets": x0[wr]})
-        for _ in range(50):
-            obs, *_, info = env.step(policy.predict(obs, deterministic=True)[0])
-        out.append(np.linalg.norm(info["keypoints"][wr] - x0[wr], axis=1).mean())
-    return np.array(out)
-
-
-def long_hold(policy, kw: dict, starts: int = 40, seconds: int = 5, replan: bool = True
-              ) -> np.ndarray:
+def hold(policy, kw: dict, starts: int = 40, seconds: int = 5, replan: bool = True,
+         seed: int = 2000, reduce=np.max) -> np.ndarray:
     """Wrist drift (starts, seconds) after each second of a hold re-planned every 50 steps,
-    or (`replan=False`) of one episode as long as the hold."""
+    or (`replan=False`) of one episode as long as the hold; `reduce` over the two wrists."""
     steps = 50 * seconds
     env = gym.make(ENV, pool_split="test", max_episode_steps=50 if replan else steps, **kw)
     core = env.unwrapped.core
     wr = list(WRISTS)
     out = []
     for i in range(starts):
-        env.reset(seed=2000 + i)
+        env.reset(seed=seed + i)
         x0, q0 = core.x[0].copy(), core.q_estimate[0].copy()
         opts = {"keypoints": x0, "qpos": q0, "targets": x0[wr]}
         xs = [x0]
         for t in range(steps):
             if t == 0 or (replan and t % 50 == 0):
-                obs, info = env.reset(seed=2000 + i + 2 * t, options=opts)
+                obs, info = env.reset(seed=seed + i + 2 * t, options=opts)
             obs, *_, info = env.step(policy.predict(obs, deterministic=True)[0])
             xs.append(info["keypoints"])
             # A re-plan goes on from where the body is, moving as it moves (MuJoCo also
@@ -103,7 +87,7 @@ def long_hold(policy, kw: dict, starts: int = 40, seconds: int = 5, replan: bool
                     "offsets": xs[-1] - xs[-2], "targets": x0[wr]}
             if replan and (t + 1) % 50 == 0 and core.backend.reads_pose:
                 opts["qpos"], opts["qvel"] = core.body_state(0)
-        out.append([np.linalg.norm(xs[50 * k][wr] - x0[wr], axis=1).max()
+        out.append([reduce(np.linalg.norm(xs[50 * k][wr] - x0[wr], axis=1))
                     for k in range(1, seconds + 1)])
     return np.array(out)
 
@@ -140,14 +124,15 @@ def main() -> None:
         print(f"| {name} | {first:.2f} / {pfirst:.2f} | {off[1]:.2f} / {off[10]:.2f} / "
               f"{off[50]:.2f} |")
     policy = pretrained(ENV)
-    h, hp = hold(policy, learned), hold(policy, mujoco)
+    short = dict(starts=HOLD_STARTS, seconds=1, seed=1000, reduce=np.mean)
+    h, hp = hold(policy, learned, **short)[:, 0], hold(policy, mujoco, **short)[:, 0]
     print(f"\nhold the wrists still from {HOLD_STARTS} test poses at rest, 1 s, median wrist "
           f"drift: learned {np.median(h):.2f} px, MuJoCo {np.median(hp):.2f} px")
-    lh, lhp = long_hold(policy, learned)[:, -1], long_hold(policy, mujoco)[:, -1]
+    lh, lhp = hold(policy, learned)[:, -1], hold(policy, mujoco)[:, -1]
     print(f"the same for 5 s, re-planned every 50 steps, {len(lh)} test poses: median "
           f"{np.median(lh):.1f} px, {np.mean(lh > 20):.0%} above 20 px; MuJoCo "
           f"{np.median(lhp):.1f} px, {np.mean(lhp > 20):.0%}")
-    one = long_hold(policy, learned, replan=False)[:, -1]
+    one = hold(policy, learned, replan=False)[:, -1]
     print(f"the same in one 250-step episode (the learned model's state carried on): median "
           f"{np.median(one):.1f} px, {np.mean(one > 20):.0%} above 20 px")
     idle = studio_idle(policy, args.model_path)

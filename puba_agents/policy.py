@@ -62,8 +62,8 @@ class MlpActor:
     """The deterministic action of SB3's MLP `ActorCriticPolicy` (flattened observation,
     the actor's layers, `action_net`, clipped to the action bounds), in float32 numpy."""
 
-    def __init__(self, state_dict: dict[str, Any], activation: str, low: np.ndarray,
-                 high: np.ndarray) -> None:
+    def __init__(self, state_dict: dict[str, Any], activation: str, obs_dim: int,
+                 low: np.ndarray, high: np.ndarray) -> None:
         sd = {k: np.asarray(v.detach().cpu().numpy() if hasattr(v, "detach") else v,
                             dtype=np.float32) for k, v in state_dict.items()}
         prefix = "mlp_extractor.policy_net."
@@ -77,12 +77,14 @@ class MlpActor:
         for (w0, _), (w1, _) in zip(self.layers, self.layers[1:]):
             if w0.shape[1] != w1.shape[0]:
                 raise ValueError(f"layer sizes do not chain: {w0.shape} then {w1.shape}")
+        if self.layers[0][0].shape[0] != obs_dim:
+            raise ValueError(f"the actor takes {self.layers[0][0].shape[0]} observations, the "
+                             f"space has {obs_dim}")
         if self.layers[-1][0].shape[1] != len(low):
             raise ValueError(f"the actor outputs {self.layers[-1][0].shape[1]} actions, the "
                              f"action space has {len(low)}")
         self.activation = _NP_ACTIVATIONS[activation]
         self.low, self.high = np.asarray(low, np.float32), np.asarray(high, np.float32)
-        self.obs_dim = self.layers[0][0].shape[0]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         h = np.asarray(obs, dtype=np.float32)
@@ -230,14 +232,10 @@ class NormalizedPolicy:
         if act in _NP_ACTIVATIONS and not arch.get("use_sde") \
                 and not arch.get("squash_output"):
             try:
-                actor = MlpActor(state, act, act_space.low, act_space.high)
+                actor = MlpActor(state, act, obs_space.shape[0], act_space.low, act_space.high)
             except ValueError as exc:
                 raise ValueError(f"{policy_path}: weights do not fit the stored architecture "
                                  f"({exc})") from exc
-            if actor.obs_dim != obs_space.shape[0]:
-                raise ValueError(f"{policy_path}: weights do not fit the stored architecture "
-                                 f"(the actor takes {actor.obs_dim} observations, the space "
-                                 f"has {obs_space.shape[0]})")
         mean = var = None
         clip, eps = 10.0, 1e-8
         if stats_path is not None:

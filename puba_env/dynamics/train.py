@@ -235,8 +235,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         if mcfg.pose_input and (not init.config.pose_input or
                                 (mcfg.pose_optional and not init.config.pose_optional)):
             model = with_pose_input(model, optional=mcfg.pose_optional)
-            log(f"{cfg.init}: added the 3D start pose{' and whether it is known' if mcfg.pose_optional else ''} "
-                f"to h_0's inputs (zero weights)")
+            known = " and whether it is known" if mcfg.pose_optional else ""
+            log(f"{cfg.init}: added the 3D start pose{known} to h_0's inputs (zero weights)")
         if model.config != mcfg:
             # A larger hidden state or torque embedding starts from the smaller trained model.
             try:
