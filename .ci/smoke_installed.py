@@ -1,7 +1,8 @@
 """Smoke test of an installed (non-editable) PUBA: run from outside the source tree.
 
 Checks that the package was imported from the installation, not from a checkout, makes both
-envs (single and native vector), steps them, and writes the demo videos.
+envs (single and native vector), steps them, acts with the shipped policies (without
+importing torch), and writes the demo videos.
 """
 
 from __future__ import annotations
@@ -39,7 +40,12 @@ for env_id in ("Puba-Reach-v3", "Puba-Track-v3"):
 from puba_agents import pretrained  # noqa: E402  (the shipped policies load from the wheel)
 
 for env_id in ("Puba-Reach-v3", "Puba-Track-v3"):
-    pretrained(env_id)
+    env = gym.make(env_id)
+    action = pretrained(env_id).predict(env.reset(seed=0)[0])[0]
+    assert env.action_space.contains(action)
+# The shipped weights' torch-free mirrors came with the wheel and are current.
+assert "torch" not in sys.modules, "the envs or the shipped policies imported torch"
+print("envs and shipped policies ran without importing torch")
 
 with tempfile.TemporaryDirectory() as tmp:
     subprocess.run(["puba-animate", "--demo", "--out", tmp], check=True)

@@ -108,7 +108,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"puba-export-policy: error: {exc}", file=sys.stderr)
         return 2
-    print("wrote " + ", ".join(str(f) for f in files if f is not None))
+    from puba_env.npz_mirror import mirror_path
+    print("wrote " + ", ".join(str(f) for f in files if f is not None)
+          + f" and the policy's torch-free mirror {mirror_path(files[0])}")
     return 0
 
 

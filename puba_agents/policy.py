@@ -15,6 +15,10 @@ PUBA therefore stores a policy as two files that hold plain data only:
 * `<name>_obs_stats.npz`: the observation mean and variance, `clip_obs` and `epsilon`, read
   with `numpy.load(allow_pickle=False)`.
 
+`save` also writes `<name>_policy.npz`, the policy file's torch-free mirror
+(`puba_env.npz_mirror`); `load_safe` reads that instead while it mirrors the `.pt` byte for
+byte, so that acting needs no torch at all.
+
 Loading an SB3 zip or a VecNormalize pickle needs `trust=True` (`--trust-pickle` on the
 command lines); `puba-export-policy` converts such a run to the safe format once.
 
@@ -32,7 +36,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-import torch
+
+from puba_env.npz_mirror import read_fresh, write_mirror
 
 FORMAT = "puba-policy"
 VERSION = 1
@@ -192,11 +197,16 @@ class NormalizedPolicy:
         """From PUBA's pickle-free files (see the module docstring); no code can run."""
         from gymnasium import spaces
         policy_path = Path(policy_path)
-        try:
-            payload = torch.load(policy_path, map_location="cpu", weights_only=True)
-        except Exception as exc:
-            raise ValueError(f"cannot read policy file {policy_path}: not a PUBA policy file "
-                             f"or corrupt ({type(exc).__name__}: {exc})") from exc
+        # The torch-free mirror beside the file, while it mirrors these bytes: loading torch
+        # is most of a policy's start-up.
+        payload = read_fresh(policy_path)
+        if payload is None:
+            import torch
+            try:
+                payload = torch.load(policy_path, map_location="cpu", weights_only=True)
+            except Exception as exc:
+                raise ValueError(f"cannot read policy file {policy_path}: not a PUBA policy "
+                                 f"file or corrupt ({type(exc).__name__}: {exc})") from exc
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:
             raise ValueError(f"{policy_path} is not a PUBA policy file (no {FORMAT!r} marker)")
         if int(payload.get("version", -1)) > VERSION:
@@ -206,13 +216,14 @@ class NormalizedPolicy:
         act = arch.pop("activation_fn", "Tanh")
         if act not in _ACTIVATIONS:
             raise ValueError(f"{policy_path}: unsupported activation {act!r}")
-        obs_space = spaces.Box(payload["obs_low"].numpy(), payload["obs_high"].numpy(),
+        obs_space = spaces.Box(_numpy(payload["obs_low"]), _numpy(payload["obs_high"]),
                                dtype=np.float32)
-        act_space = spaces.Box(payload["act_low"].numpy(), payload["act_high"].numpy(),
+        act_space = spaces.Box(_numpy(payload["act_low"]), _numpy(payload["act_high"]),
                                dtype=np.float32)
         state = payload["state_dict"]
 
         def build():
+            import torch
             from stable_baselines3.common.policies import ActorCriticPolicy
             # The weights are overwritten right away and the policy only acts, so skip the
             # orthogonal initialisation and the optimiser (building torch's first optimiser
@@ -222,7 +233,8 @@ class NormalizedPolicy:
                                        optimizer_class=_NoOptimizer,
                                        **{**arch, "ortho_init": False})
             try:
-                policy.load_state_dict(state)
+                policy.load_state_dict({k: torch.from_numpy(np.array(v)) if isinstance(v, np.ndarray)
+                                       else v for k, v in state.items()})
             except RuntimeError as exc:
                 raise ValueError(f"{policy_path}: weights do not fit the stored architecture "
                                  f"({exc})") from exc
@@ -262,6 +274,7 @@ class NormalizedPolicy:
         """
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
+        import torch
         pol = self.policy
         params = pol._get_constructor_parameters()
         from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -289,6 +302,7 @@ class NormalizedPolicy:
         torch.save(payload, buf)
         policy_name = f"{name}{POLICY_SUFFIX}" if name else "policy.pt"
         policy_file = _write_atomic(directory / policy_name, buf.getvalue())
+        write_mirror(policy_file, payload)
         stats_file = None
         if self.obs_mean is not None:
             buf = io.BytesIO()
@@ -315,6 +329,7 @@ class NormalizedPolicy:
                              f"got {obs.shape}")
         if deterministic and self._actor is not None:
             return self._actor(self.normalize(obs)), None
+        import torch
         with torch.no_grad():
             actions, _ = self.policy.predict(self.normalize(obs), deterministic=deterministic)
         return actions, None
@@ -357,6 +372,11 @@ class _NoOptimizer:
 
     def __init__(self, params: Any, lr: float = 0.0, **kwargs: Any) -> None:
         pass
+
+
+def _numpy(v: Any) -> np.ndarray:
+    """A tensor (read with torch) or an array (from the mirror) as numpy."""
+    return v.numpy() if hasattr(v, "numpy") else np.asarray(v)
 
 
 def _plain(v: Any) -> Any:

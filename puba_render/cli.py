@@ -409,11 +409,14 @@ def _demo(args, photo, kp, conf, names) -> int:
 
 
 def _one_torch_thread() -> None:
-    """The policy is a small MLP run once per step: with several threads, each call pays for
-    waking them (2.4 ms per layer on a busy 2-core machine against 0.3 ms for all of a step
-    on one thread)."""
-    import torch
-    torch.set_num_threads(1)
+    """Shipped weights load and act without torch; a file without its torch-free mirror
+    brings torch in, and then its small per-step networks run on one thread: with several,
+    each call pays for waking them (2.4 ms per layer on a busy 2-core machine against 0.3 ms
+    for all of a step on one thread)."""
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+    else:  # read by torch when it is imported
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def _on_sigterm(signum, frame):  # pragma: no cover - exercised in a subprocess test

@@ -270,7 +270,8 @@ def test_convert_sb3_run_to_safe_format(tiny_run, tmp_path, capsys):
     assert main([str(res.out), "--env", "Puba-Reach-v3", "--out", str(dest),
                  "--trust-pickle"]) == 0
     assert {p.name for p in dest.iterdir()} == {
-        "reach_policy.pt", "reach_obs_stats.npz", "reach_learning_curves.png", "info.json"}
+        "reach_policy.pt", "reach_policy.npz", "reach_obs_stats.npz", "reach_learning_curves.png",
+        "info.json"}
     info = json.loads((dest / "info.json").read_text())
     assert info["Puba-Reach-v3"]["timesteps"] == res.timesteps
     pol = puba_agents.pretrained("Puba-Reach-v3", directory=dest)

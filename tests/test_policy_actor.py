@@ -39,7 +39,7 @@ def test_numpy_actions_equal_sb3s(tmp_path, activation, net_arch):
     assert (safe._policy is None) == (activation != "GELU")
 
 
-def test_acting_needs_neither_sb3_nor_its_policy(tmp_path):
+def test_acting_needs_neither_sb3_nor_torch(tmp_path):
     import subprocess
     NormalizedPolicy(sb3_policy("Tanh", [16]), None, None).save(tmp_path, "p")
     code = ("import sys, numpy as np; from puba_agents.policy import NormalizedPolicy; "
@@ -47,7 +47,9 @@ def test_acting_needs_neither_sb3_nor_its_policy(tmp_path):
             "a = p.predict(np.zeros(9))[0]; assert a.shape == (3,); "
             "assert p.observation_space.shape == (9,) and p.action_space.shape == (3,); "
             "assert 'stable_baselines3' not in sys.modules, 'SB3 imported'; "
+            "assert 'torch' not in sys.modules, 'torch imported'; "  # save wrote the mirror
             "p.policy; assert 'stable_baselines3' in sys.modules")
+    assert (tmp_path / "p_policy.npz").is_file()
     subprocess.run([sys.executable, "-c", code], check=True)
 
 

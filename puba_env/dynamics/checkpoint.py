@@ -28,9 +28,7 @@ existed, load with a warning.
 from __future__ import annotations
 
 import functools
-import hashlib
 import io
-import re
 import warnings
 import zipfile
 from dataclasses import dataclass, field
@@ -39,17 +37,14 @@ from typing import Any
 
 import torch
 
+# CheckpointError and the checksum helpers live in a torch-free module; re-exported here.
+from puba_env.dynamics.integrity import CheckpointError, verify_checksum, with_checksum  # noqa: F401
 from puba_env.dynamics.model import DynamicsNet, ModelConfig, build_model
+from puba_env.dynamics.weights import (DEFAULT_CHECK, FORMAT, VERSION, check_fits,  # noqa: F401
+                                      check_payload, default_dof_names)
 from puba_env.skeleton import KEYPOINT_NAMES
 
-FORMAT = "puba-dynamics"
-VERSION = 1
 
-_DEFAULT: Any = object()
-
-
-class CheckpointError(ValueError):
-    """A checkpoint file is missing, unreadable, or does not fit the expected model."""
 
 
 @dataclass
@@ -71,14 +66,6 @@ class Checkpoint:
         return float(self.payload.get("best_val", float("inf")))
 
 
-@functools.lru_cache(maxsize=1)
-def default_dof_names() -> tuple[str, ...]:
-    """DoF names of the shipped proxy agent (loading its XML takes a few milliseconds)."""
-    from puba_env.agent import ProxyAgent
-
-    return ProxyAgent().dof_names
-
-
 def make_payload(model: DynamicsNet, stats: dict, dof_names: tuple[str, ...], **extra: Any
                  ) -> dict:
     payload: dict[str, Any] = {
@@ -92,42 +79,6 @@ def make_payload(model: DynamicsNet, stats: dict, dof_names: tuple[str, ...], **
     }
     payload.update(extra)
     return payload
-
-
-_EOCD = b"PK\x05\x06"  # zip end-of-central-directory signature; the record is 22 bytes + comment
-_MARK = b"puba-sha256:"
-
-
-def with_checksum(data: bytes) -> bytes:
-    """A torch.save zip with the SHA-256 of its bytes appended as the zip comment."""
-    if data[-22:-18] != _EOCD or data[-2:] != b"\0\0":
-        raise ValueError("not a torch zip without comment")
-    body = data[:-2] + (len(_MARK) + 64).to_bytes(2, "little")
-    return body + _MARK + hashlib.sha256(body).hexdigest().encode()
-
-
-def verify_checksum(data: bytes, path: Path) -> bool:
-    """Check the checksum of a checkpoint's bytes; False for a file from before checksums.
-
-    Raises `CheckpointError` when the checksum or the zip's end record does not match.
-    """
-    corrupt = f"dynamics checkpoint {path} is corrupt"
-    eocd = data.rfind(_EOCD, max(0, len(data) - 22 - 65535))
-    if eocd < 0 or eocd + 22 > len(data):
-        raise CheckpointError(f"{corrupt}: no zip end record (truncated or not a checkpoint)")
-    n = int.from_bytes(data[eocd + 20:eocd + 22], "little")
-    if eocd + 22 + n != len(data):
-        raise CheckpointError(f"{corrupt}: its zip end record does not match its length "
-                              f"(truncated or extended)")
-    if n == 0:
-        return False
-    m = re.fullmatch(re.escape(_MARK) + rb"([0-9a-f]{64})", data[eocd + 22:])
-    if m is None:
-        raise CheckpointError(f"{corrupt}: unreadable checksum record")
-    if hashlib.sha256(data[:eocd + 22]).hexdigest().encode() != m.group(1):
-        raise CheckpointError(f"{corrupt}: SHA-256 checksum mismatch (the file changed after "
-                              f"it was written: a damaged download or disk?)")
-    return True
 
 
 def save_atomic(payload: dict, path: str | Path) -> Path:
@@ -164,16 +115,7 @@ def _read(path: Path) -> dict:
     except Exception as exc:  # unpickling errors of foreign files have many types
         raise CheckpointError(f"cannot read dynamics checkpoint {path}: not a PUBA dynamics "
                               f"checkpoint ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CheckpointError(f"{path} is not a PUBA dynamics checkpoint (no format "
-                              f"{FORMAT!r} marker)")
-    if int(payload.get("version", -1)) > VERSION:
-        raise CheckpointError(f"{path} has checkpoint format version {payload['version']}; "
-                              f"this PUBA reads versions up to {VERSION}")
-    for key in ("config", "state_dict", "stats", "keypoint_names", "dof_names"):
-        if key not in payload:
-            raise CheckpointError(f"{path} lacks the {key!r} entry")
-    return payload
+    return check_payload(path, payload)
 
 
 @functools.lru_cache(maxsize=None)
@@ -183,8 +125,9 @@ def _warn_unverified(path: Path) -> None:
                   f"`puba-dynamics export --model {path} --out NEW.pt`", stacklevel=4)
 
 
-def load_checkpoint(path: str | Path, *, expected_keypoints: tuple[str, ...] | None = _DEFAULT,
-                    expected_dofs: int | None = _DEFAULT) -> Checkpoint:
+def load_checkpoint(path: str | Path, *,
+                    expected_keypoints: tuple[str, ...] | None = DEFAULT_CHECK,
+                    expected_dofs: int | None = DEFAULT_CHECK) -> Checkpoint:
     """Load a checkpoint and check it fits this code base.
 
     Raises `CheckpointError` naming the file and the problem when the file is missing,
@@ -194,26 +137,12 @@ def load_checkpoint(path: str | Path, *, expected_keypoints: tuple[str, ...] | N
     """
     path = Path(path)
     payload = _read(path)
-    if expected_keypoints is _DEFAULT:
-        expected_keypoints = KEYPOINT_NAMES
-    if expected_dofs is _DEFAULT:
-        expected_dofs = len(default_dof_names())
     try:
         config = ModelConfig.from_dict(dict(payload["config"]))
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: invalid model config: {exc}") from exc
-    names = tuple(payload["keypoint_names"])
-    if len(names) != config.num_keypoints:
-        raise CheckpointError(f"{path}: lists {len(names)} keypoint names but its config has "
-                              f"{config.num_keypoints} keypoints")
-    if expected_keypoints is not None and names != tuple(expected_keypoints):
-        raise CheckpointError(
-            f"{path} was trained on another keypoint set: {config.num_keypoints} keypoints "
-            f"({', '.join(names)}), expected {len(expected_keypoints)} "
-            f"({', '.join(expected_keypoints)})")
-    if expected_dofs is not None and config.num_dofs != expected_dofs:
-        raise CheckpointError(f"{path} was trained for {config.num_dofs} DoFs, the proxy agent "
-                              f"has {expected_dofs}")
+    check_fits(path, config, tuple(payload["keypoint_names"]), expected_keypoints,
+               expected_dofs)
     model = build_model(config)
     state = payload["state_dict"]
     expected = model.state_dict()

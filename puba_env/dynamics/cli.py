@@ -102,9 +102,15 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
+    from puba_env.dynamics.weights import export_mirror
+    if Path(args.out).suffix == ".npz":
+        print("error: --out names the checkpoint (e.g. model.pt); its torch-free mirror "
+              "(.npz) is written beside it", file=sys.stderr)
+        return 2
     load_checkpoint(args.model)  # refuse to ship a file that does not load
     dst = strip_for_release(args.model, args.out)
-    print(f"wrote {dst} ({dst.stat().st_size / 1e6:.2f} MB)")
+    npz = export_mirror(dst)
+    print(f"wrote {dst} ({dst.stat().st_size / 1e6:.2f} MB) and its torch-free mirror {npz}")
     return 0
 
 
@@ -190,7 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--threads", type=int, default=2)
     e.set_defaults(func=_eval)
 
-    x = sub.add_parser("export", help="copy a checkpoint without optimiser state")
+    x = sub.add_parser("export", help="copy a checkpoint without optimiser state, with its "
+                       "torch-free mirror (.npz) beside it")
     x.add_argument("--model", required=True)
     x.add_argument("--out", required=True)
     x.set_defaults(func=_export)

@@ -29,16 +29,14 @@ pixels, flattened to (B, 4K).
 
 from __future__ import annotations
 
-import copy
 import os
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from puba_env.dynamics.checkpoint import Checkpoint, load_checkpoint
 from puba_env.dynamics.kernels import gru_gates, gru_step, tanh_scale
-from puba_env.dynamics.model import GRUDynamics, MLPDynamics
+from puba_env.dynamics.weights import InferenceWeights, from_checkpoint, load_weights
 
 DEFAULT_WEIGHTS = "dynamics_default.pt"
 BACKENDS: tuple[str, ...] = ("auto", "numba", "numpy", "torch")
@@ -100,7 +98,7 @@ def default_weights_path() -> Path:
 class DynamicsModel:
     """A trained dynamics model as numpy arrays: batched, stateless, float32 or float64."""
 
-    def __init__(self, checkpoint: Checkpoint, dtype: type | np.dtype = np.float32,
+    def __init__(self, weights: InferenceWeights, dtype: type | np.dtype = np.float32,
                  backend: str = "auto", blas_min_batch: int = 6,
                  num_threads: int | None = None) -> None:
         if backend not in BACKENDS:
@@ -112,30 +110,31 @@ class DynamicsModel:
         self._blas = None if num_threads is None else _BlasThreads(num_threads)
         self.blas_min_batch = int(blas_min_batch)
         self._torch_net = None
-        self.checkpoint = checkpoint
-        self.path = checkpoint.path
-        self.config = checkpoint.config
-        self.stats: dict = checkpoint.stats
-        self.arch: str = checkpoint.config.arch
-        self.num_keypoints: int = checkpoint.config.num_keypoints
-        self.num_dofs: int = checkpoint.config.num_dofs
-        self.num_layers: int = checkpoint.config.num_layers if self.arch == "gru" else 1
+        if not isinstance(weights, InferenceWeights):  # a loaded torch Checkpoint
+            weights = from_checkpoint(weights)
+        self.weights = weights
+        self.path = weights.path
+        self.config = config = weights.config
+        self.stats: dict = weights.stats
+        self.arch: str = config.arch
+        self.num_keypoints: int = config.num_keypoints
+        self.num_dofs: int = config.num_dofs
+        self.num_layers: int = config.num_layers if self.arch == "gru" else 1
         #: Whether `initial_hidden` needs the start's joint angles and velocities.
-        self.pose_input: bool = bool(checkpoint.config.pose_input)
+        self.pose_input: bool = bool(config.pose_input)
         #: Whether such a model also starts without a pose (from keypoints alone).
-        self.pose_optional: bool = bool(checkpoint.config.pose_optional)
+        self.pose_optional: bool = bool(config.pose_optional)
         self.dtype = np.dtype(dtype)
-        net = checkpoint.model
-        n = net.norm.get()
+        n = weights.norm()
         f = self.dtype
         K = self.num_keypoints
         self._x_center = n.x_center.reshape(-1).astype(f)
         self._x_scale = n.x_scale.reshape(-1).astype(f)
         self._dx_scale_flat = n.dx_scale.reshape(-1).astype(f)
         self._limit = n.torque_limit.astype(f)
-        sd = {k: v.detach().double().numpy() for k, v in net.state_dict().items()}
-        if isinstance(net, GRUDynamics):
-            self.hidden_size: int = checkpoint.config.hidden_size
+        sd = {k: weights.array(k) for k in weights.arrays}
+        if self.arch == "gru":
+            self.hidden_size: int = config.hidden_size
             # [x, dx] normalisation folded into FC_h: s0_n = s0 * inv + off.
             inv = np.concatenate([1.0 / n.x_scale.reshape(-1), 1.0 / n.dx_scale.reshape(-1)])
             off = np.concatenate([-n.x_center.reshape(-1) / n.x_scale.reshape(-1),
@@ -148,7 +147,7 @@ class DynamicsModel:
                 # (centring, and the "known" column) is a bias added only where the pose is
                 # known.
                 D = self.num_dofs
-                pn = net.pose_norm.numpy()
+                pn = weights.pose_norm()
                 inv_q = np.concatenate([1.0 / pn["q_scale"], 1.0 / pn["qvel_scale"]])
                 off_q = np.concatenate([-pn["q_center"] / pn["q_scale"], np.zeros(D)])
                 Wq = W[:, 4 * K:4 * K + 2 * D]
@@ -176,20 +175,20 @@ class DynamicsModel:
                 np.ascontiguousarray(self._Wa.T), self._ba, np.ascontiguousarray(self._Wih[0].T),
                 self._bih[0], np.ascontiguousarray(self._Whh[0].T), self._bhh[0],
                 np.ascontiguousarray(self._Wdx.T), self._bdx, self._dx_scale_flat)
-        elif isinstance(net, MLPDynamics):
+        elif self.arch == "mlp":
             self.hidden_size = 4 * K
-            lin = [m for m in net.net if hasattr(m, "weight")]
-            self._mlp = [(m.weight.detach().double().numpy().T.astype(f),
-                          m.bias.detach().double().numpy().astype(f)) for m in lin]
+            self._mlp = [(W.T.astype(f), b.astype(f)) for W, b in weights.mlp_layers()]
             self._t_mean = n.torque_mean.astype(f)
             self._t_std = n.torque_std.astype(f)
-        else:  # pragma: no cover - build_model only makes the two
-            raise TypeError(f"unsupported network {type(net).__name__}")
+        else:  # pragma: no cover - ModelConfig allows only the two
+            raise TypeError(f"unsupported architecture {self.arch!r}")
 
     @classmethod
     def load(cls, path: str | Path | None = None, dtype: type | np.dtype = np.float32,
              backend: str = "auto", num_threads: int | None = None) -> "DynamicsModel":
-        """Load a checkpoint (None: the shipped default weights).
+        """Load a checkpoint or its `.npz` export (None: the shipped default weights); a
+        checkpoint with a current export beside it loads from that, without torch
+        (`weights.load_weights`).
 
         backend: "numba" always uses the compiled kernel (one-layer GRUs; others fall back to
         numpy), "numpy" always BLAS products with compiled gates, "torch" torch's fused GRU;
@@ -202,7 +201,7 @@ class DynamicsModel:
                 raise FileNotFoundError(
                     f"no default dynamics weights are shipped at {path}; train a model with "
                     f"`puba-dynamics train` and pass its checkpoint path")
-        return cls(load_checkpoint(path), dtype=dtype, backend=backend,
+        return cls(load_weights(path), dtype=dtype, backend=backend,
                    num_threads=num_threads)
 
     # ----------------------------------------------------------------------------------------
@@ -326,7 +325,7 @@ class DynamicsModel:
         import torch
 
         if self._torch_net is None:
-            net = copy.deepcopy(self.checkpoint.model).eval()
+            net = self.weights.torch_model()
             self._torch_net = net.double() if self.dtype == np.float64 else net.float()
         net = self._torch_net
         with torch.no_grad():
