@@ -1,11 +1,15 @@
 """The learned dynamics model of PUBA: definition, checkpoints, training, evaluation, inference.
 
 - `model`: the paper's GRU (`GRUDynamics`) and the single-step MLP ablation (`MLPDynamics`).
+- `config`: their architecture (`ModelConfig`) and normalisation (`NormStats`), torch-free.
 - `checkpoint`: `load_checkpoint` / `save_checkpoint` with clear errors.
+- `integrity`: the SHA-256 every weights file carries, checked before it is read.
+- `weights`: `load_weights`, what inference needs of a checkpoint, read from its torch-free
+  mirror (`puba_env.npz_mirror`) while that is current.
 - `train`: multi-step training on dataset windows (`puba-dynamics train`).
 - `evaluate`: the synthetic / mocap / idle ablation evaluation (`puba-dynamics eval`).
-- `inference`: `DynamicsModel`, the inference the envs use (torch loads the weights; the
-  steps run without it).
+- `inference`: `DynamicsModel`, the inference the envs use, in numpy (with the shipped
+  weights' mirror, torch is never imported).
 - `kernels`: its numba-compiled GRU step for small batches and gate pass for large ones.
 
 Importing this package is cheap; torch is imported by the submodules that need it.

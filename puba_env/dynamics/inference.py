@@ -186,8 +186,8 @@ class DynamicsModel:
     @classmethod
     def load(cls, path: str | Path | None = None, dtype: type | np.dtype = np.float32,
              backend: str = "auto", num_threads: int | None = None) -> "DynamicsModel":
-        """Load a checkpoint or its `.npz` export (None: the shipped default weights); a
-        checkpoint with a current export beside it loads from that, without torch
+        """Load a checkpoint or its `.npz` mirror (None: the shipped default weights); a
+        checkpoint with a current mirror beside it loads from that, without torch
         (`weights.load_weights`).
 
         backend: "numba" always uses the compiled kernel (one-layer GRUs; others fall back to

@@ -107,7 +107,7 @@ _COMMON_DOC = """
     | argument | default | meaning |
     |---|---|---|
     | `dynamics` | "learned" | "learned" (GRU) or "mujoco" (ground-truth physics) |
-    | `model_path` | None | dynamics checkpoint; None: the shipped model |
+    | `model_path` | None | dynamics checkpoint (`.pt`, read from its torch-free `.npz` mirror while that is current) or such a mirror; None: the shipped model |
     | `pool_path` | None | start-pose pool file; None: the shipped pool |
     | `pool_split` | "train" | "train" or "test" part of the pool |
     | `w_task`, `w_upright`, `w_ctrl`, `w_alive` | 0.005, 0.01, 0.02, 1.0 | reward weights (a living step's reward stays positive) |
