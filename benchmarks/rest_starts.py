@@ -10,6 +10,9 @@ Every figure is printed beside MuJoCo physics from the same fitted start:
   start poses at rest, 1 s: the median wrist drift (canonical px); and from 40 others for 5 s,
   re-planned every 50 steps from where the body is (as the studio does): the median drift
   and the share of poses that drift more than 20 px;
+- **holding torque**: the same 40 poses under the exact torque that holds each still
+  (inverse dynamics of the pose, open loop, no policy, one 250-step episode): the median
+  wrist drift after 1 and 5 s. Physics keeps them still, so any drift is the model's;
 - **studio idle**: the studio's built-in person left alone (the Reach policy re-planned every
   50 steps): the larger wrist drift after 1, 2, 3 and 5 s (canonical px).
 
@@ -27,6 +30,7 @@ import numpy as np
 
 import puba_env  # noqa: F401  (registers the envs)
 from puba_agents.shipped import pretrained
+from puba_env.inverse_dynamics import holding_torque
 from puba_env.pool import WRISTS
 from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_render.demo_person import demo_person
@@ -92,6 +96,28 @@ def hold(policy, kw: dict, starts: int = 40, seconds: int = 5, replan: bool = Tr
     return np.array(out)
 
 
+def held_by_torque(kw: dict, starts: int = 40, seconds: int = 5, seed: int = 2000
+                   ) -> np.ndarray:
+    """Wrist drift (starts, seconds), the larger of the two, after each second under the
+    exact holding torque of the start pose (the starts of `hold`)."""
+    steps = 50 * seconds
+    env = gym.make(ENV, pool_split="test", max_episode_steps=steps, **kw)
+    core = env.unwrapped.core
+    wr = list(WRISTS)
+    out = []
+    for i in range(starts):
+        env.reset(seed=seed + i)
+        x0, q0 = core.x[0].copy(), core.q_estimate[0].copy()
+        env.reset(seed=seed + i, options={"keypoints": x0, "qpos": q0})
+        action = np.clip(holding_torque(core.agent, q0) / core.torque_limit, -1, 1)
+        xs = [x0]
+        for _ in range(steps):
+            xs.append(env.step(action.astype(np.float32))[4]["keypoints"])
+        out.append([np.linalg.norm(xs[50 * k][wr] - x0[wr], axis=1).max()
+                    for k in range(1, seconds + 1)])
+    return np.array(out)
+
+
 def studio_idle(policy, model_path: str | None) -> dict[str, np.ndarray]:
     photo, kp = demo_photo()
     s = StudioSession(photo, kp, policy, model_path=model_path)
@@ -135,6 +161,10 @@ def main() -> None:
     one = hold(policy, learned, replan=False)[:, -1]
     print(f"the same in one 250-step episode (the learned model's state carried on): median "
           f"{np.median(one):.1f} px, {np.mean(one > 20):.0%} above 20 px")
+    ht, htp = held_by_torque(learned), held_by_torque(mujoco)
+    print(f"the same {len(ht)} poses under their exact holding torque, open loop: median drift "
+          f"after 1 / 5 s learned {np.median(ht[:, 0]):.1f} / {np.median(ht[:, -1]):.1f} px, "
+          f"MuJoCo {np.median(htp[:, 0]):.1f} / {np.median(htp[:, -1]):.1f} px")
     idle = studio_idle(policy, args.model_path)
     print("studio, the demo person left alone, wrist drift at 1 / 2 / 3 / 5 s: "
           + "; ".join(f"{d} " + " / ".join(f"{v:.1f}" for v in idle[d]) + " px"

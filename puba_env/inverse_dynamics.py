@@ -56,3 +56,10 @@ def inverse_dynamics(agent: ProxyAgent, qpos: np.ndarray) -> InverseDynamicsResu
         torque[t] = d.qfrc_inverse
     saturated = np.any(np.abs(torque) > agent.torque_limit * (1.0 + 1e-9), axis=1)
     return InverseDynamicsResult(qpos=qpos[1:], qvel=qvel, torque=torque, saturated=saturated)
+
+
+def holding_torque(agent: ProxyAgent, q: np.ndarray) -> np.ndarray:
+    """The torque (N·m) that holds pose q (nq,) still: exact inverse dynamics of the pose
+    repeated, i.e. gravity and the passive springs balanced. It may exceed the agent's limits;
+    a clipped one lets the pose sag."""
+    return inverse_dynamics(agent, np.stack([q, q, q])).torque[0]

@@ -31,7 +31,7 @@ from puba_env.dataset import (SHARD_PATTERN, SOURCES, SPLITS, STATS_FILE, Datase
 from puba_env.datagen.motions import (FAMILIES, PAPER_FAMILIES, MotionLibrary,
                                       minimum_jerk_profile)
 from puba_env.ik import InverseKinematics
-from puba_env.inverse_dynamics import inverse_dynamics
+from puba_env.inverse_dynamics import holding_torque, inverse_dynamics
 from puba_env.mocap.report import (REPORT_FILE, SHARD_REPORT_PATTERN, ClipReport, clip_table,
                                    dataset_reports, ik_table, write_reports)
 from puba_env.simulation import Simulator
@@ -290,10 +290,9 @@ class ShardBuilder:
         return out
 
     def holding_torque(self, q: np.ndarray) -> np.ndarray:
-        """The torque (N·m) that holds pose q still: exact inverse dynamics of the pose
-        repeated, i.e. gravity and the passive springs balanced. Where it exceeds a limit,
-        the simulated windows clip it and the pose sags."""
-        return inverse_dynamics(self.agent, np.stack([q, q, q])).torque[0]
+        """`inverse_dynamics.holding_torque` of pose q. Where it exceeds a limit, the simulated
+        windows clip it and the pose sags."""
+        return holding_torque(self.agent, q)
 
     def rest_windows(self, episodes: list[Episode], n: int, library: MotionLibrary
                      ) -> list[Episode]:
