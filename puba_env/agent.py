@@ -9,6 +9,7 @@ simulation live in their own modules and take a `ProxyAgent`.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -154,3 +155,10 @@ class ProxyAgent:
             rows.append(f"| {d.name} | {lo:.0f} to {hi:.0f} | {d.torque_limit:g} | {d.damping:g} "
                         f"| {d.stiffness:g} | {d.armature:g} |")
         return "\n".join(rows)
+
+
+@functools.lru_cache(maxsize=1)
+def shared_agent() -> ProxyAgent:
+    """The default proxy agent, built once per process, for read-only uses (its DoF names, the
+    holding torque of a pose)."""
+    return ProxyAgent()

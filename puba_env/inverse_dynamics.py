@@ -62,4 +62,19 @@ def holding_torque(agent: ProxyAgent, q: np.ndarray) -> np.ndarray:
     """The torque (N·m) that holds pose q (nq,) still: exact inverse dynamics of the pose
     repeated, i.e. gravity and the passive springs balanced. It may exceed the agent's limits;
     a clipped one lets the pose sag."""
-    return inverse_dynamics(agent, np.stack([q, q, q])).torque[0]
+    return holding_torques(agent, np.asarray(q)[None])[0]
+
+
+def holding_torques(agent: ProxyAgent, q: np.ndarray) -> np.ndarray:
+    """`holding_torque` of each pose of q (N, nq), in one pass (N, nq)."""
+    q = agent.check_qpos(np.atleast_2d(q))
+    m = agent.model
+    d = mujoco.MjData(m)
+    out = np.empty_like(q)
+    for i in range(len(q)):
+        d.qpos[:] = q[i]
+        d.qvel[:] = 0.0
+        d.qacc[:] = 0.0
+        mujoco.mj_inverse(m, d)
+        out[i] = d.qfrc_inverse
+    return out

@@ -35,6 +35,9 @@ class ModelConfig:
     pose_input: bool = False
     #: With pose_input: h_0 works without a pose too (a "known" input column, see above).
     pose_optional: bool = False
+    #: GRU only: the torque embedding also reads the torque that holds the start pose still
+    #: (inverse dynamics of q_0, so the start's 3D pose is needed, as for pose_input).
+    hold_input: bool = False
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHS:
@@ -49,6 +52,10 @@ class ModelConfig:
             raise ValueError("pose_input applies to the GRU model only")
         if self.pose_optional and not self.pose_input:
             raise ValueError("pose_optional needs pose_input")
+        if self.hold_input and (self.arch != "gru" or self.num_layers != 1
+                                or self.pose_optional):
+            raise ValueError("hold_input applies to the one-layer GRU model without "
+                             "pose_optional (it needs every start's pose)")
 
     @property
     def embed_size(self) -> int:

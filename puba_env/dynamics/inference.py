@@ -124,6 +124,9 @@ class DynamicsModel:
         self.pose_input: bool = bool(config.pose_input)
         #: Whether such a model also starts without a pose (from keypoints alone).
         self.pose_optional: bool = bool(config.pose_optional)
+        #: Whether its torque embedding reads the start's holding torque (then the state is
+        #: the GRU's h followed by that term of the embedding, W_r n(tau_hold(q_0))).
+        self.hold_input: bool = bool(config.hold_input)
         self.dtype = np.dtype(dtype)
         n = weights.norm()
         f = self.dtype
@@ -159,6 +162,10 @@ class DynamicsModel:
             W, b = sd["fc_a.weight"], sd["fc_a.bias"]
             self._Wa = (W / n.torque_std).T.astype(f)
             self._ba = (b - W @ (n.torque_mean / n.torque_std)).astype(f)
+            if self.hold_input:
+                W = sd["fc_r.weight"]
+                self._Wr = np.ascontiguousarray((W / n.torque_std).T.astype(f))
+                self._br = (-W @ (n.torque_mean / n.torque_std)).astype(f)
             self._Wih = [sd[f"gru.weight_ih_l{i}"].T.astype(f) for i in range(self.num_layers)]
             self._Whh = [sd[f"gru.weight_hh_l{i}"].T.astype(f) for i in range(self.num_layers)]
             self._bih = [sd[f"gru.bias_ih_l{i}"].astype(f) for i in range(self.num_layers)]
@@ -217,7 +224,14 @@ class DynamicsModel:
         """Shape of one env's hidden state."""
         if self.arch == "gru" and self.num_layers > 1:
             return (self.num_layers, self.hidden_size)
+        if self.hold_input:
+            return (self.hidden_size + self.config.embed_size,)
         return (self.hidden_size,)
+
+    @property
+    def needs_pose(self) -> bool:
+        """Whether `initial_hidden` must be given every start's 3D pose."""
+        return (self.pose_input and not self.pose_optional) or self.hold_input
 
     def initial_hidden(self, x0: np.ndarray, dx0: np.ndarray, qpos0: np.ndarray | None = None,
                        qvel0: np.ndarray | None = None) -> np.ndarray:
@@ -254,7 +268,22 @@ class DynamicsModel:
         h = np.tanh(pre)
         if self.num_layers > 1:
             return h.reshape(len(h), self.num_layers, self.hidden_size)
+        if self.hold_input:
+            return np.concatenate([h, self._hold_term(qpos0, len(h))], axis=1)
         return h
+
+    def _hold_term(self, qpos0: np.ndarray | None, batch: int) -> np.ndarray:
+        from puba_env.agent import shared_agent
+        from puba_env.inverse_dynamics import holding_torques
+        if qpos0 is None:
+            raise ValueError("this model reads the torque that holds the start pose: pass "
+                             "qpos0 (B, num_dofs), e.g. from puba_env.ik")
+        q = self._as(qpos0, (self.num_dofs,), "qpos0")
+        if len(q) != batch or not np.isfinite(q).all():
+            raise ValueError(f"qpos0 must be finite with {batch} rows, got {q.shape}")
+        tau = holding_torques(shared_agent(), q.astype(np.float64)) if batch else q
+        tau = np.clip(tau, -self._limit, self._limit).astype(self.dtype)
+        return tau @ self._Wr + self._br
 
     def step(self, h: np.ndarray, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One step: hidden (B, ...) and torque (B, D) N·m -> new hidden, dx (B, K, 2) px."""
@@ -273,7 +302,8 @@ class DynamicsModel:
             return "mlp"
         if self.backend == "torch":
             return "torch"
-        if self.num_layers == 1 and (self.backend == "numba" or (
+        # (The compiled kernel has no per-env embedding term: hold models run on BLAS.)
+        if self.num_layers == 1 and not self.hold_input and (self.backend == "numba" or (
                 self.backend == "auto" and batch < self.blas_min_batch)):
             return "numba"
         return "numpy"
@@ -304,14 +334,20 @@ class DynamicsModel:
         if route == "mlp":
             h[...], dx_out[...] = self._step_mlp(h, a)
             return
-        inp = np.tanh(a @ self._Wa + self._ba)
-        layers = [h] if self.num_layers == 1 else [h[:, i] for i in range(self.num_layers)]
+        pre = a @ self._Wa + self._ba
+        if self.hold_input:
+            H = self.hidden_size
+            pre += h[:, H:]
+            layers = [h[:, :H]]
+        else:
+            layers = [h] if self.num_layers == 1 else [h[:, i] for i in range(self.num_layers)]
+        inp = np.tanh(pre)
         for i, hl in enumerate(layers):
             gi = inp @ self._Wih[i]
             gi += self._bih[i]
             gh = hl @ self._Whh[i]
             gh += self._bhh[i]
-            if not hl.flags.c_contiguous:  # a layer of a multi-layer state
+            if not hl.flags.c_contiguous:  # a layer of a multi-layer or hold state
                 hc = np.ascontiguousarray(hl)
                 gru_gates(gi, gh, hc)
                 hl[...] = hc
@@ -329,12 +365,16 @@ class DynamicsModel:
             self._torch_net = net.double() if self.dtype == np.float64 else net.float()
         net = self._torch_net
         with torch.no_grad():
-            ht = torch.from_numpy(np.ascontiguousarray(h))
+            H = self.hidden_size
+            hold = torch.from_numpy(np.ascontiguousarray(h[:, H:])) if self.hold_input else None
+            ht = torch.from_numpy(np.ascontiguousarray(h[:, :H] if self.hold_input else h))
             ht = ht[None] if self.num_layers == 1 else ht.transpose(0, 1).contiguous()
             a = torch.from_numpy(np.ascontiguousarray(torque, dtype=self.dtype))
-            dxn, h_last = net.rollout_normalized(ht, a[:, None])
+            dxn, h_last = net.rollout_normalized(ht, a[:, None], hold)
             dx = (dxn[:, 0] * net.norm.dx_scale).numpy()
             h_new = h_last[0] if self.num_layers == 1 else h_last.transpose(0, 1)
+            if self.hold_input:
+                h_new = torch.cat([h_new, hold], dim=1)
             return np.ascontiguousarray(h_new.numpy()), dx
 
     def _step_mlp(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

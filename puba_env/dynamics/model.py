@@ -21,6 +21,14 @@ Trained with some windows' poses dropped (`--pose-dropout`), one model serves st
 the start pool (the true 3D state) and starts given only as keypoints, whose 3D pose 2D IK
 can only guess (an arm's mirror pose, a joint speed from two guesses).
 
+With `hold_input`, every step's torque embedding also reads the torque that holds the start
+pose still, tau_hold(q_0) (MuJoCo's inverse dynamics of the proxy body at rest in q_0):
+
+    h_t   = GRU(h_{t-1}, tanh(W_a a_t + W_r tau_hold(q_0) + b_a))
+
+A still body is one whose torque is its holding torque, a nonlinear function of its pose that
+a 2D model must otherwise work out from x_0 alone to the precision that keeps a pose still.
+
 The recurrence never sees its own predictions, so a "free rollout" of a window is one call of
 `torch.nn.GRU` over the whole torque sequence; that is what makes multi-step training cheap.
 
@@ -154,8 +162,25 @@ class GRUDynamics(DynamicsNet):
         if config.pose_input:
             self.pose_norm = PoseNormalizer(D)
         self.fc_a = nn.Linear(D, config.embed_size)
+        if config.hold_input:
+            # Adds W_r n(tau_hold(q_0)) to every step's embedding: no bias (fc_a has one).
+            self.fc_r = nn.Linear(D, config.embed_size, bias=False)
         self.gru = nn.GRU(config.embed_size, H, num_layers=L, batch_first=True)
         self.fc_dx = nn.Linear(H, 2 * K)
+
+    def hold_embedding(self, qpos0: torch.Tensor | None) -> torch.Tensor | None:
+        """W_r n(tau_hold(q_0)) (B, E) of a `hold_input` model (None for others), where
+        tau_hold is the torque that holds the start pose still (MuJoCo's inverse dynamics of
+        the proxy body; no gradient flows into it)."""
+        if not self.config.hold_input:
+            return None
+        if qpos0 is None or not bool(torch.isfinite(qpos0).all()):
+            raise ValueError("this model reads the torque that holds the start pose: pass "
+                             "finite qpos0 (B, num_dofs)")
+        from puba_env.agent import shared_agent
+        from puba_env.inverse_dynamics import holding_torques
+        tau = holding_torques(shared_agent(), qpos0.detach().cpu().double().numpy())
+        return self.fc_r(self.norm.torque_in(torch.as_tensor(tau, dtype=self.fc_r.weight.dtype)))
 
     def initial_hidden(self, x0: torch.Tensor, dx0: torch.Tensor,
                        qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None
@@ -193,10 +218,13 @@ class GRUDynamics(DynamicsNet):
         block = self.pose_norm(torch.nan_to_num(qpos0), torch.nan_to_num(qvel0)) * k
         return torch.cat([block, k], dim=1) if optional else block
 
-    def rollout_normalized(self, h0: torch.Tensor, torque: torch.Tensor
+    def rollout_normalized(self, h0: torch.Tensor, torque: torch.Tensor,
+                           hold: torch.Tensor | None = None
                            ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Normalised offsets (B, T, K, 2) in [-1, 1] and the final hidden state."""
-        e = torch.tanh(self.fc_a(self.norm.torque_in(torque)))
+        """Normalised offsets (B, T, K, 2) in [-1, 1] and the final hidden state; `hold`
+        (B, E) is a `hold_input` model's `hold_embedding`."""
+        pre = self.fc_a(self.norm.torque_in(torque))
+        e = torch.tanh(pre if hold is None else pre + hold[:, None])
         hs, h_last = self.gru(e, h0)
         dxn = torch.tanh(self.fc_dx(hs))
         return dxn.reshape(hs.shape[0], hs.shape[1], self.config.num_keypoints, 2), h_last
@@ -205,7 +233,8 @@ class GRUDynamics(DynamicsNet):
                 qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         self._check(x0, dx0, torque)
-        dxn, _ = self.rollout_normalized(self.initial_hidden(x0, dx0, qpos0, qvel0), torque)
+        dxn, _ = self.rollout_normalized(self.initial_hidden(x0, dx0, qpos0, qvel0), torque,
+                                         self.hold_embedding(qpos0))
         dx = dxn * self.norm.dx_scale
         return x0.unsqueeze(1) + torch.cumsum(dx, dim=1), dx
 
@@ -266,6 +295,10 @@ def renormalize(model: GRUDynamics, norm: NormStats) -> None:
     Wa, ba = model.fc_a.weight, model.fc_a.bias
     ba += Wa @ ((t(norm.torque_mean) - t(old.torque_mean)) / t(old.torque_std))
     Wa *= t(norm.torque_std) / t(old.torque_std)
+    if model.config.hold_input:  # the holding torque is normalised as the torque is
+        Wr = model.fc_r.weight
+        ba += Wr @ ((t(norm.torque_mean) - t(old.torque_mean)) / t(old.torque_std))
+        Wr *= t(norm.torque_std) / t(old.torque_std)
     ratio = t(old.dx_scale) / t(norm.dx_scale)  # tanh(z) ~ z for the offsets it knows
     model.fc_dx.weight *= ratio[:, None]
     model.fc_dx.bias *= ratio
@@ -312,7 +345,7 @@ def widen(model: GRUDynamics, config: ModelConfig, seed: int = 0) -> GRUDynamics
             elif name == "fc_dx.weight":
                 p.zero_()
                 p[:, :H0] = q
-            elif name.startswith(("fc_h.", "fc_a.")):
+            elif name.startswith(("fc_h.", "fc_a.", "fc_r.")):
                 # fc_h's rows are one block per GRU layer; the old rows head each block.
                 blocks = config.num_layers if name.startswith("fc_h.") else 1
                 n_old, n_new = q.shape[0] // blocks, p.shape[0] // blocks
@@ -347,6 +380,25 @@ def with_pose_input(model: GRUDynamics, optional: bool = False) -> GRUDynamics:
                 p[:, :src[name].shape[1]] = src[name]
             elif name in src:
                 p.copy_(src[name])
+    return new
+
+
+def with_hold_input(model: GRUDynamics) -> GRUDynamics:
+    """A `hold_input` GRU that computes exactly what `model` computes (the new weights that
+    read the start's holding torque start at zero), for fine-tuning."""
+    if not isinstance(model, GRUDynamics):
+        raise TypeError("with_hold_input applies to the GRU model")
+    if model.config.hold_input:
+        return model
+    from dataclasses import replace
+    new = GRUDynamics(replace(model.config, hold_input=True)).to(model.fc_a.weight.dtype)
+    src = model.state_dict()
+    with torch.no_grad():
+        for name, p in new.state_dict().items():
+            if name in src:
+                p.copy_(src[name])
+            else:
+                p.zero_()
     return new
 
 
@@ -432,4 +484,5 @@ def rollout_loss(model: DynamicsNet, x: torch.Tensor, dx: torch.Tensor, torque: 
 
 __all__ = ["ARCHS", "ModelConfig", "NormStats", "Normalizer", "PoseNormalizer", "DynamicsNet",
            "GRUDynamics", "MLPDynamics", "build_model", "count_parameters", "rollout_loss",
-           "bone_excess", "random_torques", "renormalize", "widen", "with_pose_input"]
+           "bone_excess", "random_torques", "renormalize", "widen", "with_pose_input",
+           "with_hold_input"]

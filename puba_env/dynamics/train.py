@@ -29,7 +29,8 @@ from puba_env.dynamics.checkpoint import (CheckpointError, load_checkpoint, make
                                           save_atomic)
 from puba_env.dynamics.model import (DynamicsNet, ModelConfig, NormStats, build_model,
                                      count_parameters, random_torques, renormalize,
-                                     rollout_loss, widen, with_pose_input)
+                                     rollout_loss, widen, with_hold_input,
+                                     with_pose_input)
 
 
 @dataclass
@@ -84,6 +85,9 @@ class TrainConfig:
     #: With pose_input: this share of every batch's windows starts without its 3D pose, so
     #: the model (then `pose_optional`) also learns the 2D-only start it gets from keypoints.
     pose_dropout: float = 0.0
+    #: GRU only: the torque embedding also reads the torque that holds the start pose
+    #: (`ModelConfig.hold_input`); a model without it gains it with zero weights.
+    hold_input: bool = False
 
     @property
     def train_window(self) -> int:
@@ -220,7 +224,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
                        num_dofs=agent.num_dofs, hidden_size=cfg.hidden, num_layers=cfg.layers,
                        action_size=cfg.action_size,
                        mlp_hidden=cfg.mlp_hidden, mlp_layers=cfg.mlp_layers,
-                       pose_input=cfg.pose_input, pose_optional=cfg.pose_dropout > 0)
+                       pose_input=cfg.pose_input, pose_optional=cfg.pose_dropout > 0,
+                       hold_input=cfg.hold_input)
     if cfg.pose_dropout > 0 and not (cfg.pose_input and cfg.pose_dropout < 1):
         raise ValueError(f"pose_dropout must lie in [0, 1) and needs pose_input, got "
                          f"{cfg.pose_dropout}")
@@ -237,6 +242,10 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
             model = with_pose_input(model, optional=mcfg.pose_optional)
             known = " and whether it is known" if mcfg.pose_optional else ""
             log(f"{cfg.init}: added the 3D start pose{known} to h_0's inputs (zero weights)")
+        if mcfg.hold_input and not init.config.hold_input:
+            model = with_hold_input(model)
+            log(f"{cfg.init}: added the start's holding torque to the torque embedding's "
+                f"inputs (zero weights)")
         if model.config != mcfg:
             # A larger hidden state or torque embedding starts from the smaller trained model.
             try:

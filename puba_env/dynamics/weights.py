@@ -11,7 +11,6 @@ torch); the shipped default weights come as `dynamics_default.pt` and its mirror
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,12 +29,11 @@ DEFAULT_CHECK: Any = object()
 _NORM = ("x_center", "x_scale", "dx_scale", "torque_mean", "torque_std", "torque_limit")
 
 
-@functools.lru_cache(maxsize=1)
 def default_dof_names() -> tuple[str, ...]:
     """DoF names of the shipped proxy agent (loading its XML takes a few milliseconds)."""
-    from puba_env.agent import ProxyAgent
+    from puba_env.agent import shared_agent
 
-    return ProxyAgent().dof_names
+    return shared_agent().dof_names
 
 
 @dataclass(frozen=True)

@@ -80,7 +80,7 @@ class LearnedBackend:
         from puba_env.bones import BONES, BoneProjection, load_bone_limits
         from puba_env.dynamics.inference import DynamicsModel
         self.model = DynamicsModel.load(model_path, num_threads=num_threads)
-        self.reads_pose = self.model.pose_input
+        self.reads_pose = self.model.pose_input or self.model.hold_input
         self.h: np.ndarray | None = None
         self._dx: np.ndarray | None = None
         self._ik = None  # made on the first start given only as keypoints
@@ -97,7 +97,7 @@ class LearnedBackend:
         self._dx = np.zeros((num_envs, 2 * m.num_keypoints), dtype=m.dtype)
 
     def reset(self, idx, x0, dx0, qpos0, qvel0):
-        if self.model.pose_input and not self.model.pose_optional and qpos0 is None:
+        if self.model.needs_pose and qpos0 is None:
             if self._ik is None:
                 from puba_env.ik import InverseKinematics
                 self._ik = InverseKinematics(ProxyAgent())

@@ -1,0 +1,100 @@
+"""Models whose torque embedding also reads the start's holding torque (`hold_input`):
+gaining the input keeps a trained model's function, every inference route agrees, and the
+envs feed them the start pose (lifted by IK when a start comes as keypoints only)."""
+
+import copy
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from puba_env.dynamics.model import ModelConfig, rollout_loss, with_hold_input
+from puba_env.inverse_dynamics import holding_torque, holding_torques, inverse_dynamics
+
+
+def test_holding_torques_are_inverse_dynamics_of_a_still_pose(agent):
+    rng = np.random.default_rng(0)
+    q = agent.lower + (agent.upper - agent.lower) * rng.uniform(0, 1, (20, agent.num_dofs))
+    want = np.stack([inverse_dynamics(agent, np.stack([p, p, p])).torque[0] for p in q])
+    np.testing.assert_allclose(holding_torques(agent, q), want, atol=1e-9)
+    np.testing.assert_allclose(holding_torque(agent, q[3]), want[3], atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def hold_model(tmp_path_factory):
+    from puba_env.dynamics.toydata import make_toy_dataset
+    from puba_env.dynamics.train import TrainConfig, train
+    tmp = tmp_path_factory.mktemp("hold")
+    data = make_toy_dataset(tmp / "data", episodes=12, length=30, seed=0)
+    base = dict(data=str(data), epochs=1, epoch_windows=20, window=10, batch=10,
+                progress=False, val_max_windows=8, threads=1, hidden=16, action_size=8)
+    train(TrainConfig(out=str(tmp / "flat"), **base))
+    logs: list[str] = []
+    train(TrainConfig(out=str(tmp / "hold"), hold_input=True, init=str(tmp / "flat" / "best.pt"),
+                      **base), log=logs.append)
+    assert any("holding torque" in m for m in logs)
+    return tmp / "flat" / "best.pt", tmp / "hold" / "best.pt"
+
+
+def _inputs(agent, B=3, T=8, seed=0):
+    rng = np.random.default_rng(seed)
+    q = agent.lower + (agent.upper - agent.lower) * rng.uniform(0.3, 0.7, (B, agent.num_dofs))
+    x0 = agent.keypoints(q)
+    return x0, rng.normal(0, 0.3, x0.shape), rng.normal(0, 5, (B, T, agent.num_dofs)), q, \
+        np.zeros_like(q)
+
+
+def test_gaining_the_input_keeps_the_function_and_it_learns(hold_model, agent):
+    from puba_env.dynamics.checkpoint import load_checkpoint
+    flat = load_checkpoint(hold_model[0]).model.double()
+    hold = with_hold_input(copy.deepcopy(flat))
+    assert hold.config.hold_input and not flat.config.hold_input
+    x0, dx0, a, q, qd = (torch.as_tensor(v) for v in _inputs(agent))
+    with torch.no_grad():
+        assert torch.equal(flat.rollout(x0, dx0, a)[0], hold.rollout(x0, dx0, a, q, qd)[0])
+    xa, _ = flat.rollout(x0, dx0, a)
+    x = torch.cat([x0[:, None], xa.detach() + 1.0], dim=1)
+    dx = torch.cat([dx0[:, None], x[:, 1:] - x[:, :-1]], dim=1)
+    loss, _ = rollout_loss(hold, x, dx, a, qpos0=q, qvel0=qd)
+    loss.backward()
+    assert float(hold.fc_r.weight.grad.abs().sum()) > 0
+    with torch.no_grad():  # once it carries weight, another pose behind the keypoints differs
+        hold.fc_r.weight.fill_(0.05)
+        assert float((hold.rollout(x0, dx0, a, q + 0.3, qd)[0]
+                      - hold.rollout(x0, dx0, a, q, qd)[0]).abs().max()) > 1e-3
+    with pytest.raises(ValueError, match="holds the start pose"):
+        hold.rollout(x0, dx0, a)
+    with pytest.raises(ValueError, match="one-layer GRU"):
+        ModelConfig(hold_input=True, num_layers=2)
+
+
+def test_trained_hold_model_routes_agree_and_envs_feed_it(hold_model, agent):
+    from puba_env.dynamics.checkpoint import load_checkpoint
+    from puba_env.dynamics.inference import DynamicsModel
+    path = hold_model[1]
+    ck = load_checkpoint(path)
+    assert ck.config.hold_input and float(ck.model.fc_r.weight.detach().abs().max()) > 0
+    x0, dx0, a, q, qd = _inputs(agent, seed=3)
+    with torch.no_grad():
+        ref, _ = ck.model.double().rollout(*(torch.as_tensor(v) for v in (x0, dx0, a, q, qd)))
+    for backend in ("numba", "numpy", "torch"):
+        m = DynamicsModel.load(path, dtype=np.float64, backend=backend)
+        assert m.needs_pose and m.hidden_shape == (16 + 8,)
+        np.testing.assert_allclose(m.rollout(x0, dx0, a, q, qd)[0], ref.numpy(), atol=1e-8)
+        with pytest.raises(ValueError, match="holds the start pose"):
+            m.initial_hidden(x0, dx0)
+    env = gym.make("Puba-Reach-v3", model_path=str(path))
+    core = env.unwrapped.core
+    assert core.backend.reads_pose
+    env.reset(seed=0)  # a pool start: its own pose
+    m = core.backend.model
+    np.testing.assert_allclose(core.backend.h[:1], m.initial_hidden(
+        core.x[:1], core.dx[:1], core.q_estimate[:1], np.zeros((1, 14))), atol=1e-5)
+    x = core.x[0].copy()
+    env.reset(seed=1, options={"keypoints": x})  # keypoints only: the pose lifted by IK
+    assert np.isfinite(core.backend.h).all()
+    for _ in range(3):
+        obs, *_ = env.step(env.action_space.sample())
+    assert np.isfinite(obs).all()
+    env.close()
