@@ -233,8 +233,9 @@ class NormalizedPolicy:
                                        optimizer_class=_NoOptimizer,
                                        **{**arch, "ortho_init": False})
             try:
-                policy.load_state_dict({k: torch.from_numpy(np.array(v)) if isinstance(v, np.ndarray)
-                                       else v for k, v in state.items()})
+                policy.load_state_dict({k: torch.from_numpy(np.array(v))
+                                        if isinstance(v, np.ndarray) else v
+                                        for k, v in state.items()})
             except RuntimeError as exc:
                 raise ValueError(f"{policy_path}: weights do not fit the stored architecture "
                                  f"({exc})") from exc
