@@ -98,3 +98,28 @@ def test_trained_hold_model_routes_agree_and_envs_feed_it(hold_model, agent):
         obs, *_ = env.step(env.action_space.sample())
     assert np.isfinite(obs).all()
     env.close()
+
+
+def test_still_windows_are_what_physics_does(agent, tmp_path):
+    from puba_env.dataset import load_dataset
+    from puba_env.dynamics.toydata import make_toy_dataset
+    from puba_env.dynamics.train import Windows, frame_tensors, still_windows
+    from puba_env.simulation import Simulator
+    ds = load_dataset(make_toy_dataset(tmp_path / "data", episodes=6, length=30, seed=1))
+    w = Windows(frame_tensors(ds), ds.window_starts(10, "train", None), 10)
+    batch = w.batch(torch.arange(min(len(w), 24)))
+    limit = torch.as_tensor(agent.torque_limit, dtype=torch.float32)
+    x, dx, a, q, qd = still_windows(batch, 0.5, limit, torch.Generator().manual_seed(0))
+    still = torch.nonzero((dx == 0).flatten(1).all(dim=1)).flatten()
+    assert 0 < len(still) < len(x)
+    moved = [i for i in range(len(x)) if i not in set(still.tolist())]
+    assert torch.equal(x[moved], batch[0][moved]) and torch.equal(a[moved], batch[2][moved])
+    sim = Simulator(agent)
+    for i in still.tolist():
+        q0 = q[i].double().numpy()
+        qs, _ = sim.simulate(q0, np.zeros_like(q0), a[i].double().numpy())
+        np.testing.assert_allclose(agent.keypoints(qs), np.broadcast_to(
+            agent.keypoints(q0), (len(qs), 13, 2)), atol=1e-3)
+        np.testing.assert_allclose(x[i].numpy(), np.broadcast_to(agent.keypoints(q0), (11, 13, 2)),
+                                   atol=1e-3)
+        assert float(qd[i].abs().max()) == 0.0

@@ -48,6 +48,7 @@ def _train(args: argparse.Namespace) -> int:
                       action_size=args.action_size,
                       layers=args.layers, mlp_hidden=args.mlp_hidden, pose_input=args.pose_input,
                       pose_dropout=args.pose_dropout, hold_input=args.hold_input,
+                      hold_share=args.hold_share,
                       mlp_layers=args.mlp_layers, window=args.window, batch=args.batch,
                       lr=args.lr, epochs=args.epochs, epoch_windows=args.epoch_windows,
                       patience=args.patience, minutes=args.minutes, resume=args.resume,
@@ -173,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="draw --focus-share of every epoch's windows from these sources "
                         "(e.g. policy: the policies' own rollouts)")
     t.add_argument("--focus-share", type=float, default=0.4)
+    t.add_argument("--hold-share", type=float, default=0.0,
+                   help="share of every training batch replaced by still windows: the start "
+                        "pose held by its exact holding torque (what MuJoCo does with it)")
     t.add_argument("--hold-input", action="store_true",
                    help="GRU: the torque embedding also reads the torque that holds the start "
                         "pose still (needs every start's pose); an --init model gains it with "

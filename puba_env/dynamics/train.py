@@ -88,6 +88,9 @@ class TrainConfig:
     #: GRU only: the torque embedding also reads the torque that holds the start pose
     #: (`ModelConfig.hold_input`); a model without it gains it with zero weights.
     hold_input: bool = False
+    #: This share of every training batch is replaced by still windows: each one's start
+    #: pose held for the whole window by its exact holding torque, at rest (`still_windows`).
+    hold_share: float = 0.0
 
     @property
     def train_window(self) -> int:
@@ -113,6 +116,33 @@ class Windows:
         f = self.frames
         s = rows[:, 0]
         return f["x"][rows], f["dx"][rows], f["a"][rows[:, :-1]], f["qpos"][s], f["qvel"][s]
+
+
+def still_windows(batch: tuple[torch.Tensor, ...], share: float, limit: torch.Tensor,
+                  gen: torch.Generator) -> tuple[torch.Tensor, ...]:
+    """The batch (x, dx, a, q, qd) with a random `share` of its windows made still: the
+    start's keypoints at every step, zero offsets and joint speeds, and the torque that holds
+    the start pose (inverse dynamics) throughout, which keeps the body exactly where it is on
+    MuJoCo. Poses whose holding torque exceeds a limit (they would sag) keep their window.
+
+    Every window start of the data then also teaches the model what holding still looks
+    like, over the whole pose distribution, without simulating anything."""
+    from puba_env.agent import shared_agent
+    from puba_env.inverse_dynamics import holding_torques
+    x, dx, a, q, qd = batch
+    pick = torch.nonzero(torch.rand(len(x), generator=gen) < share).flatten()
+    if len(pick) == 0:
+        return batch
+    tau = torch.as_tensor(holding_torques(shared_agent(), q[pick].double().numpy()),
+                          dtype=a.dtype)
+    ok = (tau.abs() <= limit).all(dim=1)
+    pick, tau = pick[ok], tau[ok]
+    x, dx, a, qd = x.clone(), dx.clone(), a.clone(), qd.clone()
+    x[pick] = x[pick, :1]
+    dx[pick] = 0.0
+    a[pick] = tau[:, None]
+    qd[pick] = 0.0
+    return x, dx, a, q, qd
 
 
 def frame_tensors(ds: Dataset) -> dict[str, torch.Tensor]:
@@ -226,6 +256,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
                        mlp_hidden=cfg.mlp_hidden, mlp_layers=cfg.mlp_layers,
                        pose_input=cfg.pose_input, pose_optional=cfg.pose_dropout > 0,
                        hold_input=cfg.hold_input)
+    if not 0.0 <= cfg.hold_share < 1.0:
+        raise ValueError(f"hold_share must lie in [0, 1), got {cfg.hold_share}")
     if cfg.pose_dropout > 0 and not (cfg.pose_input and cfg.pose_dropout < 1):
         raise ValueError(f"pose_dropout must lie in [0, 1) and needs pose_input, got "
                          f"{cfg.pose_dropout}")
@@ -336,6 +368,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         bar = _progress(range(nb), nb, f"epoch {epoch}", cfg.progress)
         for b in bar:
             x, dx, a, q, qd = train_w.batch(perm[b * cfg.batch:(b + 1) * cfg.batch])
+            if cfg.hold_share > 0:
+                x, dx, a, q, qd = still_windows((x, dx, a, q, qd), cfg.hold_share, limit, gen)
             if cfg.pose_dropout > 0:
                 drop = torch.rand(len(q), generator=gen) < cfg.pose_dropout
                 q, qd = q.clone(), qd.clone()
