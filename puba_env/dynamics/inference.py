@@ -302,8 +302,7 @@ class DynamicsModel:
             return "mlp"
         if self.backend == "torch":
             return "torch"
-        # (The compiled kernel has no per-env embedding term: hold models run on BLAS.)
-        if self.num_layers == 1 and not self.hold_input and (self.backend == "numba" or (
+        if self.num_layers == 1 and (self.backend == "numba" or (
                 self.backend == "auto" and batch < self.blas_min_batch)):
             return "numba"
         return "numpy"

@@ -79,10 +79,13 @@ def gru_step(h, torque, limit, Wa, ba, Wih, bih, Whh, bhh, Wdx, bdx, dx_scale, d
     torque (B, D) N·m saturates at ±limit (NaN stays NaN); h's dtype sets the precision.
     Weights are (out, in): Wa (E, D) with the torque normalisation folded in, Wih (3H, E),
     Whh (3H, H), Wdx (2K, H); the output is tanh(Wdx h + bdx) * dx_scale, as in
-    `DynamicsModel`.
+    `DynamicsModel`. A `hold_input` model's state is (B, H + E): its last E entries, the
+    start's holding-torque term of the embedding, are added to it and left as they are.
     """
-    B, H = h.shape
+    B = h.shape[0]
+    H = Whh.shape[1]
     E, D = Wa.shape
+    hold = h.shape[1] == H + E
     G = 3 * H
     K2 = Wdx.shape[0]
     a = np.empty(D, dtype=h.dtype)
@@ -99,7 +102,7 @@ def gru_step(h, torque, limit, Wa, ba, Wih, bih, Whh, bhh, Wdx, bdx, dx_scale, d
                 v = -limit[d]
             a[d] = v
         for j in range(E):
-            s = ba[j]
+            s = ba[j] + h[b, H + j] if hold else ba[j]
             for d in range(D):
                 s += a[d] * Wa[j, d]
             e[j] = tanh_of(s)
