@@ -8,6 +8,7 @@ difference of consecutive velocities) and `mjENBL_INVDISCRETE` makes `mj_inverse
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import mujoco
@@ -65,11 +66,23 @@ def holding_torque(agent: ProxyAgent, q: np.ndarray) -> np.ndarray:
     return holding_torques(agent, np.asarray(q)[None])[0]
 
 
+_scratch = threading.local()
+
+
+def _scratch_data(m: mujoco.MjModel) -> mujoco.MjData:
+    """An MjData of m for this thread, made once: making one costs about a millisecond, 60
+    times the inverse dynamics of a pose (and the envs ask at every reset)."""
+    cache = _scratch.__dict__.setdefault("data", {})
+    if id(m) not in cache or cache[id(m)][0] is not m:
+        cache[id(m)] = (m, mujoco.MjData(m))
+    return cache[id(m)][1]
+
+
 def holding_torques(agent: ProxyAgent, q: np.ndarray) -> np.ndarray:
     """`holding_torque` of each pose of q (N, nq), in one pass (N, nq)."""
     q = agent.check_qpos(np.atleast_2d(q))
     m = agent.model
-    d = mujoco.MjData(m)
+    d = _scratch_data(m)
     out = np.empty_like(q)
     for i in range(len(q)):
         d.qpos[:] = q[i]
