@@ -32,7 +32,7 @@ def hold_model(tmp_path_factory):
     train(TrainConfig(out=str(tmp / "flat"), **base))
     logs: list[str] = []
     train(TrainConfig(out=str(tmp / "hold"), hold_input=True, init=str(tmp / "flat" / "best.pt"),
-                      **base), log=logs.append)
+                      hold_share=0.3, hold_weight=5.0, **base), log=logs.append)
     assert any("holding torque" in m for m in logs)
     return tmp / "flat" / "best.pt", tmp / "hold" / "best.pt"
 
@@ -109,9 +109,9 @@ def test_still_windows_are_what_physics_does(agent, tmp_path):
     w = Windows(frame_tensors(ds), ds.window_starts(10, "train", None), 10)
     batch = w.batch(torch.arange(min(len(w), 24)))
     limit = torch.as_tensor(agent.torque_limit, dtype=torch.float32)
-    x, dx, a, q, qd = still_windows(batch, 0.5, limit, torch.Generator().manual_seed(0))
+    (x, dx, a, q, qd), mask = still_windows(batch, 0.5, limit, torch.Generator().manual_seed(0))
     still = torch.nonzero((dx == 0).flatten(1).all(dim=1)).flatten()
-    assert 0 < len(still) < len(x)
+    assert 0 < len(still) < len(x) and torch.equal(torch.nonzero(mask).flatten(), still)
     moved = [i for i in range(len(x)) if i not in set(still.tolist())]
     assert torch.equal(x[moved], batch[0][moved]) and torch.equal(a[moved], batch[2][moved])
     sim = Simulator(agent)

@@ -48,7 +48,7 @@ def _train(args: argparse.Namespace) -> int:
                       action_size=args.action_size,
                       layers=args.layers, mlp_hidden=args.mlp_hidden, pose_input=args.pose_input,
                       pose_dropout=args.pose_dropout, hold_input=args.hold_input,
-                      hold_share=args.hold_share,
+                      hold_share=args.hold_share, hold_weight=args.hold_weight,
                       mlp_layers=args.mlp_layers, window=args.window, batch=args.batch,
                       lr=args.lr, epochs=args.epochs, epoch_windows=args.epoch_windows,
                       patience=args.patience, minutes=args.minutes, resume=args.resume,
@@ -177,6 +177,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--hold-share", type=float, default=0.0,
                    help="share of every training batch replaced by still windows: the start "
                         "pose held by its exact holding torque (what MuJoCo does with it)")
+    t.add_argument("--hold-weight", type=float, default=1.0,
+                   help="weight of the still windows in the loss (the others weigh 1)")
     t.add_argument("--hold-input", action="store_true",
                    help="GRU: the torque embedding also reads the torque that holds the start "
                         "pose still (needs every start's pose); an --init model gains it with "

@@ -444,7 +444,8 @@ def rollout_loss(model: DynamicsNet, x: torch.Tensor, dx: torch.Tensor, torque: 
                  bone_max: torch.Tensor | None = None, bone_weight: float = 0.0,
                  probe_torque: torch.Tensor | None = None,
                  dx_loss_scale: torch.Tensor | None = None,
-                 qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None
+                 qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None,
+                 weights: torch.Tensor | None = None
                  ) -> tuple[torch.Tensor, dict[str, float]]:
     """The paper's loss: MSE of keypoints plus MSE of offsets over a free rollout.
 
@@ -461,11 +462,14 @@ def rollout_loss(model: DynamicsNet, x: torch.Tensor, dx: torch.Tensor, torque: 
     penalised on the prediction and, if `probe_torque` (B, T', D) is given, on a second
     rollout from the first B' start states under those torques (no ground truth needed: no
     torque may stretch a bone), which covers torques that the data does not.
+
+    `weights` (B,) weighs the windows' keypoint and offset terms (relative to their mean).
     """
     xp, dxp = model.rollout(x[:, 0], dx[:, 0], torque, qpos0, qvel0)
     n = model.norm
-    lx = (((xp - x[:, 1:]) / n.loss_x_scale) ** 2).mean()
-    ldx = (((dxp - dx[:, 1:]) / (n.dx_scale if dx_loss_scale is None else dx_loss_scale))
+    w = 1.0 if weights is None else (weights / weights.mean()).reshape(-1, 1, 1, 1)
+    lx = (w * ((xp - x[:, 1:]) / n.loss_x_scale) ** 2).mean()
+    ldx = (w * ((dxp - dx[:, 1:]) / (n.dx_scale if dx_loss_scale is None else dx_loss_scale))
            ** 2).mean()
     loss = lx + ldx
     parts = {"loss_x": float(lx.detach()), "loss_dx": float(ldx.detach())}

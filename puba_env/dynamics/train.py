@@ -91,6 +91,10 @@ class TrainConfig:
     #: This share of every training batch is replaced by still windows: each one's start
     #: pose held for the whole window by its exact holding torque, at rest (`still_windows`).
     hold_share: float = 0.0
+    #: Weight of those still windows in the loss (the others weigh 1): a drift of a few
+    #: pixels is a small error beside the data's violent windows, but it is all a still
+    #: body shows.
+    hold_weight: float = 1.0
 
     @property
     def train_window(self) -> int:
@@ -119,8 +123,9 @@ class Windows:
 
 
 def still_windows(batch: tuple[torch.Tensor, ...], share: float, limit: torch.Tensor,
-                  gen: torch.Generator) -> tuple[torch.Tensor, ...]:
-    """The batch (x, dx, a, q, qd) with a random `share` of its windows made still: the
+                  gen: torch.Generator) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
+    """The batch (x, dx, a, q, qd) with a random `share` of its windows made still, and
+    the mask (B,) of those windows: the
     start's keypoints at every step, zero offsets and joint speeds, and the torque that holds
     the start pose (inverse dynamics) throughout, which keeps the body exactly where it is on
     MuJoCo. Poses whose holding torque exceeds a limit (they would sag) keep their window.
@@ -131,8 +136,9 @@ def still_windows(batch: tuple[torch.Tensor, ...], share: float, limit: torch.Te
     from puba_env.inverse_dynamics import holding_torques
     x, dx, a, q, qd = batch
     pick = torch.nonzero(torch.rand(len(x), generator=gen) < share).flatten()
+    mask = torch.zeros(len(x), dtype=torch.bool)
     if len(pick) == 0:
-        return batch
+        return batch, mask
     tau = torch.as_tensor(holding_torques(shared_agent(), q[pick].double().numpy()),
                           dtype=a.dtype)
     ok = (tau.abs() <= limit).all(dim=1)
@@ -142,7 +148,8 @@ def still_windows(batch: tuple[torch.Tensor, ...], share: float, limit: torch.Te
     dx[pick] = 0.0
     a[pick] = tau[:, None]
     qd[pick] = 0.0
-    return x, dx, a, q, qd
+    mask[pick] = True
+    return (x, dx, a, q, qd), mask
 
 
 def frame_tensors(ds: Dataset) -> dict[str, torch.Tensor]:
@@ -256,8 +263,9 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
                        mlp_hidden=cfg.mlp_hidden, mlp_layers=cfg.mlp_layers,
                        pose_input=cfg.pose_input, pose_optional=cfg.pose_dropout > 0,
                        hold_input=cfg.hold_input)
-    if not 0.0 <= cfg.hold_share < 1.0:
-        raise ValueError(f"hold_share must lie in [0, 1), got {cfg.hold_share}")
+    if not 0.0 <= cfg.hold_share < 1.0 or cfg.hold_weight <= 0:
+        raise ValueError(f"hold_share must lie in [0, 1) and hold_weight be positive, got "
+                         f"{cfg.hold_share} and {cfg.hold_weight}")
     if cfg.pose_dropout > 0 and not (cfg.pose_input and cfg.pose_dropout < 1):
         raise ValueError(f"pose_dropout must lie in [0, 1) and needs pose_input, got "
                          f"{cfg.pose_dropout}")
@@ -368,8 +376,12 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         bar = _progress(range(nb), nb, f"epoch {epoch}", cfg.progress)
         for b in bar:
             x, dx, a, q, qd = train_w.batch(perm[b * cfg.batch:(b + 1) * cfg.batch])
+            weights = None
             if cfg.hold_share > 0:
-                x, dx, a, q, qd = still_windows((x, dx, a, q, qd), cfg.hold_share, limit, gen)
+                (x, dx, a, q, qd), still = still_windows((x, dx, a, q, qd), cfg.hold_share,
+                                                         limit, gen)
+                if cfg.hold_weight != 1.0:
+                    weights = 1.0 + (cfg.hold_weight - 1.0) * still.float()
             if cfg.pose_dropout > 0:
                 drop = torch.rand(len(q), generator=gen) < cfg.pose_dropout
                 q, qd = q.clone(), qd.clone()
@@ -379,7 +391,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
             probe = random_torques((max(1, a.shape[0] // 4),) + tuple(a.shape[1:]), limit,
                                    gen) if bone_max is not None and T > 1 else None
             loss, parts = rollout_loss(model, x, dx, a, bone_max, cfg.bone_weight, probe,
-                                       dx_loss_scale=loss_scale, qpos0=q, qvel0=qd)
+                                       dx_loss_scale=loss_scale, qpos0=q, qvel0=qd,
+                                       weights=weights)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip > 0:
