@@ -63,11 +63,11 @@ class LearnedBackend:
     the projection had to shorten it, and in its last entry the env-steps with any bone
     shortened.
 
-    A model that reads the 3D start (`pose_input`) gets the start pool's joint angles
-    and velocities, or those of reset option `qpos`. A start given only as keypoints starts
-    a `pose_optional` model from the keypoints alone, as it was trained to; other
-    pose models get the pose lifted by `lift_start`, as the MuJoCo backend lifts it. The
-    keypoints stay as given.
+    A model that reads the 3D start (`pose_input`, or `hold_input`: the start pose's holding
+    torque) gets the start pool's joint angles and velocities, or those of reset option
+    `qpos`. A start given only as keypoints starts a `pose_optional` model from the
+    keypoints alone, as it was trained to; other such models get the pose lifted by
+    `lift_start`, as the MuJoCo backend lifts it. The keypoints stay as given.
     """
 
     name = "learned"
