@@ -6,6 +6,10 @@ Every figure is printed beside MuJoCo physics from the same fitted start:
   and camera man, hand-placed keypoints in `tests/data`) and of the demo person cut at the
   chest: the first step's largest keypoint motion (photo px) and the distance to physics
   (canonical px) after 1, 10 and 50 steps;
+- **let go, many poses**: zero torque from 40 test start poses at rest, given with their
+  true pose and as keypoints only (the pose lifted by IK on both backends): the median of
+  the largest keypoint distance to physics after 1, 10 and 50 steps, and the mean keypoint
+  distance over the 50 steps;
 - **hold**: the shipped Reach policy told to keep the wrists where they are, from 48 test
   start poses at rest, 1 s: the median wrist drift (canonical px); and from 40 others for 5 s,
   re-planned every 50 steps from where the body is (as the studio does): the median drift
@@ -64,6 +68,23 @@ def let_go(fit: BodyFit, kw: dict, steps: int = 50) -> np.ndarray:
         _, _, _, _, info = env.step(np.zeros(14, np.float32))
         xs.append(info["keypoints"])
     return np.array(xs)
+
+
+def let_go_poses(kw: dict, with_pose: bool, starts: int = 40, steps: int = 50,
+                 seed: int = 2000) -> np.ndarray:
+    """Keypoints (starts, steps + 1, 13, 2) under zero torque from test poses at rest."""
+    env = gym.make(ENV, pool_split="test", passive=True, max_episode_steps=steps, **kw)
+    core = env.unwrapped.core
+    out = []
+    for i in range(starts):
+        env.reset(seed=seed + i)
+        x0, q0 = core.x[0].copy(), core.q_estimate[0].copy()
+        opts = {"keypoints": x0, "qpos": q0} if with_pose else {"keypoints": x0}
+        xs = [env.reset(seed=seed + i, options=opts)[1]["keypoints"]]
+        for _ in range(steps):
+            xs.append(env.step(np.zeros(14, np.float32))[4]["keypoints"])
+        out.append(xs)
+    return np.array(out)
 
 
 def hold(policy, kw: dict, starts: int = 40, seconds: int = 5, replan: bool = True,
@@ -149,6 +170,15 @@ def main() -> None:
         off = np.linalg.norm(x - p, axis=2).max(axis=1)
         print(f"| {name} | {first:.2f} / {pfirst:.2f} | {off[1]:.2f} / {off[10]:.2f} / "
               f"{off[50]:.2f} |")
+    for with_pose in (True, False):
+        d = np.linalg.norm(let_go_poses(learned, with_pose) - let_go_poses(mujoco, with_pose),
+                           axis=3)
+        big = np.median(d.max(axis=2)[:, [1, 10, 50]], axis=0)
+        given = "with their pose" if with_pose else "as keypoints only"
+        print(f"let go from 40 test poses at rest, {given}: off physics after 1 / 10 / 50 "
+              f"steps (median of the largest keypoint distance) "
+              f"{big[0]:.2f} / {big[1]:.2f} / {big[2]:.2f} px, mean keypoint distance "
+              f"{d.mean():.2f} px")
     policy = pretrained(ENV)
     short = dict(starts=HOLD_STARTS, seconds=1, seed=1000, reduce=np.mean)
     h, hp = hold(policy, learned, **short)[:, 0], hold(policy, mujoco, **short)[:, 0]
