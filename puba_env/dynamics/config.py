@@ -33,7 +33,7 @@ class ModelConfig:
     #: GRU only: h_0 also reads the start's joint angles and velocities (normalised by the
     #: joint ranges and the data's joint speeds, `PoseNormalizer`).
     pose_input: bool = False
-    #: With pose_input: h_0 works without a pose too (a "known" input column, see above).
+    #: With pose_input: h_0 works without a pose too (a "known" input column, see `model`).
     pose_optional: bool = False
     #: GRU only: the torque embedding also reads the torque that holds the start pose still
     #: (inverse dynamics of q_0, so the start's 3D pose is needed, as for pose_input).

@@ -124,11 +124,11 @@ class Windows:
 
 def still_windows(batch: tuple[torch.Tensor, ...], share: float, limit: torch.Tensor,
                   gen: torch.Generator) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
-    """The batch (x, dx, a, q, qd) with a random `share` of its windows made still, and
-    the mask (B,) of those windows: the
-    start's keypoints at every step, zero offsets and joint speeds, and the torque that holds
-    the start pose (inverse dynamics) throughout, which keeps the body exactly where it is on
-    MuJoCo. Poses whose holding torque exceeds a limit (they would sag) keep their window.
+    """The batch (x, dx, a, q, qd) with a random `share` of its windows made still, and the
+    mask (B,) of those windows. A still window has the start's keypoints at every step, zero
+    offsets and joint speeds, and the torque that holds the start pose (inverse dynamics)
+    throughout, which keeps the body exactly where it is on MuJoCo. Poses whose holding
+    torque exceeds a limit (they would sag) keep their window.
 
     Every window start of the data then also teaches the model what holding still looks
     like, over the whole pose distribution, without simulating anything."""
