@@ -34,6 +34,8 @@ def hold_model(tmp_path_factory):
     train(TrainConfig(out=str(tmp / "hold"), hold_input=True, init=str(tmp / "flat" / "best.pt"),
                       hold_share=0.3, hold_weight=5.0, **base), log=logs.append)
     assert any("holding torque" in m for m in logs)
+    from puba_env.npz_mirror import read_fresh
+    assert read_fresh(tmp / "hold" / "best.pt") is not None  # training wrote its mirror
     return tmp / "flat" / "best.pt", tmp / "hold" / "best.pt"
 
 

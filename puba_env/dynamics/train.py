@@ -5,7 +5,8 @@ chosen sources), roll the model out freely over each window (the GRU never sees 
 states after s_0) and minimise the paper's loss, MSE(x) + MSE(dx). After every epoch the same
 loss on the validation split decides the learning-rate schedule, the best checkpoint and early
 stopping. `last.pt` holds everything needed to resume (weights, optimiser, scheduler, epoch,
-best validation loss, history, time used); `best.pt` the best weights only.
+best validation loss, history, time used); `best.pt` the best weights only, with its
+torch-free mirror `best.npz` (the envs read that without importing torch).
 
 The single-step ablation (`arch="mlp"`) is trained on one-step windows (T = 1): it learns
 s_t, a_t -> dx_{t+1} and is only rolled out autoregressively at evaluation time.
@@ -150,6 +151,13 @@ def still_windows(batch: tuple[torch.Tensor, ...], share: float, limit: torch.Te
     qd[pick] = 0.0
     mask[pick] = True
     return (x, dx, a, q, qd), mask
+
+
+def save_best(payload: dict, path: Path) -> None:
+    """Write the best weights with their torch-free mirror (`puba_env.npz_mirror`), so that
+    the envs load a freshly trained model without importing torch."""
+    from puba_env.npz_mirror import write_mirror
+    write_mirror(save_atomic(payload, path), payload)
 
 
 def frame_tensors(ds: Dataset) -> dict[str, torch.Tensor]:
@@ -419,7 +427,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         if improved:
             state["best_val"] = val["val_loss"]
             state["bad_epochs"] = 0
-            save_atomic(payload(full=False), best_path)
+            save_best(payload(full=False), best_path)
         else:
             state["bad_epochs"] = int(state["bad_epochs"]) + 1
         save_atomic(payload(full=True), last_path)
@@ -439,7 +447,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
     if writer is not None:
         writer.close()
     if not best_path.is_file():  # zero epochs run (e.g. resumed a finished run)
-        save_atomic(payload(full=False), best_path)
+        save_best(payload(full=False), best_path)
     summary = {"stop_reason": stop_reason, "epochs": state["epoch"],
                "best_val": state["best_val"], "train_seconds": state["train_seconds"],
                "wall_seconds_this_run": time.monotonic() - t_start,
