@@ -70,15 +70,29 @@ def let_go(fit: BodyFit, kw: dict, steps: int = 50) -> np.ndarray:
     return np.array(xs)
 
 
+def rest_start(env, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Keypoints and joint angles of the test start pose drawn with `seed` (the envs then
+    start it at rest, from keypoints and qpos given as reset options)."""
+    env.reset(seed=seed)
+    core = env.unwrapped.core
+    return core.x[0].copy(), core.q_estimate[0].copy()
+
+
+def wrist_drift(xs: list, x0: np.ndarray, seconds: int, reduce=np.max) -> list[float]:
+    """Wrist distance from the start after each second of keypoints xs, `reduce`d over the
+    two wrists."""
+    wr = list(WRISTS)
+    return [float(reduce(np.linalg.norm(xs[50 * k][wr] - x0[wr], axis=1)))
+            for k in range(1, seconds + 1)]
+
+
 def let_go_poses(kw: dict, with_pose: bool, starts: int = 40, steps: int = 50,
                  seed: int = 2000) -> np.ndarray:
     """Keypoints (starts, steps + 1, 13, 2) under zero torque from test poses at rest."""
     env = gym.make(ENV, pool_split="test", passive=True, max_episode_steps=steps, **kw)
-    core = env.unwrapped.core
     out = []
     for i in range(starts):
-        env.reset(seed=seed + i)
-        x0, q0 = core.x[0].copy(), core.q_estimate[0].copy()
+        x0, q0 = rest_start(env, seed + i)
         opts = {"keypoints": x0, "qpos": q0} if with_pose else {"keypoints": x0}
         xs = [env.reset(seed=seed + i, options=opts)[1]["keypoints"]]
         for _ in range(steps):
@@ -97,8 +111,7 @@ def hold(policy, kw: dict, starts: int = 40, seconds: int = 5, replan: bool = Tr
     wr = list(WRISTS)
     out = []
     for i in range(starts):
-        env.reset(seed=seed + i)
-        x0, q0 = core.x[0].copy(), core.q_estimate[0].copy()
+        x0, q0 = rest_start(env, seed + i)
         opts = {"keypoints": x0, "qpos": q0, "targets": x0[wr]}
         xs = [x0]
         for t in range(steps):
@@ -112,8 +125,7 @@ def hold(policy, kw: dict, starts: int = 40, seconds: int = 5, replan: bool = Tr
                     "offsets": xs[-1] - xs[-2], "targets": x0[wr]}
             if replan and (t + 1) % 50 == 0 and core.backend.reads_pose:
                 opts["qpos"], opts["qvel"] = core.body_state(0)
-        out.append([reduce(np.linalg.norm(xs[50 * k][wr] - x0[wr], axis=1))
-                    for k in range(1, seconds + 1)])
+        out.append(wrist_drift(xs, x0, seconds, reduce))
     return np.array(out)
 
 
@@ -124,18 +136,15 @@ def held_by_torque(kw: dict, starts: int = 40, seconds: int = 5, seed: int = 200
     steps = 50 * seconds
     env = gym.make(ENV, pool_split="test", max_episode_steps=steps, **kw)
     core = env.unwrapped.core
-    wr = list(WRISTS)
     out = []
     for i in range(starts):
-        env.reset(seed=seed + i)
-        x0, q0 = core.x[0].copy(), core.q_estimate[0].copy()
+        x0, q0 = rest_start(env, seed + i)
         env.reset(seed=seed + i, options={"keypoints": x0, "qpos": q0})
         action = np.clip(holding_torque(core.agent, q0) / core.torque_limit, -1, 1)
         xs = [x0]
         for _ in range(steps):
             xs.append(env.step(action.astype(np.float32))[4]["keypoints"])
-        out.append([np.linalg.norm(xs[50 * k][wr] - x0[wr], axis=1).max()
-                    for k in range(1, seconds + 1)])
+        out.append(wrist_drift(xs, x0, seconds))
     return np.array(out)
 
 

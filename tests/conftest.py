@@ -25,6 +25,20 @@ def tiny_model(tmp_path_factory):
     return root / "run" / "best.pt"
 
 
+@pytest.fixture(scope="session")
+def toy_flat_model(tmp_path_factory):
+    """(root, train settings, checkpoint) of a 2D GRU trained one epoch on a small toy
+    dataset in root/data; tests of models that gain inputs train them from it into root."""
+    from puba_env.dynamics.toydata import make_toy_dataset
+    from puba_env.dynamics.train import TrainConfig, train
+    root = tmp_path_factory.mktemp("toy_flat")
+    data = make_toy_dataset(root / "data", episodes=12, length=30, seed=0)
+    base = dict(data=str(data), epochs=1, epoch_windows=20, window=10, batch=10,
+                progress=False, val_max_windows=8, threads=1, hidden=16, action_size=8)
+    train(TrainConfig(out=str(root / "flat"), **base))
+    return root, base, root / "flat" / "best.pt"
+
+
 @pytest.fixture()
 def write_person(tmp_path):
     """Writes the demo person, ``size`` px square, as tmp/p.png with its keypoints in PUBA's

@@ -112,3 +112,27 @@ def test_bad_arguments_are_refused(capsys):
         assert "puba-aggregate: error:" in capsys.readouterr().err
     assert main(["--data", "d", "--out", "o", "--model", "missing.pt", "--reach", "r",
                  "--track", "t", "--rounds", "1"]) == 2
+
+
+def test_a_refit_keeps_a_hold_models_inputs_and_still_windows(tmp_path, tiny_model,
+                                                              tiny_policies):
+    from puba_agents.aggregate import main
+    from puba_env.datagen.pipeline import GenerateConfig, generate
+    from puba_env.dynamics.checkpoint import load_checkpoint, save_checkpoint
+    from puba_env.dynamics.model import with_hold_input
+    ck = load_checkpoint(tiny_model)
+    hold = tmp_path / "hold.pt"
+    save_checkpoint(hold, with_hold_input(ck.model), ck.stats,
+                    train={"hold_share": 0.2, "hold_weight": 3.0})
+    data = tmp_path / "data"
+    generate(data, GenerateConfig(frames=1000, frames_per_shard=1000, seed=1), progress=False,
+             log=lambda s: None)
+    assert main(["--data", str(data), "--out", str(tmp_path / "agg"), "--rounds", "1",
+                 "--model", str(hold), "--reach", str(tiny_policies["Puba-Reach-v3"]),
+                 "--track", str(tiny_policies["Puba-Track-v3"]), "--episodes", "4",
+                 "--dyn-minutes", "0.02", "--policy-steps", "0",
+                 "--report-episodes", "2"]) == 0
+    refit = load_checkpoint(tmp_path / "agg" / "round_1" / "dyn" / "best.pt")
+    assert refit.config.hold_input
+    assert refit.payload["train"]["hold_share"] == 0.2
+    assert refit.payload["train"]["hold_weight"] == 3.0

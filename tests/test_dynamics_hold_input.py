@@ -22,21 +22,16 @@ def test_holding_torques_are_inverse_dynamics_of_a_still_pose(agent):
 
 
 @pytest.fixture(scope="module")
-def hold_model(tmp_path_factory):
-    from puba_env.dynamics.toydata import make_toy_dataset
+def hold_model(toy_flat_model):
     from puba_env.dynamics.train import TrainConfig, train
-    tmp = tmp_path_factory.mktemp("hold")
-    data = make_toy_dataset(tmp / "data", episodes=12, length=30, seed=0)
-    base = dict(data=str(data), epochs=1, epoch_windows=20, window=10, batch=10,
-                progress=False, val_max_windows=8, threads=1, hidden=16, action_size=8)
-    train(TrainConfig(out=str(tmp / "flat"), **base))
-    logs: list[str] = []
-    train(TrainConfig(out=str(tmp / "hold"), hold_input=True, init=str(tmp / "flat" / "best.pt"),
-                      hold_share=0.3, hold_weight=5.0, **base), log=logs.append)
-    assert any("holding torque" in m for m in logs)
     from puba_env.npz_mirror import read_fresh
+    tmp, base, flat = toy_flat_model
+    logs: list[str] = []
+    train(TrainConfig(out=str(tmp / "hold"), hold_input=True, init=str(flat), hold_share=0.3,
+                      hold_weight=5.0, **base), log=logs.append)
+    assert any("holding torque" in m for m in logs)
     assert read_fresh(tmp / "hold" / "best.pt") is not None  # training wrote its mirror
-    return tmp / "flat" / "best.pt", tmp / "hold" / "best.pt"
+    return flat, tmp / "hold" / "best.pt"
 
 
 def _inputs(agent, B=3, T=8, seed=0):

@@ -73,17 +73,12 @@ def test_renormalize_leaves_the_pose_columns_alone():
 
 
 @pytest.fixture(scope="module")
-def pose_model(tmp_path_factory):
-    from puba_env.dynamics.toydata import make_toy_dataset
+def pose_model(toy_flat_model):
     from puba_env.dynamics.train import TrainConfig, train
-    tmp = tmp_path_factory.mktemp("pose")
-    data = make_toy_dataset(tmp / "data", episodes=12, length=30, seed=0)
-    base = dict(data=str(data), epochs=1, epoch_windows=20, window=10, batch=10,
-                progress=False, val_max_windows=8, threads=1, hidden=16, action_size=8)
-    train(TrainConfig(out=str(tmp / "flat"), **base))
+    tmp, base, flat = toy_flat_model
     logs: list[str] = []
-    train(TrainConfig(out=str(tmp / "pose"), pose_input=True, init=str(tmp / "flat" / "best.pt"),
-                      **base), log=logs.append)
+    train(TrainConfig(out=str(tmp / "pose"), pose_input=True, init=str(flat), **base),
+          log=logs.append)
     assert any("added the 3D start pose" in m for m in logs)
     return tmp / "pose" / "best.pt"
 

@@ -229,6 +229,11 @@ class DynamicsModel:
         return (self.hidden_size,)
 
     @property
+    def reads_pose(self) -> bool:
+        """Whether `initial_hidden` reads the start's 3D pose (when it is given)."""
+        return self.pose_input or self.hold_input
+
+    @property
     def needs_pose(self) -> bool:
         """Whether `initial_hidden` must be given every start's 3D pose."""
         return (self.pose_input and not self.pose_optional) or self.hold_input

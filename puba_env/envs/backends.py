@@ -80,7 +80,7 @@ class LearnedBackend:
         from puba_env.bones import BONES, BoneProjection, load_bone_limits
         from puba_env.dynamics.inference import DynamicsModel
         self.model = DynamicsModel.load(model_path, num_threads=num_threads)
-        self.reads_pose = self.model.pose_input or self.model.hold_input
+        self.reads_pose = self.model.reads_pose
         self.h: np.ndarray | None = None
         self._dx: np.ndarray | None = None
         self._ik = None  # made on the first start given only as keypoints
