@@ -30,7 +30,7 @@ from puba_env.bones import bone_lengths, load_bone_limits
 from puba_env.envs.core import PAPER_PUSH
 from puba_env.skeleton import KEYPOINT_INDEX
 
-ENV_TASKS = {"Puba-Reach-v3": "reach", "Puba-Track-v3": "track"}
+ENV_TASKS = {"Puba-Reach-v4": "reach", "Puba-Track-v4": "track"}
 BONE_FACTOR = 1.1
 
 
@@ -223,7 +223,7 @@ def gap_report(policies: dict[str, Any], model_path=None, episodes: int = 200, s
         rec["bones_mujoco"] = bone_violation_rate(runs["mujoco"], limits)
         out["policies"][env_id] = rec
         log(f"{env_id}: {rec}")
-    env_id = "Puba-Track-v3"
+    env_id = "Puba-Track-v4"
     for name, make in (("zero", lambda: ZeroTorque()), ("ou0.2", lambda: OUTorque(0.2, seed)),
                        ("ou0.6", lambda: OUTorque(0.6, seed)),
                        ("bangbang", lambda: BangBang(seed)),
@@ -253,7 +253,7 @@ def format_report(r: dict[str, Any]) -> str:
     lines = [f"{r['episodes']} test episodes per probe, seeds {r['seed']}..", "",
              "| policy probe | learned model | MuJoCo physics |", "|---|---|---|"]
     for env_id, rec in r["policies"].items():
-        if env_id == "Puba-Reach-v3":
+        if env_id == "Puba-Reach-v4":
             lines.append(f"| Reach success | {100 * rec['learned']['success']:.1f} % | "
                          f"{100 * rec['mujoco']['success']:.1f} % |")
         lines.append(f"| {env_id.split('-')[1]} mean wrist error | "

@@ -81,7 +81,7 @@ def test_trained_hold_model_routes_agree_and_envs_feed_it(hold_model, agent):
         np.testing.assert_allclose(m.rollout(x0, dx0, a, q, qd)[0], ref.numpy(), atol=1e-8)
         with pytest.raises(ValueError, match="holds the start pose"):
             m.initial_hidden(x0, dx0)
-    env = gym.make("Puba-Reach-v3", model_path=str(path))
+    env = gym.make("Puba-Reach-v4", model_path=str(path))
     core = env.unwrapped.core
     assert core.backend.reads_pose
     env.reset(seed=0)  # a pool start: its own pose
@@ -120,3 +120,64 @@ def test_still_windows_are_what_physics_does(agent, tmp_path):
         np.testing.assert_allclose(x[i].numpy(), np.broadcast_to(agent.keypoints(q0), (11, 13, 2)),
                                    atol=1e-3)
         assert float(qd[i].abs().max()) == 0.0
+
+
+def test_a_hold_model_trained_with_pose_dropout_starts_from_keypoints_alone(hold_model, agent):
+    """Fine-tuned with pose dropout, a hold model reads no holding torque where the start
+    pose is unknown (a 2D IK guess misplaces the arms' gravity load): every route then
+    computes the embedding without W_r's term, and the envs lift no pose for it."""
+    from puba_env.dynamics.checkpoint import load_checkpoint
+    from puba_env.dynamics.inference import DynamicsModel
+    from puba_env.dynamics.model import with_optional_hold
+    from puba_env.dynamics.train import TrainConfig, train
+    hold = load_checkpoint(hold_model[1]).model.double()
+    opt = with_optional_hold(copy.deepcopy(hold))
+    assert opt.config.pose_optional and not hold.config.pose_optional
+    x0, dx0, a, q, qd = (torch.as_tensor(v) for v in _inputs(agent, seed=5))
+    unknown = q.clone()
+    unknown[1] = float("nan")
+    with torch.no_grad():
+        # The same weights: a known pose gives what the hold model gives.
+        np.testing.assert_array_equal(opt.rollout(x0, dx0, a, q, qd)[0],
+                                      hold.rollout(x0, dx0, a, q, qd)[0])
+        # An unknown one runs the embedding as if W_r were zero.
+        bare = copy.deepcopy(opt)
+        bare.fc_r.weight.zero_()
+        got = opt.rollout(x0, dx0, a, unknown, qd)[0]
+        np.testing.assert_allclose(got[1], bare.rollout(x0, dx0, a, q, qd)[0][1], atol=1e-12)
+        np.testing.assert_array_equal(got[[0, 2]], hold.rollout(x0, dx0, a, q, qd)[0][[0, 2]])
+        np.testing.assert_allclose(opt.rollout(x0, dx0, a)[0], bare.rollout(x0, dx0, a, q, qd)[0],
+                                   atol=1e-12)
+    with pytest.raises(TypeError, match="hold_input GRU"):
+        with_optional_hold(load_checkpoint(hold_model[0]).model)
+
+    tmp = hold_model[1].parent.parent
+    logs: list[str] = []
+    base = dict(data=str(tmp / "data"), epochs=1, epoch_windows=20, window=10, batch=10,
+                progress=False, val_max_windows=8, threads=1, hidden=16, action_size=8)
+    train(TrainConfig(out=str(tmp / "hold_opt"), hold_input=True, pose_dropout=0.5,
+                      init=str(hold_model[1]), hold_share=0.3, **base), log=logs.append)
+    assert any("read no holding torque" in m for m in logs)
+    path = tmp / "hold_opt" / "best.pt"
+    ck = load_checkpoint(path)
+    assert ck.config.hold_input and ck.config.pose_optional
+    x0, dx0, a, q, qd = _inputs(agent, seed=6)
+    qn = q.copy()
+    qn[0] = np.nan
+    with torch.no_grad():
+        net = ck.model.double()
+        ref = net.rollout(*(torch.as_tensor(v) for v in (x0, dx0, a, qn, qd)))[0].numpy()
+        ref2d = net.rollout(*(torch.as_tensor(v) for v in (x0, dx0, a)))[0].numpy()
+    for backend in ("numba", "numpy", "torch"):
+        m = DynamicsModel.load(path, dtype=np.float64, backend=backend)
+        assert m.reads_pose and not m.needs_pose
+        np.testing.assert_allclose(m.rollout(x0, dx0, a, qn, qd)[0], ref, atol=1e-8)
+        np.testing.assert_allclose(m.rollout(x0, dx0, a)[0], ref2d, atol=1e-8)
+    env = gym.make("Puba-Reach-v4", model_path=str(path))
+    core = env.unwrapped.core
+    env.reset(seed=1, options={"keypoints": env.reset(seed=0)[1]["keypoints"]})
+    assert core.backend._ik is None  # keypoints only: nothing lifted, no holding torque
+    np.testing.assert_allclose(core.backend.h[0, 16:], 0.0)
+    env.reset(seed=0)  # a pool start reads its pose's holding torque
+    assert float(np.abs(core.backend.h[0, 16:]).max()) > 0
+    env.close()

@@ -46,10 +46,13 @@ def test_shipped_weights_load_and_match_torch(agent):
     m32 = DynamicsModel.load(backend="numpy")
     with torch.no_grad():
         h = net.initial_hidden(*(torch.tensor(v, dtype=torch.float32) for v in (x0, dx0, q, qd)))
+        # A hold model's numpy state carries the start's holding-torque term after h.
+        hold = net.hold_embedding(torch.tensor(q, dtype=torch.float32))
         for t in range(0, 50, 7):
             a = torch.tensor(torque[:, t:t + 1], dtype=torch.float32)
-            dxn, h_next = net.rollout_normalized(h, a)
-            _, dx_np = m32.step(h[0].numpy(), a[:, 0].numpy())
+            dxn, h_next = net.rollout_normalized(h, a, hold)
+            state = h[0] if hold is None else torch.cat([h[0], hold], dim=1)
+            _, dx_np = m32.step(state.numpy(), a[:, 0].numpy())
             np.testing.assert_allclose(dx_np, (dxn[:, 0] * net.norm.dx_scale).numpy(),
                                        atol=1e-5, rtol=0)
             h = h_next

@@ -93,7 +93,7 @@ def test_the_command_prints_the_url_and_warns_off_localhost():
 @pytest.fixture(scope="module")
 def policy():
     import puba_agents
-    return puba_agents.pretrained("Puba-Reach-v3")
+    return puba_agents.pretrained("Puba-Reach-v4")
 
 
 @pytest.fixture(scope="module")

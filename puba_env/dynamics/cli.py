@@ -59,9 +59,10 @@ def _train(args: argparse.Namespace) -> int:
                       dx_loss_quantile=quantile,
                       focus_sources=tuple(args.focus_sources) if args.focus_sources else None,
                       focus_share=args.focus_share if args.focus_sources else 0.0)
-    if not 0.0 <= args.pose_dropout < 1.0 or (args.pose_dropout > 0 and not args.pose_input):
-        print(f"puba-dynamics: error: --pose-dropout must lie in [0, 1) and needs --pose-input, "
-              f"got {args.pose_dropout}", file=sys.stderr)
+    if not 0.0 <= args.pose_dropout < 1.0 or (args.pose_dropout > 0 and not (
+            args.pose_input or args.hold_input)):
+        print(f"puba-dynamics: error: --pose-dropout must lie in [0, 1) and needs --pose-input "
+              f"or --hold-input, got {args.pose_dropout}", file=sys.stderr)
         return 2
     if not 0.0 <= args.focus_share < 1.0:
         print(f"puba-dynamics: error: --focus-share must lie in [0, 1), got "
@@ -187,8 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="GRU: h_0 also reads the start's joint angles and velocities; a 2D "
                         "--init model gains them with zero weights")
     t.add_argument("--pose-dropout", type=float, default=0.0,
-                   help="with --pose-input: share of windows trained without their 3D pose, "
-                        "so that the model also starts from keypoints alone")
+                   help="with --pose-input or --hold-input: share of windows trained "
+                        "without their 3D pose, so that the model also starts from keypoints "
+                        "alone")
     t.set_defaults(func=_train)
 
     e = sub.add_parser("eval", help="the paper's ablation evaluation (synthetic/mocap/idle)")

@@ -33,10 +33,12 @@ class ModelConfig:
     #: GRU only: h_0 also reads the start's joint angles and velocities (normalised by the
     #: joint ranges and the data's joint speeds, `PoseNormalizer`).
     pose_input: bool = False
-    #: With pose_input: h_0 works without a pose too (a "known" input column, see `model`).
+    #: With pose_input or hold_input: the model also starts without a 3D pose (trained with
+    #: pose dropout): a pose_input model's h_0 has a "known" input column, and a hold_input
+    #: model reads no holding torque for such a start (see `model`).
     pose_optional: bool = False
     #: GRU only: the torque embedding also reads the torque that holds the start pose still
-    #: (inverse dynamics of q_0, so the start's 3D pose is needed, as for pose_input).
+    #: (inverse dynamics of q_0, so the start's 3D pose is needed unless pose_optional).
     hold_input: bool = False
 
     def __post_init__(self) -> None:
@@ -50,12 +52,10 @@ class ModelConfig:
             raise ValueError(f"action_size must be >= 0, got {self.action_size}")
         if self.pose_input and self.arch != "gru":
             raise ValueError("pose_input applies to the GRU model only")
-        if self.pose_optional and not self.pose_input:
-            raise ValueError("pose_optional needs pose_input")
-        if self.hold_input and (self.arch != "gru" or self.num_layers != 1
-                                or self.pose_optional):
-            raise ValueError("hold_input applies to the one-layer GRU model without "
-                             "pose_optional (it needs every start's pose)")
+        if self.pose_optional and not (self.pose_input or self.hold_input):
+            raise ValueError("pose_optional needs pose_input or hold_input")
+        if self.hold_input and (self.arch != "gru" or self.num_layers != 1):
+            raise ValueError("hold_input applies to the one-layer GRU model")
 
     @property
     def embed_size(self) -> int:

@@ -236,7 +236,7 @@ class DynamicsModel:
     @property
     def needs_pose(self) -> bool:
         """Whether `initial_hidden` must be given every start's 3D pose."""
-        return (self.pose_input and not self.pose_optional) or self.hold_input
+        return (self.pose_input or self.hold_input) and not self.pose_optional
 
     def initial_hidden(self, x0: np.ndarray, dx0: np.ndarray, qpos0: np.ndarray | None = None,
                        qvel0: np.ndarray | None = None) -> np.ndarray:
@@ -280,15 +280,20 @@ class DynamicsModel:
     def _hold_term(self, qpos0: np.ndarray | None, batch: int) -> np.ndarray:
         from puba_env.agent import shared_agent
         from puba_env.inverse_dynamics import holding_torques
+        # A pose_optional model reads no holding torque where the pose is not known.
         if qpos0 is None:
+            if self.pose_optional:
+                return np.zeros((batch, self._Wr.shape[1]), dtype=self.dtype)
             raise ValueError("this model reads the torque that holds the start pose: pass "
                              "qpos0 (B, num_dofs), e.g. from puba_env.ik")
         q = self._as(qpos0, (self.num_dofs,), "qpos0")
-        if len(q) != batch or not np.isfinite(q).all():
+        known = np.isfinite(q).all(axis=1)
+        if len(q) != batch or not (self.pose_optional or known.all()):
             raise ValueError(f"qpos0 must be finite with {batch} rows, got {q.shape}")
-        tau = holding_torques(shared_agent(), q.astype(np.float64)) if batch else q
+        q = np.where(known[:, None], q, 0.0).astype(np.float64)
+        tau = holding_torques(shared_agent(), q) if batch else q
         tau = np.clip(tau, -self._limit, self._limit).astype(self.dtype)
-        return tau @ self._Wr + self._br
+        return (tau @ self._Wr + self._br) * known[:, None]
 
     def step(self, h: np.ndarray, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One step: hidden (B, ...) and torque (B, D) N·m -> new hidden, dx (B, K, 2) px."""

@@ -28,6 +28,9 @@ pose still, tau_hold(q_0) (MuJoCo's inverse dynamics of the proxy body at rest i
 
 A still body is one whose torque is its holding torque, a nonlinear function of its pose that
 a 2D model must otherwise work out from x_0 alone to the precision that keeps a pose still.
+With `pose_optional` (pose dropout in training) a start without a known 3D pose reads no
+holding torque, W_r tau_hold = 0: a pose that 2D IK guesses from keypoints misplaces the
+arms' depth, and with it their gravity load, by as much as the load itself.
 
 The recurrence never sees its own predictions, so a "free rollout" of a window is one call of
 `torch.nn.GRU` over the whole torque sequence; that is what makes multi-step training cheap.
@@ -174,13 +177,18 @@ class GRUDynamics(DynamicsNet):
         the proxy body; no gradient flows into it)."""
         if not self.config.hold_input:
             return None
-        if qpos0 is None or not bool(torch.isfinite(qpos0).all()):
+        optional = self.config.pose_optional
+        if qpos0 is None and optional:
+            return None
+        if qpos0 is None or not (optional or bool(torch.isfinite(qpos0).all())):
             raise ValueError("this model reads the torque that holds the start pose: pass "
                              "finite qpos0 (B, num_dofs)")
         from puba_env.agent import shared_agent
         from puba_env.inverse_dynamics import holding_torques
-        tau = holding_torques(shared_agent(), qpos0.detach().cpu().double().numpy())
-        return self.fc_r(self.norm.torque_in(torch.as_tensor(tau, dtype=self.fc_r.weight.dtype)))
+        known = torch.isfinite(qpos0).all(dim=1)
+        q = torch.where(known[:, None], qpos0, 0.0).detach().cpu().double().numpy()
+        tau = torch.as_tensor(holding_torques(shared_agent(), q), dtype=self.fc_r.weight.dtype)
+        return self.fc_r(self.norm.torque_in(tau)) * known[:, None].to(tau.dtype)
 
     def initial_hidden(self, x0: torch.Tensor, dx0: torch.Tensor,
                        qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None
@@ -490,3 +498,18 @@ __all__ = ["ARCHS", "ModelConfig", "NormStats", "Normalizer", "PoseNormalizer", 
            "GRUDynamics", "MLPDynamics", "build_model", "count_parameters", "rollout_loss",
            "bone_excess", "random_torques", "renormalize", "widen", "with_pose_input",
            "with_hold_input"]
+
+
+def with_optional_hold(model: GRUDynamics) -> GRUDynamics:
+    """The `hold_input` GRU `model` (without a pose block) as a `pose_optional` one: the same
+    weights, and starts without a known pose read no holding torque; for fine-tuning with
+    pose dropout."""
+    c = model.config
+    if not isinstance(model, GRUDynamics) or not c.hold_input or c.pose_input:
+        raise TypeError("with_optional_hold applies to a hold_input GRU without pose_input")
+    if c.pose_optional:
+        return model
+    from dataclasses import replace
+    new = GRUDynamics(replace(c, pose_optional=True)).to(model.fc_a.weight.dtype)
+    new.load_state_dict(model.state_dict())
+    return new

@@ -31,6 +31,7 @@ from puba_env.dynamics.checkpoint import (CheckpointError, load_checkpoint, make
 from puba_env.dynamics.model import (DynamicsNet, ModelConfig, NormStats, build_model,
                                      count_parameters, random_torques, renormalize,
                                      rollout_loss, widen, with_hold_input,
+                                     with_optional_hold,
                                      with_pose_input)
 
 
@@ -274,9 +275,10 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
     if not 0.0 <= cfg.hold_share < 1.0 or cfg.hold_weight <= 0:
         raise ValueError(f"hold_share must lie in [0, 1) and hold_weight be positive, got "
                          f"{cfg.hold_share} and {cfg.hold_weight}")
-    if cfg.pose_dropout > 0 and not (cfg.pose_input and cfg.pose_dropout < 1):
-        raise ValueError(f"pose_dropout must lie in [0, 1) and needs pose_input, got "
-                         f"{cfg.pose_dropout}")
+    if cfg.pose_dropout > 0 and not ((cfg.pose_input or cfg.hold_input)
+                                     and cfg.pose_dropout < 1):
+        raise ValueError(f"pose_dropout must lie in [0, 1) and needs pose_input or "
+                         f"hold_input, got {cfg.pose_dropout}")
     norm = NormStats.from_stats(ds.stats, agent.torque_limit,
                                 image_size=(agent.camera.width, agent.camera.height))
     last_path, best_path = out / "last.pt", out / "best.pt"
@@ -294,6 +296,11 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
             model = with_hold_input(model)
             log(f"{cfg.init}: added the start's holding torque to the torque embedding's "
                 f"inputs (zero weights)")
+        if mcfg.hold_input and mcfg.pose_optional and not mcfg.pose_input \
+                and not model.config.pose_optional:
+            # Without a pose block, whether the pose is optional changes no weight.
+            model = with_optional_hold(model)
+            log(f"{cfg.init}: starts without a 3D pose read no holding torque")
         if model.config != mcfg:
             # A larger hidden state or torque embedding starts from the smaller trained model.
             try:

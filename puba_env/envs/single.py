@@ -1,4 +1,4 @@
-"""`Puba-Reach-v3` and `Puba-Track-v3`: the Gymnasium environments (one env each).
+"""`Puba-Reach-v4` and `Puba-Track-v4`: the Gymnasium environments (one env each).
 
 The classes here are thin: all state and arithmetic live in `puba_env.envs.core.PubaCore`
 with B = 1, which the native vector env and the SB3 adapter share.
@@ -124,6 +124,13 @@ _COMMON_DOC = """
 
     ## Version history
 
+    * v4: a dynamics model whose torque embedding also reads the torque that holds the start
+      pose still (MuJoCo's inverse dynamics of the pool's pose, or of reset option `qpos`;
+      a start given as keypoints alone reads none), fine-tuned from v3's on starts at rest
+      and windows held still by that torque. Held by it a pose drifts 2.3 px in a second
+      instead of 6.0, Reach succeeds on the model in 73 % of the test episodes instead of
+      63.5 % (see the README). Spaces, rewards, start poses and policies are v3's; scores are
+      not comparable, so older ids raise `DeprecatedEnv`.
     * v3: a wider dynamics model (GRU hidden 128 and torque embedding 64, 85,594
       parameters, against 96 and 48): v2's model widened without changing what it computed,
       then trained 45 min more on v2's data (the coverage data and the policies' rollouts of
@@ -163,7 +170,7 @@ class PubaEnv(gym.Env):
         if goal_obs and not issubclass(cls, _GoalEnvMixin):
             if cls.task_name != "reach":
                 # A goal that moves every step cannot be relabelled by HER.
-                raise ValueError("goal_obs=True is for Puba-Reach-v3; Track's goal changes "
+                raise ValueError("goal_obs=True is for Puba-Reach-v4; Track's goal changes "
                                  "every step")
             cls = _goal_variant(cls)
         return super().__new__(cls)
@@ -365,19 +372,19 @@ def _set_backend_state(backend, state: dict) -> None:
 
 
 class PubaReachEnv(PubaEnv):
-    __doc__ = ("Puba-Reach-v3: move both wrists to two target points of the image.\n"
+    __doc__ = ("Puba-Reach-v4: move both wrists to two target points of the image.\n"
                + _COMMON_DOC.format(width=256, height=256, obs_dim=56, goal_rows=_REACH_GOAL))
     task_name = "reach"
 
 
 class PubaTrackEnv(PubaEnv):
-    __doc__ = ("Puba-Track-v3: follow one target point per step with each wrist.\n"
+    __doc__ = ("Puba-Track-v4: follow one target point per step with each wrist.\n"
                + _COMMON_DOC.format(width=256, height=256, obs_dim=56 + 4 * PREVIEW,
                                     goal_rows=_TRACK_GOAL.format(preview=PREVIEW)))
     task_name = "track"
 
 
 class PubaReachGoalEnv(_GoalEnvMixin, PubaReachEnv):
-    """`Puba-Reach-v3` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
+    """`Puba-Reach-v4` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
 
 
