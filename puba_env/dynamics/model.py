@@ -410,6 +410,21 @@ def with_hold_input(model: GRUDynamics) -> GRUDynamics:
     return new
 
 
+def with_optional_hold(model: GRUDynamics) -> GRUDynamics:
+    """The `hold_input` GRU `model` (without a pose block) as a `pose_optional` one: the same
+    weights, and starts without a known pose read no holding torque; for fine-tuning with
+    pose dropout."""
+    c = model.config
+    if not isinstance(model, GRUDynamics) or not c.hold_input or c.pose_input:
+        raise TypeError("with_optional_hold applies to a hold_input GRU without pose_input")
+    if c.pose_optional:
+        return model
+    from dataclasses import replace
+    new = GRUDynamics(replace(c, pose_optional=True)).to(model.fc_a.weight.dtype)
+    new.load_state_dict(model.state_dict())
+    return new
+
+
 def build_model(config: ModelConfig, norm: NormStats | None = None) -> DynamicsNet:
     """A fresh model of the given architecture, with normalisation constants if given."""
     model: DynamicsNet = GRUDynamics(config) if config.arch == "gru" else MLPDynamics(config)
@@ -497,19 +512,5 @@ def rollout_loss(model: DynamicsNet, x: torch.Tensor, dx: torch.Tensor, torque: 
 __all__ = ["ARCHS", "ModelConfig", "NormStats", "Normalizer", "PoseNormalizer", "DynamicsNet",
            "GRUDynamics", "MLPDynamics", "build_model", "count_parameters", "rollout_loss",
            "bone_excess", "random_torques", "renormalize", "widen", "with_pose_input",
-           "with_hold_input"]
+           "with_hold_input", "with_optional_hold"]
 
-
-def with_optional_hold(model: GRUDynamics) -> GRUDynamics:
-    """The `hold_input` GRU `model` (without a pose block) as a `pose_optional` one: the same
-    weights, and starts without a known pose read no holding torque; for fine-tuning with
-    pose dropout."""
-    c = model.config
-    if not isinstance(model, GRUDynamics) or not c.hold_input or c.pose_input:
-        raise TypeError("with_optional_hold applies to a hold_input GRU without pose_input")
-    if c.pose_optional:
-        return model
-    from dataclasses import replace
-    new = GRUDynamics(replace(c, pose_optional=True)).to(model.fc_a.weight.dtype)
-    new.load_state_dict(model.state_dict())
-    return new
