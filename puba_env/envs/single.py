@@ -82,9 +82,11 @@ _COMMON_DOC = """
     keypoints' motion in the last step, say how they are moving (a re-plan in mid-motion;
     MuJoCo lifts both to joint angles and velocities); `"qpos"` (14,) rad and `"qvel"`
     (14,) rad/s: the start's 3D pose (the keypoints default to its projection, the offsets to
-    its motion over the last step; MuJoCo and a `pose_input` model read it, and without it
-    lift the keypoints by 2D IK); `"targets"`: see below; and `"pushes"`: a list of push
-    dicts replacing the configured schedule for that episode.
+    its motion over the last step; MuJoCo reads it, and so does the shipped model, whose
+    torque embedding reads the torque that holds that pose still: given keypoints alone,
+    MuJoCo lifts them by 2D IK and the shipped model reads no holding torque, while a model
+    that needs the pose gets it lifted); `"targets"`: see below; and `"pushes"`: a list of
+    push dicts replacing the configured schedule for that episode.
 
     ## Episode end
 
