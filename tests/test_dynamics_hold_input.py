@@ -122,7 +122,8 @@ def test_still_windows_are_what_physics_does(agent, tmp_path):
         assert float(qd[i].abs().max()) == 0.0
 
 
-def test_a_hold_model_trained_with_pose_dropout_starts_from_keypoints_alone(hold_model, agent):
+def test_a_hold_model_trained_with_pose_dropout_starts_from_keypoints_alone(hold_model, agent,
+                                                                          toy_flat_model):
     """Fine-tuned with pose dropout, a hold model reads no holding torque where the start
     pose is unknown (a 2D IK guess misplaces the arms' gravity load): every route then
     computes the embedding without W_r's term, and the envs lift no pose for it."""
@@ -151,10 +152,8 @@ def test_a_hold_model_trained_with_pose_dropout_starts_from_keypoints_alone(hold
     with pytest.raises(TypeError, match="hold_input GRU"):
         with_optional_hold(load_checkpoint(hold_model[0]).model)
 
-    tmp = hold_model[1].parent.parent
+    tmp, base, _ = toy_flat_model
     logs: list[str] = []
-    base = dict(data=str(tmp / "data"), epochs=1, epoch_windows=20, window=10, batch=10,
-                progress=False, val_max_windows=8, threads=1, hidden=16, action_size=8)
     train(TrainConfig(out=str(tmp / "hold_opt"), hold_input=True, pose_dropout=0.5,
                       init=str(hold_model[1]), hold_share=0.3, **base), log=logs.append)
     assert any("read no holding torque" in m for m in logs)
@@ -181,3 +180,17 @@ def test_a_hold_model_trained_with_pose_dropout_starts_from_keypoints_alone(hold
     env.reset(seed=0)  # a pool start reads its pose's holding torque
     assert float(np.abs(core.backend.h[0, 16:]).max()) > 0
     env.close()
+
+
+def test_fine_tuning_a_model_that_starts_without_a_pose_needs_pose_dropout(hold_model,
+                                                                          toy_flat_model):
+    """Training on from a pose_optional model without pose dropout would drop the start it
+    serves from keypoints alone: refused with the reason, before any epoch."""
+    from puba_env.dynamics.train import TrainConfig, train
+    tmp, base, _ = toy_flat_model
+    train(TrainConfig(out=str(tmp / "opt_init"), hold_input=True, pose_dropout=0.5,
+                      init=str(hold_model[1]), **base))
+    with pytest.raises(ValueError, match="--pose-dropout"):
+        train(TrainConfig(out=str(tmp / "refused"), hold_input=True,
+                          init=str(tmp / "opt_init" / "best.pt"), **base))
+    assert not (tmp / "refused" / "best.pt").exists()

@@ -241,8 +241,9 @@ class DynamicsModel:
     def initial_hidden(self, x0: np.ndarray, dx0: np.ndarray, qpos0: np.ndarray | None = None,
                        qvel0: np.ndarray | None = None) -> np.ndarray:
         """Hidden state from start keypoints and offsets, both (B, K, 2) in pixels, and for a
-        `pose_input` model the start's joint angles (B, D) rad and velocities (B, D) rad/s
-        (other models ignore them)."""
+        `pose_input` model the start's joint angles (B, D) rad and velocities (B, D) rad/s; a
+        `hold_input` model reads the holding torque of qpos0 (a `pose_optional` one none
+        without it, or for its NaN rows); other models ignore them."""
         K = self.num_keypoints
         x0 = self._as(x0, (K, 2), "x0")
         dx0 = self._as(dx0, (K, 2), "dx0")
@@ -288,8 +289,11 @@ class DynamicsModel:
                              "qpos0 (B, num_dofs), e.g. from puba_env.ik")
         q = self._as(qpos0, (self.num_dofs,), "qpos0")
         known = np.isfinite(q).all(axis=1)
-        if len(q) != batch or not (self.pose_optional or known.all()):
-            raise ValueError(f"qpos0 must be finite with {batch} rows, got {q.shape}")
+        if len(q) != batch:
+            raise ValueError(f"qpos0 must have {batch} rows, got {q.shape}")
+        if not (self.pose_optional or known.all()):
+            raise ValueError("qpos0 must be finite for this model (it has no start without a "
+                             "pose; see pose_optional)")
         q = np.where(known[:, None], q, 0.0).astype(np.float64)
         tau = holding_torques(shared_agent(), q) if batch else q
         tau = np.clip(tau, -self._limit, self._limit).astype(self.dtype)

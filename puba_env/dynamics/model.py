@@ -138,7 +138,8 @@ class DynamicsNet(nn.Module):
         """Predict states 1..T from s_0 and torques a_0..a_{T-1}.
 
         x0, dx0: (B, K, 2) px; torque: (B, T, D) N·m; qpos0, qvel0: (B, D) rad, rad/s, the
-        start's 3D pose (read by `pose_input` models, required there, ignored otherwise).
+        start's 3D pose (read by `pose_input` and `hold_input` models, required there unless
+        `pose_optional`, ignored otherwise).
         Returns x, dx of shape (B, T, K, 2) px.
         """
         raise NotImplementedError
@@ -174,7 +175,8 @@ class GRUDynamics(DynamicsNet):
     def hold_embedding(self, qpos0: torch.Tensor | None) -> torch.Tensor | None:
         """W_r n(tau_hold(q_0)) (B, E) of a `hold_input` model (None for others), where
         tau_hold is the torque that holds the start pose still (MuJoCo's inverse dynamics of
-        the proxy body; no gradient flows into it)."""
+        the proxy body; no gradient flows into it). A `pose_optional` model reads none for
+        rows with a non-finite pose, and none at all (None) without qpos0."""
         if not self.config.hold_input:
             return None
         optional = self.config.pose_optional
@@ -288,7 +290,10 @@ def renormalize(model: GRUDynamics, norm: NormStats) -> None:
     """Give a trained GRU new normalisation constants (e.g. a wider dataset's) and adjust its
     input and output layers so that it computes the same function as before: exactly for
     the inputs (they enter linearly), to first order for the offsets read out through tanh.
-    Fine-tuning from it then starts where the old model was."""
+    Fine-tuning from it then starts where the old model was. (A `pose_optional` hold model
+    is exact for starts with a pose; for those without, which read no holding torque, the
+    embedding moves by W_r (m1 - m0) / s0 when the torque mean moves, as fc_r has no bias
+    to take that shift for the known starts alone.)"""
     if not isinstance(model, GRUDynamics):
         raise TypeError("renormalize applies to the GRU model")
     old = model.norm.get()

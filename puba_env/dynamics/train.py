@@ -84,8 +84,9 @@ class TrainConfig:
     #: GRU only: h_0 also reads the start's joint angles and velocities (`ModelConfig`); a
     #: 2D `init` model gains the inputs with zero weights, so it starts as it was.
     pose_input: bool = False
-    #: With pose_input: this share of every batch's windows starts without its 3D pose, so
-    #: the model (then `pose_optional`) also learns the 2D-only start it gets from keypoints.
+    #: With pose_input or hold_input: this share of every batch's windows starts without its
+    #: 3D pose, so the model (then `pose_optional`) also learns the 2D-only start it gets
+    #: from keypoints (a hold model reads no holding torque there).
     pose_dropout: float = 0.0
     #: GRU only: the torque embedding also reads the torque that holds the start pose
     #: (`ModelConfig.hold_input`); a model without it gains it with zero weights.
@@ -296,6 +297,10 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
             model = with_hold_input(model)
             log(f"{cfg.init}: added the start's holding torque to the torque embedding's "
                 f"inputs (zero weights)")
+        if init.config.pose_optional and not mcfg.pose_optional:
+            raise ValueError(f"{cfg.init} also starts without a 3D pose (pose_optional); "
+                             f"fine-tune it with pose dropout (--pose-dropout P > 0) to keep "
+                             f"that start")
         if mcfg.hold_input and mcfg.pose_optional and not mcfg.pose_input \
                 and not model.config.pose_optional:
             # Without a pose block, whether the pose is optional changes no weight.
