@@ -7,7 +7,8 @@ Every figure is printed beside MuJoCo physics from the same fitted start:
   chest: the first step's largest keypoint motion (photo px) and the distance to physics
   (canonical px) after 1, 10 and 50 steps;
 - **let go, many poses**: zero torque from 40 test start poses at rest, given with their
-  true pose and as keypoints only (the pose lifted by IK on both backends): the median of
+  true pose and as keypoints only (MuJoCo lifts the pose by IK, the learned model takes
+  the start as its backend does: v4's reads no holding torque then): the median of
   the largest keypoint distance to physics after 1, 10 and 50 steps, and the mean keypoint
   distance over the 50 steps;
 - **hold**: the shipped Reach policy told to keep the wrists where they are, from 48 test

@@ -295,7 +295,7 @@ class DynamicsModel:
             raise ValueError("qpos0 must be finite for this model (it has no start without a "
                              "pose; see pose_optional)")
         q = np.where(known[:, None], q, 0.0).astype(np.float64)
-        tau = holding_torques(shared_agent(), q) if batch else q
+        tau = holding_torques(shared_agent(), q)
         tau = np.clip(tau, -self._limit, self._limit).astype(self.dtype)
         return (tau @ self._Wr + self._br) * known[:, None]
 

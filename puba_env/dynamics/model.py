@@ -45,6 +45,8 @@ exactly the same transforms. Public methods take and return pixels and N·m.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 from torch import nn
@@ -403,16 +405,7 @@ def with_hold_input(model: GRUDynamics) -> GRUDynamics:
         raise TypeError("with_hold_input applies to the GRU model")
     if model.config.hold_input:
         return model
-    from dataclasses import replace
-    new = GRUDynamics(replace(model.config, hold_input=True)).to(model.fc_a.weight.dtype)
-    src = model.state_dict()
-    with torch.no_grad():
-        for name, p in new.state_dict().items():
-            if name in src:
-                p.copy_(src[name])
-            else:
-                p.zero_()
-    return new
+    return _rebuilt(model, hold_input=True)
 
 
 def with_optional_hold(model: GRUDynamics) -> GRUDynamics:
@@ -424,9 +417,21 @@ def with_optional_hold(model: GRUDynamics) -> GRUDynamics:
         raise TypeError("with_optional_hold applies to a hold_input GRU without pose_input")
     if c.pose_optional:
         return model
+    return _rebuilt(model, pose_optional=True)
+
+
+def _rebuilt(model: GRUDynamics, **changes: Any) -> GRUDynamics:
+    """A GRU with `model`'s config changed by `changes`, its weights copied where the names
+    match and zero where they are new."""
     from dataclasses import replace
-    new = GRUDynamics(replace(c, pose_optional=True)).to(model.fc_a.weight.dtype)
-    new.load_state_dict(model.state_dict())
+    new = GRUDynamics(replace(model.config, **changes)).to(model.fc_a.weight.dtype)
+    src = model.state_dict()
+    with torch.no_grad():
+        for name, p in new.state_dict().items():
+            if name in src:
+                p.copy_(src[name])
+            else:
+                p.zero_()
     return new
 
 

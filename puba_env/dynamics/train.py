@@ -286,6 +286,10 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
     pose_norm_known = False  # from an init model that already reads the pose
     if cfg.init and not (cfg.resume and last_path.is_file()):
         init = load_checkpoint(cfg.init)
+        if init.config.pose_optional and not mcfg.pose_optional:
+            raise ValueError(f"{cfg.init} also starts without a 3D pose (pose_optional); "
+                             f"fine-tune it with pose dropout (--pose-dropout P > 0) to keep "
+                             f"that start")
         pose_norm_known = init.config.pose_input
         model = init.model
         if mcfg.pose_input and (not init.config.pose_input or
@@ -297,10 +301,6 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
             model = with_hold_input(model)
             log(f"{cfg.init}: added the start's holding torque to the torque embedding's "
                 f"inputs (zero weights)")
-        if init.config.pose_optional and not mcfg.pose_optional:
-            raise ValueError(f"{cfg.init} also starts without a 3D pose (pose_optional); "
-                             f"fine-tune it with pose dropout (--pose-dropout P > 0) to keep "
-                             f"that start")
         if mcfg.hold_input and mcfg.pose_optional and not mcfg.pose_input \
                 and not model.config.pose_optional:
             # Without a pose block, whether the pose is optional changes no weight.
