@@ -235,20 +235,32 @@ class GRUDynamics(DynamicsNet):
                            ) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalised offsets (B, T, K, 2) in [-1, 1] and the final hidden state; `hold`
         (B, E) is a `hold_input` model's `hold_embedding`."""
+        dxn, _, h_last = self._run(h0, torque, hold)
+        return dxn, h_last
+
+    def _run(self, h0: torch.Tensor, torque: torch.Tensor, hold: torch.Tensor | None
+             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         pre = self.fc_a(self.norm.torque_in(torque))
         e = torch.tanh(pre if hold is None else pre + hold[:, None])
         hs, h_last = self.gru(e, h0)
         dxn = torch.tanh(self.fc_dx(hs))
-        return dxn.reshape(hs.shape[0], hs.shape[1], self.config.num_keypoints, 2), h_last
+        return dxn.reshape(hs.shape[0], hs.shape[1], self.config.num_keypoints, 2), hs, h_last
+
+    def rollout_states(self, x0: torch.Tensor, dx0: torch.Tensor, torque: torch.Tensor,
+                       qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """`rollout`, plus the last GRU layer's hidden state after each step (B, T, H)."""
+        self._check(x0, dx0, torque)
+        dxn, hs, _ = self._run(self.initial_hidden(x0, dx0, qpos0, qvel0), torque,
+                               self.hold_embedding(qpos0))
+        dx = dxn * self.norm.dx_scale
+        return x0.unsqueeze(1) + torch.cumsum(dx, dim=1), dx, hs
 
     def rollout(self, x0: torch.Tensor, dx0: torch.Tensor, torque: torch.Tensor,
                 qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        self._check(x0, dx0, torque)
-        dxn, _ = self.rollout_normalized(self.initial_hidden(x0, dx0, qpos0, qvel0), torque,
-                                         self.hold_embedding(qpos0))
-        dx = dxn * self.norm.dx_scale
-        return x0.unsqueeze(1) + torch.cumsum(dx, dim=1), dx
+        x, dx, _ = self.rollout_states(x0, dx0, torque, qpos0, qvel0)
+        return x, dx
 
 
 class MLPDynamics(DynamicsNet):
@@ -478,7 +490,9 @@ def rollout_loss(model: DynamicsNet, x: torch.Tensor, dx: torch.Tensor, torque: 
                  probe_torque: torch.Tensor | None = None,
                  dx_loss_scale: torch.Tensor | None = None,
                  qpos0: torch.Tensor | None = None, qvel0: torch.Tensor | None = None,
-                 weights: torch.Tensor | None = None
+                 weights: torch.Tensor | None = None,
+                 pose_head: nn.Module | None = None, pose_target: torch.Tensor | None = None,
+                 pose_weight: float = 0.0
                  ) -> tuple[torch.Tensor, dict[str, float]]:
     """The paper's loss: MSE of keypoints plus MSE of offsets over a free rollout.
 
@@ -497,8 +511,18 @@ def rollout_loss(model: DynamicsNet, x: torch.Tensor, dx: torch.Tensor, torque: 
     torque may stretch a bone), which covers torques that the data does not.
 
     `weights` (B,) weighs the windows' keypoint and offset terms (relative to their mean).
+
+    With `pose_head` (a GRU's training-only read-out, H -> D), `pose_target` (B, T, D) the
+    normalised joint angles after each step and `pose_weight` > 0, the hidden state must
+    also tell the 3D pose: MSE of the read-out of every step's hidden state, times the weight.
     """
-    xp, dxp = model.rollout(x[:, 0], dx[:, 0], torque, qpos0, qvel0)
+    aux = pose_head is not None and pose_weight > 0
+    if aux:
+        if not isinstance(model, GRUDynamics) or pose_target is None:
+            raise ValueError("the pose read-out needs a GRU model and pose_target (B, T, D)")
+        xp, dxp, hs = model.rollout_states(x[:, 0], dx[:, 0], torque, qpos0, qvel0)
+    else:
+        xp, dxp = model.rollout(x[:, 0], dx[:, 0], torque, qpos0, qvel0)
     n = model.norm
     w = 1.0 if weights is None else (weights / weights.mean()).reshape(-1, 1, 1, 1)
     lx = (w * ((xp - x[:, 1:]) / n.loss_x_scale) ** 2).mean()
@@ -506,6 +530,10 @@ def rollout_loss(model: DynamicsNet, x: torch.Tensor, dx: torch.Tensor, torque: 
            ** 2).mean()
     loss = lx + ldx
     parts = {"loss_x": float(lx.detach()), "loss_dx": float(ldx.detach())}
+    if aux:
+        lq = ((pose_head(hs) - pose_target) ** 2).mean()
+        loss = loss + pose_weight * lq
+        parts["loss_pose"] = float(lq.detach())
     if bone_max is not None and bone_weight > 0:
         lb = bone_excess(xp, bone_max)
         if probe_torque is not None:

@@ -98,6 +98,10 @@ class TrainConfig:
     #: pixels is a small error beside the data's violent windows, but it is all a still
     #: body shows.
     hold_weight: float = 1.0
+    #: GRU only: weight of an auxiliary loss that makes the hidden state tell the body's 3D
+    #: pose after every step (a linear read-out of it, trained with the model and not part
+    #: of the shipped model, so the envs' step is unchanged). 0: off.
+    pose_aux_weight: float = 0.0
 
     @property
     def train_window(self) -> int:
@@ -123,6 +127,27 @@ class Windows:
         f = self.frames
         s = rows[:, 0]
         return f["x"][rows], f["dx"][rows], f["a"][rows[:, :-1]], f["qpos"][s], f["qvel"][s]
+
+    def poses(self, idx: torch.Tensor) -> torch.Tensor:
+        """Joint angles (n, T, D) after each step of the windows."""
+        return self.frames["qpos"][self.starts[idx][:, None] + self.offsets[1:]]
+
+
+class PoseReadout(torch.nn.Module):
+    """The auxiliary read-out of `TrainConfig.pose_aux_weight`: the GRU's hidden state to the
+    joint angles, each scaled to [-1, 1] over its range."""
+
+    def __init__(self, hidden: int, lower: np.ndarray, upper: np.ndarray) -> None:
+        super().__init__()
+        self.fc = torch.nn.Linear(hidden, len(lower))
+        self.register_buffer("q_mid", torch.as_tensor((lower + upper) / 2, dtype=torch.float32))
+        self.register_buffer("q_half", torch.as_tensor((upper - lower) / 2, dtype=torch.float32))
+
+    def target(self, qpos: torch.Tensor) -> torch.Tensor:
+        return (qpos - self.q_mid) / self.q_half
+
+    def forward(self, hs: torch.Tensor) -> torch.Tensor:
+        return self.fc(hs)
 
 
 def still_windows(batch: tuple[torch.Tensor, ...], share: float, limit: torch.Tensor,
@@ -153,6 +178,24 @@ def still_windows(batch: tuple[torch.Tensor, ...], share: float, limit: torch.Te
     qd[pick] = 0.0
     mask[pick] = True
     return (x, dx, a, q, qd), mask
+
+
+@torch.no_grad()
+def fit_readout(readout: PoseReadout, model: DynamicsNet, windows: Windows, seed: int,
+                n: int = 2048) -> float:
+    """Least-squares fit of the read-out to the model's hidden states over `n` random
+    windows (ridge 1e-3); returns its mean squared error there."""
+    gen = torch.Generator().manual_seed(seed)
+    idx = torch.randperm(len(windows), generator=gen)[:n]
+    x, dx, a, q, qd = windows.batch(idx)
+    _, _, hs = model.rollout_states(x[:, 0], dx[:, 0], a, q, qd)
+    H = hs.reshape(-1, hs.shape[-1]).double()
+    Y = readout.target(windows.poses(idx)).reshape(-1, readout.fc.out_features).double()
+    A = torch.cat([H, torch.ones(len(H), 1, dtype=H.dtype)], dim=1)
+    W = torch.linalg.solve(A.T @ A + 1e-3 * torch.eye(A.shape[1], dtype=H.dtype), A.T @ Y)
+    readout.fc.weight.copy_(W[:-1].T.float())
+    readout.fc.bias.copy_(W[-1].float())
+    return float(((A @ W - Y) ** 2).mean())
 
 
 def save_best(payload: dict, path: Path) -> None:
@@ -330,7 +373,19 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         bone_max = torch.as_tensor(load_bone_limits(), dtype=torch.float32)
     limit = torch.as_tensor(agent.torque_limit, dtype=torch.float32)
     loss_scale = dx_loss_scale(ds, cfg.dx_loss_quantile)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    readout = None
+    if cfg.pose_aux_weight < 0 or (cfg.pose_aux_weight > 0 and cfg.arch != "gru"):
+        raise ValueError(f"pose_aux_weight must be >= 0 and needs the GRU, got "
+                         f"{cfg.pose_aux_weight} with arch {cfg.arch!r}")
+    if cfg.pose_aux_weight > 0:
+        readout = PoseReadout(cfg.hidden, agent.lower, agent.upper)
+        if not (cfg.resume and last_path.is_file()):
+            # A random read-out would first push random gradients into a trained GRU.
+            mse = fit_readout(readout, model, train_w, cfg.seed)
+            log(f"pose read-out fitted to the hidden states: MSE {mse:.4f} (joint ranges "
+                f"scaled to [-1, 1])")
+    params = list(model.parameters()) + ([] if readout is None else list(readout.parameters()))
+    opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5,
                                                        patience=cfg.lr_patience)
     state: dict[str, Any] = {"epoch": 0, "best_val": math.inf, "bad_epochs": 0, "history": [],
@@ -342,6 +397,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
                                   f"{ck.config.to_dict()} differs from the requested "
                                   f"{mcfg.to_dict()}")
         model.load_state_dict(ck.model.state_dict())
+        if readout is not None and "pose_readout" in ck.payload:
+            readout.load_state_dict(ck.payload["pose_readout"])
         if "optimizer" in ck.payload:
             opt.load_state_dict(ck.payload["optimizer"])
         if "scheduler" in ck.payload:
@@ -371,6 +428,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         extra = {k: state[k] for k in state}
         extra["train"] = train_meta
         if full:
+            if readout is not None:
+                extra["pose_readout"] = readout.state_dict()
             extra["optimizer"] = opt.state_dict()
             extra["scheduler"] = sched.state_dict()
         return make_payload(model, ds.stats, agent.dof_names, **extra)
@@ -392,14 +451,18 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
             perm = perm[torch.randperm(len(perm), generator=gen)]
         nb = math.ceil(len(perm) / cfg.batch)
         t_epoch = time.monotonic()
-        run_loss, run_n, out_of_time = 0.0, 0, False
+        run_loss, run_pose, run_n, out_of_time = 0.0, 0.0, 0, False
         bar = _progress(range(nb), nb, f"epoch {epoch}", cfg.progress)
         for b in bar:
-            x, dx, a, q, qd = train_w.batch(perm[b * cfg.batch:(b + 1) * cfg.batch])
+            idx = perm[b * cfg.batch:(b + 1) * cfg.batch]
+            x, dx, a, q, qd = train_w.batch(idx)
+            q_seq = train_w.poses(idx) if readout is not None else None
             weights = None
             if cfg.hold_share > 0:
                 (x, dx, a, q, qd), still = still_windows((x, dx, a, q, qd), cfg.hold_share,
                                                          limit, gen)
+                if q_seq is not None:
+                    q_seq = torch.where(still[:, None, None], q[:, None], q_seq)
                 if cfg.hold_weight != 1.0:
                     weights = 1.0 + (cfg.hold_weight - 1.0) * still.float()
             if cfg.pose_dropout > 0:
@@ -412,14 +475,19 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
                                    gen) if bone_max is not None and T > 1 else None
             loss, parts = rollout_loss(model, x, dx, a, bone_max, cfg.bone_weight, probe,
                                        dx_loss_scale=loss_scale, qpos0=q, qvel0=qd,
-                                       weights=weights)
+                                       weights=weights, pose_head=readout,
+                                       pose_target=None if readout is None
+                                       else readout.target(q_seq),
+                                       pose_weight=cfg.pose_aux_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
             opt.step()
             run_loss += parts["loss"] * len(x)
             run_n += len(x)
+            if "loss_pose" in parts:
+                run_pose += parts["loss_pose"] * len(x)
             if hasattr(bar, "set_postfix") and b % 20 == 0:
                 bar.set_postfix(loss=f"{run_loss / run_n:.4g}", refresh=False)
             if time.monotonic() - t_start > budget:
@@ -433,7 +501,9 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         state["train_seconds"] = float(state["train_seconds"]) + time.monotonic() - t_epoch
         rec = {"epoch": epoch, "train_loss": run_loss / max(run_n, 1), **val,
                "lr": opt.param_groups[0]["lr"], "seconds": time.monotonic() - t_epoch,
-               "windows": run_n}
+               "windows": run_n,
+               **({"train_loss_pose": run_pose / max(run_n, 1)} if readout is not None
+                  else {})}
         state["history"] = list(state["history"]) + [rec]
         improved = val["val_loss"] < float(state["best_val"])
         if improved:
@@ -445,7 +515,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         save_atomic(payload(full=True), last_path)
         log(f"epoch {epoch}: train {rec['train_loss']:.5g}  val {val['val_loss']:.5g}  "
             f"val L2 {val['val_l2_px']:.3f} px  lr {rec['lr']:.2g}  {rec['seconds']:.0f} s"
-            f"{'  *' if improved else ''}")
+            + (f"  pose {rec['train_loss_pose']:.4f}" if readout is not None else "")
+            + ("  *" if improved else ""))
         if writer is not None:
             for k in ("train_loss", "val_loss", "val_l2_px", "lr"):
                 writer.add_scalar(k, rec[k], epoch)
