@@ -149,10 +149,11 @@ class DAggerMixer:
 
 
 def new_student(env_id: str, config: str | Path | None = None,
-                net_arch: list[int] | None = None):
+                net_arch: list[int] | None = None, members: int = 1):
     """An untrained PPO model with the config's hyperparameters and architecture (or hidden
     layers `net_arch` for actor and critic), on the config's number of envs (MuJoCo; one
-    batched core), as `puba-train` would make it."""
+    batched core), as `puba-train` would make it. With `members` K > 1 the actor's layers
+    are K times as wide, to hold K members side by side (`fit_student`)."""
     from stable_baselines3 import PPO
     from puba_agents.config import load_config
     from puba_agents.train import make_venv
@@ -161,38 +162,117 @@ def new_student(env_id: str, config: str | Path | None = None,
     kwargs = dict(spec.policy_kwargs or {})
     if net_arch is not None:
         kwargs["net_arch"] = dict(pi=list(net_arch), vf=list(net_arch))
+    if members < 1:
+        raise ValueError(f"members must be >= 1, got {members}")
+    if members > 1:
+        arch = kwargs.get("net_arch") or dict(pi=[64, 64], vf=[64, 64])
+        if not isinstance(arch, dict):
+            arch = dict(pi=list(arch), vf=list(arch))
+        kwargs["net_arch"] = dict(pi=[members * w for w in arch["pi"]], vf=list(arch["vf"]))
     model = PPO(spec.policy, venv, seed=0, device="cpu", policy_kwargs=kwargs,
                 **spec.ppo_kwargs)
     return model, venv
 
 
+class Members:
+    """K actor MLPs held side by side in one SB3 policy: each hidden layer of the policy is
+    block-diagonal (member k owns block k) and the action layer averages the members. A
+    policy so built is an ordinary MLP policy (exports, loads and fine-tunes like any), and
+    computes exactly the mean of its members' actions.
+
+    Averaging students is what this is for: a student's closed loop inherits its own
+    imitation errors, and those of students fitted from different initialisations and batch
+    orders largely cancel (Track: 4 members track to 6.1 px on MuJoCo where each alone
+    tracks to 7.9-8.4 px)."""
+
+    def __init__(self, policy, k: int) -> None:
+        import torch
+        from torch import nn
+        layers = [m for m in policy.mlp_extractor.policy_net if isinstance(m, nn.Linear)]
+        acts = [m for m in policy.mlp_extractor.policy_net if not isinstance(m, nn.Linear)]
+        if len(acts) != len(layers) or any(w.out_features % k for w in layers):
+            raise ValueError(f"the actor's layers ({[w.out_features for w in layers]}) do not "
+                             f"split into {k} members")
+        self.policy, self.k = policy, int(k)
+        self.layers, self.act = layers + [policy.action_net], type(acts[0])()
+        self.params: list[tuple[torch.Tensor, torch.Tensor]] = []
+        for i, lin in enumerate(self.layers):
+            W, b = lin.weight.detach(), lin.bias.detach()
+            if i == 0:
+                Wk = W.reshape(k, -1, W.shape[1])
+            elif i < len(layers):
+                o, n = W.shape[0] // k, W.shape[1] // k
+                Wk = torch.stack([W[j * o:(j + 1) * o, j * n:(j + 1) * n] for j in range(k)])
+            else:  # the action layer: the mean over members
+                Wk = k * W.reshape(W.shape[0], k, -1).transpose(0, 1)
+            bk = b.reshape(k, -1) if i < len(layers) else b.expand(k, -1)
+            self.params.append((Wk.clone().requires_grad_(True),
+                                bk.clone().requires_grad_(True)))
+
+    def parameters(self) -> list:
+        return [t for pair in self.params for t in pair]
+
+    def forward(self, X):
+        """Each member's action mean (K, B, A) for inputs X (K, B, obs)."""
+        h = X
+        for i, (W, b) in enumerate(self.params):
+            h = h @ W.transpose(1, 2) + b[:, None]
+            if i < len(self.params) - 1:
+                h = self.act(h)
+        return h
+
+    def write(self) -> None:
+        """The members into the policy's layers (block-diagonal, averaging read-out)."""
+        import torch
+        k, last = self.k, len(self.params) - 1
+        with torch.no_grad():
+            for i, (lin, (W, b)) in enumerate(zip(self.layers, self.params)):
+                if i == 0:
+                    lin.weight.copy_(W.reshape(-1, W.shape[2]))
+                elif i < last:
+                    lin.weight.copy_(torch.block_diag(*W))
+                else:
+                    lin.weight.copy_(W.transpose(0, 1).reshape(W.shape[1], -1) / k)
+                lin.bias.copy_(b.reshape(-1) if i < last else b.mean(0))
+
+
 def fit_student(policy, obs: np.ndarray, labels: np.ndarray, mean: np.ndarray,
-                var: np.ndarray, epochs: int, lr: float, batch: int, seed: int) -> float:
+                var: np.ndarray, epochs: int, lr: float, batch: int, seed: int,
+                members: int = 1) -> float:
     """Regress the policy's action mean on the labels (MSE), then set its log-std to the
-    log of the remaining error per DoF; returns the last epoch's loss."""
+    log of the remaining error per DoF; returns the last epoch's mean loss of the members.
+
+    The policy holds `members` students side by side (`Members`), each fitted on its own
+    batch order; the learning rate decays to 0 along a cosine, so that the fit ends at a
+    minimum rather than at wherever the last steps of a constant rate left it (Track: 7.3
+    against 8.2 px on MuJoCo for the same labels and seed)."""
+    import math
+
     import torch
     from puba_agents.policy import NormalizedPolicy
     g = torch.Generator().manual_seed(int(seed))
     X = torch.as_tensor(NormalizedPolicy(policy, mean, var).normalize(obs))
     Y = torch.as_tensor(labels, dtype=torch.float32)
-    params = list(policy.mlp_extractor.policy_net.parameters()) + \
-        list(policy.action_net.parameters())
-    opt = torch.optim.Adam(params, lr=lr)
-    policy.set_training_mode(True)
+    net = Members(policy, members)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    steps = max(1, int(epochs) * math.ceil(X.shape[0] / batch))
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda i: 0.5 * (1.0 + math.cos(math.pi * min(i, steps) / steps)))
     last = float("nan")
     for _ in range(int(epochs)):
-        perm = torch.randperm(X.shape[0], generator=g)
+        perm = torch.stack([torch.randperm(X.shape[0], generator=g) for _ in range(members)])
         total, n = 0.0, 0
         for i in range(0, X.shape[0], batch):
-            idx = perm[i:i + batch]
-            mu = policy.get_distribution(X[idx]).distribution.mean
-            loss = torch.mean((mu - Y[idx]) ** 2)
+            idx = perm[:, i:i + batch]
+            loss = torch.mean((net.forward(X[idx]) - Y[idx]) ** 2)
             opt.zero_grad()
             loss.backward()
             opt.step()
-            total += loss.item() * idx.numel()
-            n += idx.numel()
+            sched.step()
+            total += loss.item() * idx.shape[1]
+            n += idx.shape[1]
         last = total / max(n, 1)
+    net.write()
     policy.set_training_mode(False)
     # PPO's exploration (and puba-aggregate's stochastic rollouts) start from the student's
     # own imitation error per DoF rather than the untrained policy's std.
@@ -234,13 +314,19 @@ def score(env_id: str, policy, episodes: int, seed: int, model_path=None
             for dyn in ("mujoco", "learned")}
 
 
+def _stats(obs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The observation statistics a student is fitted with: those of all its labels."""
+    X = np.concatenate(obs)
+    return X.mean(0).astype(np.float64), X.var(0).astype(np.float64)
+
+
 def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 512,
             beta_decay: float = 0.5, noise: float = 0.1, epochs: int = 60, lr: float = 1e-3,
             batch: int = 1024, eval_episodes: int = 200, seed: int = 0,
             omega: float | None = None, reach_plan: str = "once",
             model_path: str | Path | None = None, config: str | Path | None = None,
             net_arch: list[int] | None = None, env_overrides: dict[str, Any] | None = None,
-            rest_share: float = 0.0, command: str | None = None,
+            rest_share: float = 0.0, members: int = 1, command: str | None = None,
             log: Callable[[str], None] = print) -> list[dict[str, Any]]:
     """Run (or continue) `iterations` DAgger iterations; returns each one's record.
 
@@ -265,7 +351,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
     torch.set_num_threads(1)  # the MuJoCo rollouts and IK dominate; one core per run
     spec = load_config(config, env_id)
     rollout_kwargs = {**spec.env_kwargs, **(env_overrides or {})}
-    model, venv = new_student(env_id, config, net_arch)
+    model, venv = new_student(env_id, config, net_arch, members)
     records: list[dict[str, Any]] = []
     obs_all: list[np.ndarray] = []
     lab_all: list[np.ndarray] = []
@@ -275,8 +361,9 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
     def fit(k: int):
         """The student fitted to every label so far, saved; and its loss."""
         X, Y = np.concatenate(obs_all), np.concatenate(lab_all)
-        mean, var = X.mean(0).astype(np.float64), X.var(0).astype(np.float64)
-        loss = fit_student(model.policy, X, Y, mean, var, epochs, lr, batch, seed + k)
+        mean, var = _stats(obs_all)
+        loss = fit_student(model.policy, X, Y, mean, var, epochs, lr, batch, seed + k,
+                           members=members)
         save_student(model, venv, mean, var, X.shape[0], env_id, out)
         return NormalizedPolicy(model.policy, mean, var, env_id=env_id), loss
 
@@ -323,12 +410,24 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
         records.append(rec)
         log(f"iteration {k}: beta {beta:.3f}, {rec['samples']} labels, loss {loss:.4f}, "
             f"scores {scores}, {rec['seconds']:.0f} s")
+    if records and not (out / "policy.pt").exists():
+        # Every iteration's labels are there but no student (they were copied from another
+        # run, e.g. to fit them with other --members or --epochs): fit and score one.
+        t0 = time.time()
+        student, loss = fit(len(records) - 1)
+        scores = score(env_id, student, eval_episodes, seed=10_000, model_path=model_path)
+        rec = {**records[-1], "loss": loss, "scores": scores, "refit": True,
+               "seconds": time.time() - t0}
+        write_json_atomic(out / f"iter_{len(records) - 1}.done.json", rec)
+        records[-1] = rec
+        log(f"refitted on the {rec['samples']} labels of {len(records)} iterations: loss "
+            f"{loss:.4f}, scores {scores}, {rec['seconds']:.0f} s")
     teacher.close()
     venv.close()
     # What puba-export-policy records in the shipped policies' info.json.
     summary = {"env_id": env_id, "method": "puba-distill: DAgger from the IK + PD teacher on "
                "MuJoCo physics", "command": command, "seed": seed,
-               "teacher_omega": teacher.omega, "net_arch": net_arch,
+               "teacher_omega": teacher.omega, "net_arch": net_arch, "members": members,
                "env_overrides": env_overrides or {}, "rest_share": rest_share,
                **({"reach_plan": reach_plan} if teacher.task == "reach" else {}),
                "samples": records[-1]["samples"] if records else 0,
@@ -354,6 +453,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--net-arch", default=None, metavar="W,W,...",
                     help="hidden layers of the student's actor and critic (default: the PPO "
                          "config's)")
+    ap.add_argument("--members", type=int, default=1,
+                    help="students fitted side by side in one policy, which acts as their "
+                         "mean (its actor's layers are this many times --net-arch)")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--omega", type=float, default=None,
                     help="teacher PD natural frequency (rad/s); default "
@@ -372,7 +474,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="share of each iteration's episodes that start at rest (half of "
                          "Reach's holding the wrists where they are)")
     args = ap.parse_args(argv)
-    for name in ("iterations", "episodes", "epochs", "eval_episodes"):
+    for name in ("iterations", "episodes", "epochs", "eval_episodes", "members"):
         if getattr(args, name) < 1:
             print(f"puba-distill: error: --{name.replace('_', '-')} must be >= 1",
                   file=sys.stderr)
@@ -404,7 +506,7 @@ def main(argv: list[str] | None = None) -> int:
                 eval_episodes=args.eval_episodes, seed=args.seed, omega=args.omega,
                 reach_plan=args.reach_plan,
                 model_path=args.model_path, net_arch=net_arch, env_overrides=overrides,
-                rest_share=args.rest_share, command=" ".join(["puba-distill", *(argv if argv is not None
+                rest_share=args.rest_share, members=args.members, command=" ".join(["puba-distill", *(argv if argv is not None
                                                     else sys.argv[1:])]))
     except (FileNotFoundError, ValueError) as exc:
         print(f"puba-distill: error: {exc}", file=sys.stderr)

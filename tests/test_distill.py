@@ -116,3 +116,53 @@ def test_cli_rollouts_take_env_arguments(tmp_path, capsys, monkeypatch):
     assert "random_push" in capsys.readouterr().err
     assert main(common + ["--out", str(tmp_path / "bad"), "--env-kwarg", "random_push"]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err
+
+
+def test_members_side_by_side_are_one_policy_that_acts_as_their_mean():
+    import torch
+    from puba_agents.distill import Members, fit_student, new_student
+    from puba_agents.policy import NormalizedPolicy
+    model, venv = new_student("Puba-Reach-v4", None, [16, 16], members=3)
+    policy = model.policy
+    assert [m.out_features for m in policy.mlp_extractor.policy_net
+            if isinstance(m, torch.nn.Linear)] == [48, 48]
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(300, 56)).astype(np.float32)
+    Y = np.tanh(0.5 * X[:, :14]).astype(np.float32)
+    mean, var = X.mean(0).astype(np.float64), X.var(0).astype(np.float64)
+    fit_student(policy, X, Y, mean, var, epochs=3, lr=1e-3, batch=64, seed=0, members=3)
+    net = Members(policy, 3)  # split back out of the policy's layers
+    Xn = torch.as_tensor(NormalizedPolicy(policy, mean, var).normalize(X))
+    with torch.no_grad():
+        whole = policy.get_distribution(Xn).distribution.mean
+        each = net.forward(Xn.expand(3, -1, -1))
+    np.testing.assert_allclose(whole.numpy(), each.mean(0).numpy(), atol=1e-5)
+    # Fitted from their own initialisations and batch orders, the members differ.
+    assert float((each[0] - each[1]).abs().mean()) > 1e-3
+    # and the policy is an ordinary one: block 0 of layer 2 sees nothing of block 1.
+    w2 = policy.mlp_extractor.policy_net[2].weight.detach()
+    assert float(w2[:16, 16:].abs().max()) == 0.0 and float(w2[:16, :16].abs().max()) > 0
+    with pytest.raises(ValueError, match="members"):
+        Members(policy, 5)
+    venv.close()
+
+
+def test_labels_copied_from_another_run_are_refitted(tmp_path):
+    """A folder with every iteration's labels but no student (copied, to be fitted with other
+    --members) gets a student fitted to all of them, and a policy that loads."""
+    import shutil
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    distill("Puba-Reach-v4", src, iterations=1, episodes=3, epochs=1, eval_episodes=2,
+            log=lambda m: None)
+    dst.mkdir()
+    for f in src.glob("iter_*"):
+        shutil.copy(f, dst / f.name)
+    logs: list[str] = []
+    recs = distill("Puba-Reach-v4", dst, iterations=1, episodes=3, epochs=1, eval_episodes=2,
+                   members=2, log=logs.append)
+    assert any("refitted" in m for m in logs) and recs[0]["refit"]
+    assert json.loads((dst / "train_summary.json").read_text())["members"] == 2
+    pol = load_policy(str(dst), "Puba-Reach-v4")
+    with np.load(dst / "iter_0.npz") as z:
+        assert pol.predict(z["obs"][:2])[0].shape == (2, 14)
+    assert main(["--env", "Puba-Reach-v4", "--out", str(tmp_path / "x"), "--members", "0"]) == 2
