@@ -417,11 +417,11 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
         student, loss = fit(len(records) - 1)
         scores = score(env_id, student, eval_episodes, seed=10_000, model_path=model_path)
         rec = {**records[-1], "loss": loss, "scores": scores, "refit": True,
-               "seconds": time.time() - t0}
+               "refit_seconds": time.time() - t0}
         write_json_atomic(out / f"iter_{len(records) - 1}.done.json", rec)
         records[-1] = rec
         log(f"refitted on the {rec['samples']} labels of {len(records)} iterations: loss "
-            f"{loss:.4f}, scores {scores}, {rec['seconds']:.0f} s")
+            f"{loss:.4f}, scores {scores}, {rec['refit_seconds']:.0f} s")
     teacher.close()
     venv.close()
     # What puba-export-policy records in the shipped policies' info.json.
@@ -431,9 +431,11 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
                "env_overrides": env_overrides or {}, "rest_share": rest_share,
                **({"reach_plan": reach_plan} if teacher.task == "reach" else {}),
                "samples": records[-1]["samples"] if records else 0,
-               "seconds": float(sum(r["seconds"] for r in records)),
+               "seconds": float(sum(r["seconds"] + r.get("refit_seconds", 0.0)
+                                    for r in records)),
                "iterations": [{k: r[k] for k in ("iteration", "beta", "samples", "loss",
-                                                  "scores", "seconds")} for r in records]}
+                                                  "scores", "seconds", "refit_seconds")
+                               if k in r} for r in records]}
     write_json_atomic(out / "train_summary.json", summary)
     log(f"student: {(out / 'policy.pt').resolve()} (and model.zip for PPO fine-tuning)")
     return records

@@ -85,7 +85,8 @@ def write_mirror(path: str | Path, payload: dict | None = None) -> Path:
     meta = {"format": MIRROR_FORMAT, "source_sha256": hashlib.sha256(data).hexdigest(),
             "payload": _encode(payload, arrays)}
     buf = io.BytesIO()
-    np.savez(buf, **{_META: np.array(json.dumps(meta))}, **arrays)
+    # Compressed: a policy holding several members side by side is mostly zero blocks.
+    np.savez_compressed(buf, **{_META: np.array(json.dumps(meta))}, **arrays)
     return write_bytes_atomic(mirror_path(path), with_checksum(buf.getvalue()))
 
 

@@ -19,7 +19,9 @@ def test_shipped_files_are_small_and_pickle_free(env_id):
     for name in file_names(env_id):
         f = pretrained_dir() / name
         assert f.exists(), f
-        assert f.stat().st_size < 1_000_000
+        # (four 256-unit students side by side, `puba_agents.distill.Members`, are 4.9 MB;
+        # the torch-free mirror is compressed)
+        assert f.stat().st_size < 6_000_000
     assert not list(pretrained_dir().glob("*.pkl")) and not list(pretrained_dir().glob("*.zip"))
 
 
