@@ -416,7 +416,8 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
         t0 = time.time()
         student, loss = fit(len(records) - 1)
         scores = score(env_id, student, eval_episodes, seed=10_000, model_path=model_path)
-        rec = {**records[-1], "loss": loss, "scores": scores, "refit": True,
+        rec = {**records[-1], "samples": int(sum(map(len, obs_all))), "loss": loss,
+               "scores": scores, "refit": True,
                "refit_seconds": time.time() - t0}
         write_json_atomic(out / f"iter_{len(records) - 1}.done.json", rec)
         records[-1] = rec
