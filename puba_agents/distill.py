@@ -435,7 +435,8 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
                "seconds": float(sum(r["seconds"] + r.get("refit_seconds", 0.0)
                                     for r in records)),
                "iterations": [{k: r[k] for k in ("iteration", "beta", "samples", "loss",
-                                                  "scores", "seconds", "refit_seconds")
+                                                  "scores", "seconds", "refit",
+                                                  "refit_seconds")
                                if k in r} for r in records]}
     write_json_atomic(out / "train_summary.json", summary)
     log(f"student: {(out / 'policy.pt').resolve()} (and model.zip for PPO fine-tuning)")
