@@ -182,8 +182,8 @@ class Members:
 
     Averaging students is what this is for: a student's closed loop inherits its own
     imitation errors, and those of students fitted from different initialisations and batch
-    orders largely cancel (Track: 4 members track to 6.1 px on MuJoCo where each alone
-    tracks to 7.9-8.4 px)."""
+    orders largely cancel (Track: the mean of four students refitted to the same labels
+    tracks to 6.1 px on MuJoCo where each alone tracks to 7.9-8.4 px)."""
 
     def __init__(self, policy, k: int) -> None:
         import torch
