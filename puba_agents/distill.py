@@ -193,7 +193,7 @@ class Members:
         if len(acts) != len(layers) or any(w.out_features % k for w in layers):
             raise ValueError(f"the actor's layers ({[w.out_features for w in layers]}) do not "
                              f"split into {k} members")
-        self.policy, self.k = policy, int(k)
+        self.k = int(k)
         self.layers, self.act = layers + [policy.action_net], type(acts[0])()
         self.params: list[tuple[torch.Tensor, torch.Tensor]] = []
         for i, lin in enumerate(self.layers):
@@ -314,12 +314,6 @@ def score(env_id: str, policy, episodes: int, seed: int, model_path=None
             for dyn in ("mujoco", "learned")}
 
 
-def _stats(obs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """The observation statistics a student is fitted with: those of all its labels."""
-    X = np.concatenate(obs)
-    return X.mean(0).astype(np.float64), X.var(0).astype(np.float64)
-
-
 def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 512,
             beta_decay: float = 0.5, noise: float = 0.1, epochs: int = 60, lr: float = 1e-3,
             batch: int = 1024, eval_episodes: int = 200, seed: int = 0,
@@ -361,7 +355,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
     def fit(k: int):
         """The student fitted to every label so far, saved; and its loss."""
         X, Y = np.concatenate(obs_all), np.concatenate(lab_all)
-        mean, var = _stats(obs_all)
+        mean, var = X.mean(0).astype(np.float64), X.var(0).astype(np.float64)
         loss = fit_student(model.policy, X, Y, mean, var, epochs, lr, batch, seed + k,
                            members=members)
         save_student(model, venv, mean, var, X.shape[0], env_id, out)

@@ -120,8 +120,12 @@ class PoseNormalizer(nn.Module):
         return {n: getattr(self, n).detach().cpu().double().numpy().copy()
                 for n in ("q_center", "q_scale", "qvel_scale")}
 
+    def angles(self, qpos: torch.Tensor) -> torch.Tensor:
+        """Joint angles (..., D) scaled to [-1, 1] over their ranges."""
+        return (qpos - self.q_center) / self.q_scale
+
     def forward(self, qpos: torch.Tensor, qvel: torch.Tensor) -> torch.Tensor:
-        return torch.cat([(qpos - self.q_center) / self.q_scale, qvel / self.qvel_scale], dim=1)
+        return torch.cat([self.angles(qpos), qvel / self.qvel_scale], dim=1)
 
 
 class DynamicsNet(nn.Module):

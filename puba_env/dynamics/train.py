@@ -28,7 +28,8 @@ from puba_env.agent import ProxyAgent
 from puba_env.dataset import SOURCES, Dataset, load_dataset, write_json_atomic
 from puba_env.dynamics.checkpoint import (CheckpointError, load_checkpoint, make_payload,
                                           save_atomic)
-from puba_env.dynamics.model import (DynamicsNet, ModelConfig, NormStats, build_model,
+from puba_env.dynamics.model import (DynamicsNet, ModelConfig, NormStats, PoseNormalizer,
+                                     build_model,
                                      count_parameters, random_torques, renormalize,
                                      rollout_loss, widen, with_hold_input,
                                      with_optional_hold,
@@ -140,11 +141,11 @@ class PoseReadout(torch.nn.Module):
     def __init__(self, hidden: int, lower: np.ndarray, upper: np.ndarray) -> None:
         super().__init__()
         self.fc = torch.nn.Linear(hidden, len(lower))
-        self.register_buffer("q_mid", torch.as_tensor((lower + upper) / 2, dtype=torch.float32))
-        self.register_buffer("q_half", torch.as_tensor((upper - lower) / 2, dtype=torch.float32))
+        self.pose_norm = PoseNormalizer(len(lower))
+        self.pose_norm.set(lower, upper, np.ones(len(lower)))  # (speeds are not read out)
 
     def target(self, qpos: torch.Tensor) -> torch.Tensor:
-        return (qpos - self.q_mid) / self.q_half
+        return self.pose_norm.angles(qpos)
 
     def forward(self, hs: torch.Tensor) -> torch.Tensor:
         return self.fc(hs)
