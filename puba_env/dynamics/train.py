@@ -19,7 +19,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 import torch
@@ -274,8 +274,23 @@ def _progress(iterable, total: int, desc: str, enabled: bool):
                 mininterval=0.5 if interactive else 30.0, dynamic_ncols=interactive)
 
 
-def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run (or resume) training; returns a summary dict also written to `out/summary.json`."""
+class ExtraTerm(Protocol):
+    """A loss term beside the data's, e.g. the policies' closed loops of
+    `puba_agents.closed_loop`: `weight` x `batch_loss(model)` is added to every training
+    batch's loss, and `weight` x `validate(model)["loss"]` to the validation loss that picks
+    the best epoch and drives the learning rate (the data's own is kept as `val_loss_data`)."""
+
+    weight: float
+
+    def batch_loss(self, model: DynamicsNet) -> torch.Tensor: ...
+
+    def validate(self, model: DynamicsNet) -> dict[str, float]: ...
+
+
+def train(cfg: TrainConfig, log: Callable[[str], None] | None = None,
+          extra: ExtraTerm | None = None) -> dict[str, Any]:
+    """Run (or resume) training; returns a summary dict also written to `out/summary.json`.
+    `extra`: a loss term beside the data's (`ExtraTerm`)."""
     if log is None:
         # Flushed, so a log file of a background run is current.
         def log(msg: str) -> None:
@@ -480,6 +495,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
                                        pose_target=None if readout is None
                                        else readout.target(q_seq),
                                        pose_weight=cfg.pose_aux_weight)
+            if extra is not None:
+                loss = loss + extra.weight * extra.batch_loss(model)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip > 0:
@@ -497,6 +514,14 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         if hasattr(bar, "close"):
             bar.close()
         val = validation_metrics(model, val_w, loss_scale=loss_scale)
+        if extra is not None:
+            model.eval()
+            with torch.no_grad():
+                ev = extra.validate(model)
+            model.train()
+            val = {**val, "val_loss_data": val["val_loss"],
+                   "val_loss": val["val_loss"] + extra.weight * ev["loss"],
+                   **{f"val_extra_{k}": v for k, v in ev.items()}}
         sched.step(val["val_loss"])
         state["epoch"] = epoch
         state["train_seconds"] = float(state["train_seconds"]) + time.monotonic() - t_epoch
@@ -517,6 +542,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
         log(f"epoch {epoch}: train {rec['train_loss']:.5g}  val {val['val_loss']:.5g}  "
             f"val L2 {val['val_l2_px']:.3f} px  lr {rec['lr']:.2g}  {rec['seconds']:.0f} s"
             + (f"  pose {rec['train_loss_pose']:.4f}" if readout is not None else "")
+            + "".join(f"  {k[10:]} {v:.4g}" for k, v in rec.items()
+                      if k.startswith("val_extra_"))
             + ("  *" if improved else ""))
         if writer is not None:
             for k in ("train_loss", "val_loss", "val_l2_px", "lr"):
@@ -543,4 +570,4 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None) -> dict[st
     return summary
 
 
-__all__ = ["TrainConfig", "Windows", "train", "validation_metrics", "frame_tensors"]
+__all__ = ["ExtraTerm", "TrainConfig", "Windows", "train", "validation_metrics", "frame_tensors"]

@@ -1,0 +1,371 @@
+"""`puba-closed-loop`: fit the learned model to the policies' closed loops on the body.
+
+A model fitted to recorded torques (open loop) can be close to physics on every recorded
+trajectory and still drift from it once a policy acts on its states: the policy answers the
+model's small errors, and those answers are torques no recording held. Where the envs are
+used, the policy is always in the loop, so this module puts it in the training loop too:
+
+1. **records** each policy's closed loops on MuJoCo physics (`record`): per step the
+   observation it saw, the exploration noise added to its action and the pushes, from start
+   poses of the pool's training part;
+2. **replays** them on the model with the policy acting on the *model's* states
+   (`closed_loop_rollout`: the same observation as the envs build, the same noise and
+   pushes, the keypoints clipped into the envs' box), every step differentiable through the
+   frozen policy;
+3. **fine-tunes** the model with the mean squared keypoint distance between the two closed
+   loops as a loss term beside the data's (`ClosedLoopTerm`, via `train(..., extra=)`).
+
+The ground truth stays MuJoCo's: the model learns how the body answers the policy's
+feedback, not a policy's score. A share of held-out closed loops scores every epoch.
+
+    puba-closed-loop --data runs/rest_ft/data --out runs/dyn_cl --init MODEL.pt \\
+        --policy Puba-Reach-v4=pretrained --policy Puba-Track-v4=pretrained
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from puba_agents.gap import ENV_TASKS
+
+#: Recording conditions, cycled over a policy's episodes: (exploration noise in action
+#: units, random waist / neck pushes on).
+CONDITIONS: tuple[tuple[float, bool], ...] = ((0.0, False), (0.1, False), (0.0, True),
+                                              (0.1, True))
+
+
+@dataclass
+class ClosedLoops:
+    """N closed-loop episodes of T steps of one policy on MuJoCo, with what the model needs
+    to replay them."""
+
+    env_id: str
+    policy: str
+    obs: np.ndarray  # (N, T, obs_dim) float32, the observation before each step
+    x: np.ndarray  # (N, T+1, 13, 2) px
+    dx: np.ndarray  # (N, T, 13, 2) px, the offset each observation holds
+    qpos0: np.ndarray  # (N, 14) the start pose (the model reads its holding torque)
+    qvel0: np.ndarray  # (N, 14)
+    noise: np.ndarray  # (N, T, 14) added to the policy's action before clipping
+    push: np.ndarray  # (N, T, 14) N·m added to the torque
+    half: float  # the observation's keypoint scale (half the image)
+    dx_scale: np.ndarray  # (13, 2) the observation's offset scale
+    n_goal: int
+    torque_limit: np.ndarray  # (14,)
+    kp_min: np.ndarray  # (13, 2) the envs' keypoint box
+    kp_max: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.obs.shape[0])
+
+    def save(self, path: str | Path) -> Path:
+        from puba_env.dataset import write_npz_atomic
+        path = Path(path)
+        write_npz_atomic(path, **{f.name: np.asarray(getattr(self, f.name))
+                                  for f in fields(self)})
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ClosedLoops":
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+        scalars = {"env_id": str, "policy": str, "half": float, "n_goal": int}
+        return cls(**{k: (scalars[k](d[k]) if k in scalars else d[k]) for k in d})
+
+    @staticmethod
+    def concat(parts: Sequence["ClosedLoops"]) -> "ClosedLoops":
+        first = parts[0]
+        per_episode = ("obs", "x", "dx", "qpos0", "qvel0", "noise", "push")
+        return ClosedLoops(**{**asdict(first), **{k: np.concatenate([getattr(p, k) for p in parts])
+                                                 for k in per_episode}})
+
+
+class _Recorder:
+    """The policy acting (deterministic, plus recorded Gaussian noise), recording what it saw."""
+
+    name = "recorder"
+
+    def __init__(self, policy, noise: float, seed: int) -> None:
+        self.policy, self.sigma = policy, float(noise)
+        self.rng = np.random.default_rng(seed)
+        self.obs: list[np.ndarray] = []
+        self.noise: list[np.ndarray] = []
+        self.push: list[np.ndarray] = []
+        self.core = None
+
+    def act(self, obs: np.ndarray, core) -> np.ndarray:
+        self.core = core
+        n = np.arange(obs.shape[0])
+        rows = core.push_torque.shape[1]
+        self.push.append(core.push_torque[n, np.minimum(core.t, rows - 1)]
+                         * (core.t < rows)[:, None])
+        self.obs.append(np.asarray(obs, dtype=np.float32).copy())
+        a = np.asarray(self.policy.predict(obs, deterministic=True)[0], dtype=np.float64)
+        e = self.sigma * self.rng.normal(size=a.shape)
+        self.noise.append(e)
+        return np.clip(a + e, -1.0, 1.0)
+
+
+def record(env_id: str, policy, spec: str, episodes: int, seed: int, noise: float = 0.0,
+           push: bool = False, pool_split: str = "train") -> ClosedLoops:
+    """The policy's closed loops on MuJoCo (episodes seeded `seed ..`); episodes that end in
+    a fall are left out (the envs stop them, so there is nothing to compare after it)."""
+    from puba_agents.aggregate import COLLECT_PUSH
+    from puba_agents.gap import run
+    from puba_env.skeleton import NUM_KEYPOINTS as K
+    rec = _Recorder(policy, noise, seed)
+    r = run(env_id, rec, episodes, seed=seed, dynamics="mujoco", pool_split=pool_split,
+            env_kwargs={"random_push": COLLECT_PUSH} if push else None)
+    core, keep = rec.core, r.alive[:, -1]
+    obs = np.stack(rec.obs, 1)[keep]
+    dx = obs[:, :, 2 * K:4 * K].astype(np.float64).reshape(obs.shape[:2] + (K, 2)) \
+        * core.dx_scale
+    return ClosedLoops(env_id, spec, obs, r.keypoints[keep], dx, r.qpos[keep, 0],
+                       r.qvel[keep, 0], np.stack(rec.noise, 1)[keep],
+                       np.stack(rec.push, 1)[keep], float(core.half),
+                       np.asarray(core.dx_scale, dtype=np.float64), int(core.task.n_goal),
+                       np.asarray(core.torque_limit, dtype=np.float64),
+                       np.asarray(core.kp_min, dtype=np.float64),
+                       np.asarray(core.kp_max, dtype=np.float64))
+
+
+def record_mix(env_id: str, spec: str, episodes: int, seed: int) -> ClosedLoops:
+    """`episodes` closed loops spread evenly over `CONDITIONS`."""
+    from puba_agents.evaluate import load_policy
+    policy = load_policy(spec, env_id)
+    n = max(1, episodes // len(CONDITIONS))
+    return ClosedLoops.concat([record(env_id, policy, spec, n, seed + 10_000 * k, noise, push)
+                               for k, (noise, push) in enumerate(CONDITIONS)])
+
+
+def torch_actor(policy):
+    """The deterministic actor of a `NormalizedPolicy` as a frozen torch module on raw
+    observations (the statistics' normalisation and clipping inside)."""
+    import torch
+    from torch import nn
+    sb3 = policy.policy
+
+    class Actor(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.net, self.head = sb3.mlp_extractor.policy_net, sb3.action_net
+            for p in self.parameters():
+                p.requires_grad_(False)
+            dim = sb3.observation_space.shape[0]
+            mean = np.zeros(dim) if policy.obs_mean is None else policy.obs_mean
+            std = np.ones(dim) if policy.obs_var is None else \
+                np.sqrt(policy.obs_var + policy.epsilon)
+            self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32))
+            self.register_buffer("std", torch.tensor(std, dtype=torch.float32))
+            self.clip = float(policy.clip_obs) if policy.obs_mean is not None else float("inf")
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            o = torch.clamp((obs - self.mean) / self.std, -self.clip, self.clip)
+            return self.head(self.net(o))
+
+    return Actor().float()
+
+
+class _Loops:
+    """`ClosedLoops` as float32 tensors, with the policy's torch actor."""
+
+    def __init__(self, loops: ClosedLoops, actor) -> None:
+        import torch
+        f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+        self.env_id, self.actor, self.n = loops.env_id, actor, len(loops)
+        self.obs, self.x, self.dx = f(loops.obs), f(loops.x), f(loops.dx)
+        self.qpos0, self.qvel0 = f(loops.qpos0), f(loops.qvel0)
+        self.noise, self.push = f(loops.noise), f(loops.push)
+        self.half, self.n_goal = float(loops.half), int(loops.n_goal)
+        self.dx_scale, self.limit = f(loops.dx_scale), f(loops.torque_limit)
+        self.lo, self.hi = f(loops.kp_min), f(loops.kp_max)
+
+
+def closed_loop_rollout(model, loops: _Loops, idx):
+    """Keypoints (B, T, 13, 2) after each step of the policy acting on the model's own
+    states from the starts of episodes `idx`, as an env with the model would step (without
+    the bone projection), differentiable in the model's weights."""
+    import torch
+    from puba_env.envs.kernels import LAYOUT
+    wrists = [int(k) for k in LAYOUT[:2]]
+    obs_ref, x_ref, dx_ref = loops.obs[idx], loops.x[idx], loops.dx[idx]
+    B, T = obs_ref.shape[:2]
+    x, dx, q0 = x_ref[:, 0], dx_ref[:, 0], loops.qpos0[idx]
+    h = model.initial_hidden(x, dx, q0, loops.qvel0[idx])
+    hold = model.hold_embedding(q0)
+    out = []
+    for t in range(T):
+        # The observation is linear in the state: the recorded one plus the difference.
+        d = x - x_ref[:, t]
+        obs = obs_ref[:, t] + torch.cat([
+            (d / loops.half).reshape(B, -1), ((dx - dx_ref[:, t]) / loops.dx_scale).reshape(B, -1),
+            (d[:, wrists] / loops.half).reshape(B, -1).repeat(1, loops.n_goal)], dim=1)
+        a = torch.clamp(loops.actor(obs) + loops.noise[idx, t], -1.0, 1.0)
+        pre = model.fc_a(model.norm.torque_in(a * loops.limit + loops.push[idx, t]))
+        e = torch.tanh(pre if hold is None else pre + hold)
+        o, h = model.gru(e[:, None], h)
+        step = torch.tanh(model.fc_dx(o[:, 0])).reshape(B, -1, 2) * model.norm.dx_scale
+        # The envs clip keypoints into their box (the pelvis stays put, and the policy's
+        # statistics of its offsets are zero): so must the replay.
+        x_new = torch.maximum(torch.minimum(x + step, loops.hi), loops.lo)
+        dx, x = x_new - x, x_new
+        out.append(x)
+    return torch.stack(out, dim=1)
+
+
+class ClosedLoopTerm:
+    """The `ExtraTerm` of `puba_env.dynamics.train.train`: per training batch the mean
+    squared keypoint distance (in the data loss's units) between `batch` closed loops of
+    each training set on the model and on MuJoCo; per epoch the same over the validation
+    sets, and their mean distance in px per set."""
+
+    def __init__(self, train_sets: Sequence[_Loops], val_sets: Sequence[_Loops],
+                 weight: float, batch: int = 32, seed: int = 0) -> None:
+        if weight <= 0:
+            raise ValueError(f"weight must be > 0, got {weight}")
+        self.train_sets, self.val_sets = list(train_sets), list(val_sets)
+        self.weight, self.batch = float(weight), int(batch)
+        self.rng = np.random.default_rng(seed)
+
+    @staticmethod
+    def _loss(model, s: _Loops, idx):
+        xp = closed_loop_rollout(model, s, idx)
+        err = xp - s.x[idx, 1:]
+        return ((err / model.norm.loss_x_scale) ** 2).mean(), err
+
+    def batch_loss(self, model):
+        import torch
+        total = 0.0
+        for s in self.train_sets:
+            idx = torch.as_tensor(self.rng.choice(s.n, min(self.batch, s.n), replace=False))
+            total = total + self._loss(model, s, idx)[0] / len(self.train_sets)
+        return total
+
+    def validate(self, model) -> dict[str, float]:
+        import torch
+        out: dict[str, float] = {"loss": 0.0}
+        for s in self.val_sets:
+            loss, err = self._loss(model, s, torch.arange(s.n))
+            out["loss"] += float(loss) / len(self.val_sets)
+            out[f"{s.env_id}_px"] = float(torch.linalg.norm(err, dim=-1).mean())
+        return out
+
+
+def _parse_policies(items: Sequence[str]) -> list[tuple[str, str]]:
+    out = []
+    for item in items:
+        env_id, sep, spec = item.partition("=")
+        if not sep or env_id not in ENV_TASKS or not spec:
+            raise SystemExit(f"--policy takes ENV_ID=POLICY with ENV_ID one of "
+                             f"{', '.join(ENV_TASKS)}, got {item!r}")
+        out.append((env_id, spec))
+    return out
+
+
+def _cached(path: Path, make: Callable[[], ClosedLoops]) -> ClosedLoops:
+    """The closed loops saved at `path`, recorded and saved first if missing (a rerun
+    replays the same ones)."""
+    if not path.exists():
+        make().save(path)
+    return ClosedLoops.load(path)
+
+
+def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], weight: float,
+        episodes: int = 1500, val_episodes: int = 200, loops_batch: int = 32,
+        lr: float = 1e-4,
+        minutes: float | None = 45.0, epochs: int = 200, epoch_windows: int = 50_000,
+        focus_share: float = 0.5, patience: int = 30, threads: int = 2, seed: int = 0,
+        progress: bool = True, log=print, **train_overrides: Any) -> dict[str, Any]:
+    """Record (or reuse) the closed loops in OUT/closed_loops/, then fine-tune `init` on
+    `data` with the closed-loop term; returns `train`'s summary. The first policy given per
+    env is also held out for validation (episodes of other seeds). `focus_share` of every
+    epoch comes from the data's policy rollouts and starts at rest (0: none);
+    `train_overrides` are further `TrainConfig` fields."""
+    import torch
+    from puba_agents.evaluate import load_policy
+    from puba_env.dynamics.checkpoint import load_checkpoint
+    from puba_env.dynamics.train import TrainConfig, train
+    out_dir = Path(out)
+    loops_dir = out_dir / "closed_loops"
+    loops_dir.mkdir(parents=True, exist_ok=True)
+    ck = load_checkpoint(init)
+    if ck.config.arch != "gru" or ck.config.pose_input:
+        raise ValueError(f"{init}: closed loops replay a GRU that reads at most the start's "
+                         f"holding torque")
+    train_sets, val_sets, seen = [], [], set()
+    t0 = time.time()
+    for k, (env_id, spec) in enumerate(policies):
+        policy = load_policy(spec, env_id)
+        actor = torch_actor(policy)
+        loops = _cached(loops_dir / f"train_{k}.npz", lambda: record_mix(
+            env_id, spec, episodes, seed=300_000 + 100_000 * k))
+        train_sets.append(_Loops(loops, actor))
+        if env_id not in seen:
+            seen.add(env_id)
+            v = _cached(loops_dir / f"val_{k}.npz", lambda: record(
+                env_id, policy, spec, val_episodes, seed=900_000 + k))
+            val_sets.append(_Loops(v, actor))
+    log(f"closed loops: {', '.join(f'{s.env_id} {s.n}' for s in train_sets)} for training, "
+        f"{', '.join(f'{s.env_id} {s.n}' for s in val_sets)} held out "
+        f"({time.time() - t0:.0f} s; {loops_dir})")
+    torch.manual_seed(seed)
+    was = ck.payload.get("train", {})
+    mc = ck.config
+    hold = {"hold_input": True, "hold_share": float(was.get("hold_share") or 0.0),
+            "hold_weight": float(was.get("hold_weight") or 1.0)} if mc.hold_input else {}
+    cfg = TrainConfig(data=str(data), out=str(out_dir / "dyn"), init=str(init), arch="gru",
+                      hidden=mc.hidden_size, action_size=mc.action_size, layers=mc.num_layers,
+                      pose_dropout=float(was.get("pose_dropout") or 0.3)
+                      if mc.pose_optional and mc.hold_input else 0.0,
+                      **hold, lr=lr, minutes=minutes, epochs=epochs,
+                      epoch_windows=epoch_windows, patience=patience, resume=True,
+                      threads=threads, progress=progress, seed=seed,
+                      focus_sources=("policy", "rest") if focus_share > 0 else None,
+                      focus_share=focus_share, **train_overrides)
+    return train(cfg, log=log, extra=ClosedLoopTerm(train_sets, val_sets, weight, loops_batch,
+                                                             seed))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="puba-closed-loop", description=__doc__.split("\n")[0])
+    ap.add_argument("--data", required=True, help="dataset folder (puba-data generate)")
+    ap.add_argument("--out", required=True, help="folder for the closed loops and the model")
+    ap.add_argument("--init", required=True, help="the model to fine-tune (checkpoint)")
+    ap.add_argument("--policy", action="append", required=True, metavar="ENV_ID=POLICY",
+                    help="a policy whose closed loops the model must follow (repeatable): "
+                         "'pretrained', a run folder or a *policy.pt")
+    ap.add_argument("--weight", type=float, default=3.0,
+                    help="weight of the closed-loop term beside the data's loss")
+    ap.add_argument("--episodes", type=int, default=1500, help="closed loops per policy")
+    ap.add_argument("--val-episodes", type=int, default=200)
+    ap.add_argument("--loops-batch", type=int, default=32,
+                    help="closed loops per set and training batch")
+    ap.add_argument("--lr", type=float, default=1e-4)
+    ap.add_argument("--minutes", type=float, default=45.0)
+    ap.add_argument("--epochs", type=int, default=200)
+    ap.add_argument("--epoch-windows", type=int, default=50_000)
+    ap.add_argument("--focus-share", type=float, default=0.5,
+                    help="share of every epoch drawn from the data's policy and rest sources")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    if args.episodes < len(CONDITIONS) or args.val_episodes < 1 or args.loops_batch < 1:
+        ap.error(f"--episodes must be >= {len(CONDITIONS)}, --val-episodes and --loops-batch >= 1")
+    summary = fit(args.data, args.out, args.init, _parse_policies(args.policy), args.weight,
+                  args.episodes, args.val_episodes, args.loops_batch, args.lr, args.minutes,
+                  args.epochs, args.epoch_windows, args.focus_share, threads=args.threads,
+                  seed=args.seed, progress=not args.no_progress)
+    print(f"model: {Path(args.out) / 'dyn' / 'best.pt'} ({summary['stop_reason']})")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""Closed loops of a policy replayed on the model (`puba_agents.closed_loop`): the replay is
+the env's own closed loop, and a fine-tuning with it moves the model towards physics along
+the policy's closed loops."""
+
+import numpy as np
+import pytest
+import torch
+
+from puba_agents.closed_loop import (ClosedLoops, ClosedLoopTerm, _Loops, closed_loop_rollout,
+                                     fit, main, record, torch_actor)
+from puba_agents.gap import run
+from puba_agents.baselines import PolicyController
+
+
+@pytest.fixture(scope="module")
+def reach():
+    import puba_agents
+    return puba_agents.pretrained("Puba-Reach-v4")
+
+
+def test_the_replay_on_the_model_is_the_envs_closed_loop(reach, tmp_path):
+    from puba_env.dynamics.checkpoint import load_checkpoint
+    from puba_env.dynamics.inference import default_weights_path
+    loops = record("Puba-Reach-v4", reach, "pretrained", 8, seed=5, push=True)
+    assert len(loops) >= 6 and loops.obs.shape[1:] == (50, 56)
+    loops = ClosedLoops.load(loops.save(tmp_path / "l.npz"))  # survives its file
+    assert loops.env_id == "Puba-Reach-v4" and np.abs(loops.push).max() > 0
+    model = load_checkpoint(default_weights_path()).model.float()
+    with torch.no_grad():
+        xp = closed_loop_rollout(model, _Loops(loops, torch_actor(reach)),
+                                 torch.arange(len(loops))).numpy()
+    # The env's learned closed loop of the same episodes (no noise, pushes as recorded:
+    # the same seeds draw them), without the bone projection the replay leaves out.
+    from puba_agents.aggregate import COLLECT_PUSH
+    env = run("Puba-Reach-v4", PolicyController(reach), 8, seed=5, dynamics="learned",
+              pool_split="train", env_kwargs={"random_push": COLLECT_PUSH}, bone_limits=False)
+    mj = run("Puba-Reach-v4", PolicyController(reach), 8, seed=5, dynamics="mujoco",
+             pool_split="train", env_kwargs={"random_push": COLLECT_PUSH})
+    kept = env.keypoints[mj.alive[:, -1]][:, 1:]
+    gap_env = np.linalg.norm(kept - loops.x[:, 1:], axis=-1).mean()
+    assert np.linalg.norm(xp - kept, axis=-1).max() < 0.05
+    assert gap_env > 0.5  # the model is not physics: there is something to fit
+
+
+def test_fitting_the_closed_loops_brings_the_model_closer(reach, tiny_model, tmp_path):
+    from puba_env.dynamics.checkpoint import load_checkpoint
+    from puba_env.dynamics.toydata import make_toy_dataset
+    data = make_toy_dataset(tmp_path / "data", episodes=12, length=30, seed=0)
+    logs: list[str] = []
+    summary = fit(str(data), str(tmp_path / "run"), str(tiny_model),
+                  [("Puba-Reach-v4", "pretrained")], weight=50.0, episodes=8, val_episodes=4,
+                  loops_batch=4, lr=1e-2, minutes=None, epochs=6, epoch_windows=20, focus_share=0.0,
+                  threads=1, progress=False, log=logs.append, window=10, batch=10,
+                  val_max_windows=8)
+    assert summary["epochs"] == 6
+    hist = summary["history"]
+    px = [h["val_extra_Puba-Reach-v4_px"] for h in hist]
+    assert all(h["val_loss"] > h["val_loss_data"] for h in hist)
+    before = load_checkpoint(tiny_model).model.float()
+    after = load_checkpoint(tmp_path / "run" / "dyn" / "best.pt").model.float()
+    val = ClosedLoops.load(tmp_path / "run" / "closed_loops" / "val_0.npz")
+    term = ClosedLoopTerm([], [_Loops(val, torch_actor(reach))], weight=1.0)
+    with torch.no_grad():
+        b, a = term.validate(before)["loss"], term.validate(after)["loss"]
+    assert a < 0.8 * b, (b, a, px)
+    assert any("closed loops: Puba-Reach-v4" in m for m in logs)
+    # A rerun reuses the recorded closed loops.
+    stamp = (tmp_path / "run" / "closed_loops" / "train_0.npz").stat().st_mtime_ns
+    fit(str(data), str(tmp_path / "run"), str(tiny_model), [("Puba-Reach-v4", "pretrained")],
+        weight=50.0, episodes=8, val_episodes=4, loops_batch=4, minutes=None, epochs=4,
+        epoch_windows=20, focus_share=0.0, threads=1, progress=False, log=logs.append,
+        window=10, batch=10, val_max_windows=8)
+    assert (tmp_path / "run" / "closed_loops" / "train_0.npz").stat().st_mtime_ns == stamp
+
+
+def test_bad_arguments_are_refused(reach):
+    with pytest.raises(SystemExit):
+        main(["--data", "d", "--out", "o", "--init", "m", "--policy", "Puba-Nope=pretrained"])
+    with pytest.raises(SystemExit):
+        main(["--data", "d", "--out", "o", "--init", "m", "--policy", "Puba-Reach-v4=x",
+              "--episodes", "2"])
+    with pytest.raises(ValueError, match="weight"):
+        ClosedLoopTerm([], [], weight=0.0)
