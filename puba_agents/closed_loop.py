@@ -223,22 +223,33 @@ def closed_loop_rollout(model, loops: _Loops, idx):
 class ClosedLoopTerm:
     """The `ExtraTerm` of `puba_env.dynamics.train.train`: per training batch the mean
     squared keypoint distance (in the data loss's units) between `batch` closed loops of
-    each training set on the model and on MuJoCo; per epoch the same over the validation
-    sets, and their mean distance in px per set."""
+    each training set on the model and on MuJoCo, plus `bone_weight` x the penalty on bones
+    longer than the body can project (`bone_excess`: a fit to closed loops alone lets the
+    torso's bones, which the body holds near their longest, grow past it); per epoch the
+    same over the validation sets, with their mean distance in px and the share of steps
+    where a bone is too long, per set."""
 
     def __init__(self, train_sets: Sequence[_Loops], val_sets: Sequence[_Loops],
-                 weight: float, batch: int = 32, seed: int = 0) -> None:
-        if weight <= 0:
-            raise ValueError(f"weight must be > 0, got {weight}")
+                 weight: float, batch: int = 32, seed: int = 0,
+                 bone_weight: float = 1.0) -> None:
+        import torch
+        from puba_env.bones import load_bone_limits
+        if weight <= 0 or bone_weight < 0:
+            raise ValueError(f"weight must be > 0 and bone_weight >= 0, got {weight} and "
+                             f"{bone_weight}")
         self.train_sets, self.val_sets = list(train_sets), list(val_sets)
-        self.weight, self.batch = float(weight), int(batch)
+        self.weight, self.batch, self.bone_weight = float(weight), int(batch), float(bone_weight)
+        self.bone_max = torch.as_tensor(load_bone_limits(), dtype=torch.float32)
         self.rng = np.random.default_rng(seed)
 
-    @staticmethod
-    def _loss(model, s: _Loops, idx):
+    def _loss(self, model, s: _Loops, idx):
+        from puba_env.dynamics.model import bone_excess
         xp = closed_loop_rollout(model, s, idx)
         err = xp - s.x[idx, 1:]
-        return ((err / model.norm.loss_x_scale) ** 2).mean(), err
+        loss = ((err / model.norm.loss_x_scale) ** 2).mean()
+        if self.bone_weight > 0:
+            loss = loss + self.bone_weight * bone_excess(xp, self.bone_max)
+        return loss, err, xp
 
     def batch_loss(self, model):
         import torch
@@ -250,11 +261,14 @@ class ClosedLoopTerm:
 
     def validate(self, model) -> dict[str, float]:
         import torch
+        from puba_env.bones import bone_lengths
         out: dict[str, float] = {"loss": 0.0}
         for s in self.val_sets:
-            loss, err = self._loss(model, s, torch.arange(s.n))
+            loss, err, xp = self._loss(model, s, torch.arange(s.n))
             out["loss"] += float(loss) / len(self.val_sets)
             out[f"{s.env_id}_px"] = float(torch.linalg.norm(err, dim=-1).mean())
+            long = bone_lengths(xp.double().numpy()) > self.bone_max.double().numpy()
+            out[f"{s.env_id}_long_bones"] = float(long.any(axis=-1).mean())
         return out
 
 
@@ -278,7 +292,7 @@ def _cached(path: Path, make: Callable[[], ClosedLoops]) -> ClosedLoops:
 
 
 def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], weight: float,
-        episodes: int = 1500, val_episodes: int = 200, loops_batch: int = 32,
+        bone_weight: float = 1.0, episodes: int = 1500, val_episodes: int = 200, loops_batch: int = 32,
         lr: float = 1e-4,
         minutes: float | None = 45.0, epochs: int = 200, epoch_windows: int = 50_000,
         focus_share: float = 0.5, patience: int = 30, threads: int = 2, seed: int = 0,
@@ -330,7 +344,7 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
                       focus_sources=("policy", "rest") if focus_share > 0 else None,
                       focus_share=focus_share, **train_overrides)
     return train(cfg, log=log, extra=ClosedLoopTerm(train_sets, val_sets, weight, loops_batch,
-                                                             seed))
+                                                             seed, bone_weight))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -343,6 +357,8 @@ def main(argv: list[str] | None = None) -> int:
                          "'pretrained', a run folder or a *policy.pt")
     ap.add_argument("--weight", type=float, default=3.0,
                     help="weight of the closed-loop term beside the data's loss")
+    ap.add_argument("--bone-weight", type=float, default=1.0,
+                    help="weight, within the term, of the penalty on bones too long")
     ap.add_argument("--episodes", type=int, default=1500, help="closed loops per policy")
     ap.add_argument("--val-episodes", type=int, default=200)
     ap.add_argument("--loops-batch", type=int, default=32,
@@ -360,6 +376,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < len(CONDITIONS) or args.val_episodes < 1 or args.loops_batch < 1:
         ap.error(f"--episodes must be >= {len(CONDITIONS)}, --val-episodes and --loops-batch >= 1")
     summary = fit(args.data, args.out, args.init, _parse_policies(args.policy), args.weight,
+                  args.bone_weight,
                   args.episodes, args.val_episodes, args.loops_batch, args.lr, args.minutes,
                   args.epochs, args.epoch_windows, args.focus_share, threads=args.threads,
                   seed=args.seed, progress=not args.no_progress)

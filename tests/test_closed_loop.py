@@ -79,5 +79,5 @@ def test_bad_arguments_are_refused(reach):
     with pytest.raises(SystemExit):
         main(["--data", "d", "--out", "o", "--init", "m", "--policy", "Puba-Reach-v4=x",
               "--episodes", "2"])
-    with pytest.raises(ValueError, match="weight"):
+    with pytest.raises(ValueError, match="weight must be"):
         ClosedLoopTerm([], [], weight=0.0)
