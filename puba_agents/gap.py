@@ -5,8 +5,9 @@ state and targets) on the learned model and on MuJoCo physics:
 
 * the policies' scores on each backend (Reach success, Track wrist error, with and without
   the paper's push);
-* closed-loop / open-loop gaps: a policy run closed-loop on one backend, its actions replayed
-  open-loop on the other; the mean keypoint distance over the episode;
+* closed-loop gaps: the mean keypoint distance over the episode between a policy's closed
+  loops on the two backends, and between its closed loop on one backend and its actions
+  replayed open-loop on the other;
 * open-loop torques (smooth random torques of two scales, zero torque): mean keypoint
   distance between the backends;
 * bones: the share of env-steps where any 2D bone is longer than 1.1x the longest the body
@@ -212,6 +213,9 @@ def gap_report(policies: dict[str, Any], model_path=None, episodes: int = 200, s
             pushed = run(env_id, PolicyController(policy), dynamics=dyn, pushes=(PAPER_PUSH,),
                          **common)
             rec[dyn + "_push"] = _task_scores(pushed)
+        # Where the envs are used the policy answers the model's states: how far its closed
+        # loop on the model runs from its closed loop on the body.
+        rec["closed_loops_px"] = mean_distance(runs["learned"], runs["mujoco"])
         for a, b in (("learned", "mujoco"), ("mujoco", "learned")):
             replay = run(env_id, Replay(runs[a].actions), dynamics=b, **common)
             rec[f"closed_{a}_replay_{b}_px"] = mean_distance(runs[a], replay)
@@ -264,6 +268,8 @@ def format_report(r: dict[str, Any]) -> str:
         lines.append(f"| {env_id.split('-')[1]}: closed loop here, actions replayed on the "
                      f"other backend | {rec['closed_learned_replay_mujoco_px']:.2f} px | "
                      f"{rec['closed_mujoco_replay_learned_px']:.2f} px |")
+        lines.append(f"| {env_id.split('-')[1]}: its closed loops on the two backends, mean "
+                     f"keypoint distance | {rec['closed_loops_px']:.2f} px | — |")
         lines.append(f"| {env_id.split('-')[1]}: steps with a bone > 1.1x its maximum | "
                      f"{100 * rec['bones_raw']:.2f} % raw model, "
                      f"{100 * rec['bone_projection_rate']:.2f} % projected | "
