@@ -162,7 +162,7 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
     from puba_env.agent import ProxyAgent
     from puba_env.datagen.pipeline import episodes_to_arrays
     from puba_env.dataset import write_npz_atomic
-    from puba_env.dynamics.train import TrainConfig, train
+    from puba_env.dynamics.train import TrainConfig, kept_settings, train
     data, out = Path(data), Path(out)
     cur_pol = {e: Path(p) for e, p in policies.items()}
     steps = policy_steps if isinstance(policy_steps, dict) else {e: policy_steps for e in ENVS}
@@ -223,20 +223,9 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
         dyn_dir = rdir / "dyn"
         if _done(rdir / "dyn.done.json") is None:
             from puba_env.dynamics.checkpoint import load_checkpoint
-            ck = load_checkpoint(cur_model)
-            mc = ck.config
-            # A model that reads the 3D start (or its holding torque) keeps doing so, with
-            # the share of pose-less (or still) windows it was trained with.
-            was = ck.payload.get("train", {})
-            dropout = float(was.get("pose_dropout") or 0.3) if mc.pose_optional else 0.0
-            hold = {"hold_input": True, "hold_share": float(was.get("hold_share") or 0.0),
-                    "hold_weight": float(was.get("hold_weight") or 1.0)} \
-                if mc.hold_input else {}
+            # A model that reads the 3D start (or its holding torque) keeps doing so.
             summary = train(TrainConfig(data=str(round_data), out=str(dyn_dir), init=str(cur_model),
-                                        arch=mc.arch, hidden=mc.hidden_size,
-                                        action_size=mc.action_size, layers=mc.num_layers,
-                                        pose_input=mc.pose_input, pose_dropout=dropout,
-                                        **hold,
+                                        **kept_settings(load_checkpoint(cur_model)),
                                         lr=dyn_lr, minutes=dyn_minutes, epoch_windows=50_000,
                                         batch=256, patience=4, resume=True, threads=2,
                                         progress=False, seed=seed + k, epochs=dyn_epochs,

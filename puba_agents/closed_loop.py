@@ -136,10 +136,8 @@ def record(env_id: str, policy, spec: str, episodes: int, seed: int, noise: floa
                        np.asarray(core.kp_max, dtype=np.float64))
 
 
-def record_mix(env_id: str, spec: str, episodes: int, seed: int) -> ClosedLoops:
+def record_mix(env_id: str, policy, spec: str, episodes: int, seed: int) -> ClosedLoops:
     """`episodes` closed loops spread evenly over `CONDITIONS`."""
-    from puba_agents.evaluate import load_policy
-    policy = load_policy(spec, env_id)
     n = max(1, episodes // len(CONDITIONS))
     return ClosedLoops.concat([record(env_id, policy, spec, n, seed + 10_000 * k, noise, push)
                                for k, (noise, push) in enumerate(CONDITIONS)])
@@ -208,10 +206,7 @@ def closed_loop_rollout(model, loops: _Loops, idx):
             (d / loops.half).reshape(B, -1), ((dx - dx_ref[:, t]) / loops.dx_scale).reshape(B, -1),
             (d[:, wrists] / loops.half).reshape(B, -1).repeat(1, loops.n_goal)], dim=1)
         a = torch.clamp(loops.actor(obs) + loops.noise[idx, t], -1.0, 1.0)
-        pre = model.fc_a(model.norm.torque_in(a * loops.limit + loops.push[idx, t]))
-        e = torch.tanh(pre if hold is None else pre + hold)
-        o, h = model.gru(e[:, None], h)
-        step = torch.tanh(model.fc_dx(o[:, 0])).reshape(B, -1, 2) * model.norm.dx_scale
+        step, h = model.step(h, a * loops.limit + loops.push[idx, t], hold)
         # The envs clip keypoints into their box (the pelvis stays put, and the policy's
         # statistics of its offsets are zero): so must the replay.
         x_new = torch.maximum(torch.minimum(x + step, loops.hi), loops.lo)
@@ -305,7 +300,7 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
     import torch
     from puba_agents.evaluate import load_policy
     from puba_env.dynamics.checkpoint import load_checkpoint
-    from puba_env.dynamics.train import TrainConfig, train
+    from puba_env.dynamics.train import TrainConfig, kept_settings, train
     out_dir = Path(out)
     loops_dir = out_dir / "closed_loops"
     loops_dir.mkdir(parents=True, exist_ok=True)
@@ -319,7 +314,7 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
         policy = load_policy(spec, env_id)
         actor = torch_actor(policy)
         loops = _cached(loops_dir / f"train_{k}.npz", lambda: record_mix(
-            env_id, spec, episodes, seed=300_000 + 100_000 * k))
+            env_id, policy, spec, episodes, seed=300_000 + 100_000 * k))
         train_sets.append(_Loops(loops, actor))
         if env_id not in seen:
             seen.add(env_id)
@@ -330,15 +325,8 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
         f"{', '.join(f'{s.env_id} {s.n}' for s in val_sets)} held out "
         f"({time.time() - t0:.0f} s; {loops_dir})")
     torch.manual_seed(seed)
-    was = ck.payload.get("train", {})
-    mc = ck.config
-    hold = {"hold_input": True, "hold_share": float(was.get("hold_share") or 0.0),
-            "hold_weight": float(was.get("hold_weight") or 1.0)} if mc.hold_input else {}
-    cfg = TrainConfig(data=str(data), out=str(out_dir / "dyn"), init=str(init), arch="gru",
-                      hidden=mc.hidden_size, action_size=mc.action_size, layers=mc.num_layers,
-                      pose_dropout=float(was.get("pose_dropout") or 0.3)
-                      if mc.pose_optional and mc.hold_input else 0.0,
-                      **hold, lr=lr, minutes=minutes, epochs=epochs,
+    cfg = TrainConfig(data=str(data), out=str(out_dir / "dyn"), init=str(init),
+                      **kept_settings(ck), lr=lr, minutes=minutes, epochs=epochs,
                       epoch_windows=epoch_windows, patience=patience, resume=True,
                       threads=threads, progress=progress, seed=seed,
                       focus_sources=("policy", "rest") if focus_share > 0 else None,

@@ -73,7 +73,7 @@ def test_fitting_the_closed_loops_brings_the_model_closer(reach, tiny_model, tmp
     assert (tmp_path / "run" / "closed_loops" / "train_0.npz").stat().st_mtime_ns == stamp
 
 
-def test_bad_arguments_are_refused(reach):
+def test_bad_arguments_are_refused():
     with pytest.raises(SystemExit):
         main(["--data", "d", "--out", "o", "--init", "m", "--policy", "Puba-Nope=pretrained"])
     with pytest.raises(SystemExit):

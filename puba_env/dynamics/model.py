@@ -242,11 +242,22 @@ class GRUDynamics(DynamicsNet):
         dxn, _, h_last = self._run(h0, torque, hold)
         return dxn, h_last
 
+    def _embed(self, torque: torch.Tensor, hold: torch.Tensor | None) -> torch.Tensor:
+        pre = self.fc_a(self.norm.torque_in(torque))
+        return torch.tanh(pre if hold is None else pre + hold[:, None])
+
+    def step(self, h: torch.Tensor, torque: torch.Tensor, hold: torch.Tensor | None = None
+             ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step from hidden state h (num_layers, B, H) under torque (B, D) N·m: the
+        offsets (B, K, 2) px and the next hidden state; for loops that choose each torque
+        from the last state (a policy in the loop). `hold` as in `rollout_normalized`."""
+        o, h = self.gru(self._embed(torque[:, None], hold), h)
+        dxn = torch.tanh(self.fc_dx(o[:, 0])).reshape(o.shape[0], self.config.num_keypoints, 2)
+        return dxn * self.norm.dx_scale, h
+
     def _run(self, h0: torch.Tensor, torque: torch.Tensor, hold: torch.Tensor | None
              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        pre = self.fc_a(self.norm.torque_in(torque))
-        e = torch.tanh(pre if hold is None else pre + hold[:, None])
-        hs, h_last = self.gru(e, h0)
+        hs, h_last = self.gru(self._embed(torque, hold), h0)
         dxn = torch.tanh(self.fc_dx(hs))
         return dxn.reshape(hs.shape[0], hs.shape[1], self.config.num_keypoints, 2), hs, h_last
 

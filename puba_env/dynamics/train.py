@@ -26,8 +26,8 @@ import torch
 
 from puba_env.agent import ProxyAgent
 from puba_env.dataset import SOURCES, Dataset, load_dataset, write_json_atomic
-from puba_env.dynamics.checkpoint import (CheckpointError, load_checkpoint, make_payload,
-                                          save_atomic)
+from puba_env.dynamics.checkpoint import (Checkpoint, CheckpointError, load_checkpoint,
+                                          make_payload, save_atomic)
 from puba_env.dynamics.model import (DynamicsNet, ModelConfig, NormStats, PoseNormalizer,
                                      build_model,
                                      count_parameters, random_torques, renormalize,
@@ -272,6 +272,21 @@ def _progress(iterable, total: int, desc: str, enabled: bool):
     interactive = sys.stderr.isatty()
     return tqdm(iterable, total=total, desc=desc, disable=not enabled, leave=False,
                 mininterval=0.5 if interactive else 30.0, dynamic_ncols=interactive)
+
+
+def kept_settings(ck: Checkpoint) -> dict[str, Any]:
+    """The `TrainConfig` fields a fine-tuning of checkpoint `ck` keeps: its architecture,
+    and for a model that reads the 3D start (or its holding torque) the share of pose-less
+    (or still) windows it was trained with."""
+    mc, was = ck.config, ck.payload.get("train", {})
+    out: dict[str, Any] = dict(
+        arch=mc.arch, hidden=mc.hidden_size, action_size=mc.action_size,
+        layers=mc.num_layers, pose_input=mc.pose_input,
+        pose_dropout=float(was.get("pose_dropout") or 0.3) if mc.pose_optional else 0.0)
+    if mc.hold_input:
+        out.update(hold_input=True, hold_share=float(was.get("hold_share") or 0.0),
+                   hold_weight=float(was.get("hold_weight") or 1.0))
+    return out
 
 
 class ExtraTerm(Protocol):
@@ -570,4 +585,4 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None,
     return summary
 
 
-__all__ = ["ExtraTerm", "TrainConfig", "Windows", "train", "validation_metrics", "frame_tensors"]
+__all__ = ["ExtraTerm", "TrainConfig", "kept_settings", "Windows", "train", "validation_metrics", "frame_tensors"]
