@@ -41,6 +41,30 @@ CONDITIONS: tuple[tuple[float, bool], ...] = ((0.0, False), (0.1, False), (0.0, 
                                               (0.1, True))
 
 
+@dataclass(frozen=True)
+class ReleasePush:
+    """Pushes of the kind a user gives in the studio, then let go: a force in the image
+    plane on one torso or head keypoint, drawn per episode, held over [start, start +
+    duration) and then released, in episodes long enough to see the body recover."""
+
+    keypoints: tuple[str, ...] = ("spine", "thorax", "l_shoulder", "r_shoulder", "nose", "head")
+    force_n: tuple[float, float] = (100.0, 600.0)  # the studio's pushes reach 600 N
+    start: tuple[int, int] = (5, 30)
+    duration: tuple[int, int] = (5, 50)
+    horizon: int = 150
+
+    def draw(self, rng: np.random.Generator, n: int) -> tuple[list[str], np.ndarray, np.ndarray,
+                                                             np.ndarray]:
+        """Per episode: the keypoint, the force (n, 2) N, the first and the end step."""
+        names = [self.keypoints[i] for i in rng.integers(len(self.keypoints), size=n)]
+        angle = rng.uniform(0.0, 2.0 * np.pi, n)
+        force = rng.uniform(*self.force_n, n)[:, None] * np.stack([np.cos(angle),
+                                                                    np.sin(angle)], 1)
+        start = rng.integers(self.start[0], self.start[1] + 1, n)
+        return names, force, start, start + rng.integers(self.duration[0],
+                                                         self.duration[1] + 1, n)
+
+
 @dataclass
 class ClosedLoops:
     """N closed-loop episodes of T steps of one policy on MuJoCo, with what the model needs
@@ -92,20 +116,38 @@ class _Recorder:
 
     name = "recorder"
 
-    def __init__(self, policy, noise: float, seed: int) -> None:
+    def __init__(self, policy, noise: float, seed: int, release: ReleasePush | None = None
+                 ) -> None:
         self.policy, self.sigma = policy, float(noise)
         self.rng = np.random.default_rng(seed)
+        self.release = release
+        self._release: tuple | None = None  # the episodes' drawn release pushes
+        self._data = None
         self.obs: list[np.ndarray] = []
         self.noise: list[np.ndarray] = []
         self.push: list[np.ndarray] = []
         self.core = None
 
+    def _push_release(self, core) -> None:
+        """This step's image-space forces as one-step torques on the MuJoCo bodies."""
+        import mujoco
+        from puba_env.wrappers import force_torques
+        if self._release is None:
+            self._release = self.release.draw(self.rng, core.num_envs)
+            self._data = mujoco.MjData(core.agent.model)
+        names, force, start, end = self._release
+        for b in np.nonzero((start <= core.t) & (core.t < end))[0]:
+            core.external_torque[b] = force_torques(core.agent, core.backend.qpos[b], names[b],
+                                                    force[b], self._data)
+
     def act(self, obs: np.ndarray, core) -> np.ndarray:
         self.core = core
         n = np.arange(obs.shape[0])
         rows = core.push_torque.shape[1]
+        if self.release is not None:
+            self._push_release(core)
         self.push.append(core.push_torque[n, np.minimum(core.t, rows - 1)]
-                         * (core.t < rows)[:, None])
+                         * (core.t < rows)[:, None] + core.external_torque)
         self.obs.append(np.asarray(obs, dtype=np.float32).copy())
         a = np.asarray(self.policy.predict(obs, deterministic=True)[0], dtype=np.float64)
         e = self.sigma * self.rng.normal(size=a.shape)
@@ -114,16 +156,26 @@ class _Recorder:
 
 
 def record(env_id: str, policy, spec: str, episodes: int, seed: int, noise: float = 0.0,
-           push: bool = False, pool_split: str = "train") -> ClosedLoops:
+           push: bool = False, pool_split: str = "train",
+           release: ReleasePush | None = None) -> ClosedLoops:
     """The policy's closed loops on MuJoCo (episodes seeded `seed ..`); episodes that end in
-    a fall are left out (the envs stop them, so there is nothing to compare after it)."""
+    a fall are left out (the envs stop them, so there is nothing to compare after it).
+
+    With `release`, every episode gets such a push and lasts `release.horizon` steps; half
+    of them start at rest, as the studio's person does (Reach then holds the wrists where
+    they are in every other one), and all are kept, as an animation goes on after a fall.
+    """
     from puba_agents.aggregate import COLLECT_PUSH
     from puba_agents.gap import run
     from puba_env.skeleton import NUM_KEYPOINTS as K
-    rec = _Recorder(policy, noise, seed)
+    rec = _Recorder(policy, noise, seed, release)
+    kw: dict[str, Any] = {"random_push": COLLECT_PUSH} if push else {}
+    if release is not None:
+        kw["horizon"] = release.horizon
     r = run(env_id, rec, episodes, seed=seed, dynamics="mujoco", pool_split=pool_split,
-            env_kwargs={"random_push": COLLECT_PUSH} if push else None)
-    core, keep = rec.core, r.alive[:, -1]
+            env_kwargs=kw or None, rest_share=0.5 if release is not None else 0.0)
+    core = rec.core
+    keep = np.ones(len(r.alive), dtype=bool) if release is not None else r.alive[:, -1]
     obs = np.stack(rec.obs, 1)[keep]
     dx = obs[:, :, 2 * K:4 * K].astype(np.float64).reshape(obs.shape[:2] + (K, 2)) \
         * core.dx_scale
@@ -174,10 +226,11 @@ def torch_actor(policy):
 class _Loops:
     """`ClosedLoops` as float32 tensors, with the policy's torch actor."""
 
-    def __init__(self, loops: ClosedLoops, actor) -> None:
+    def __init__(self, loops: ClosedLoops, actor, name: str | None = None) -> None:
         import torch
         f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
         self.env_id, self.actor, self.n = loops.env_id, actor, len(loops)
+        self.name = name or loops.env_id  # what its validation metrics are called
         self.obs, self.x, self.dx = f(loops.obs), f(loops.x), f(loops.dx)
         self.qpos0, self.qvel0 = f(loops.qpos0), f(loops.qvel0)
         self.noise, self.push = f(loops.noise), f(loops.push)
@@ -261,9 +314,9 @@ class ClosedLoopTerm:
         for s in self.val_sets:
             loss, err, xp = self._loss(model, s, torch.arange(s.n))
             out["loss"] += float(loss) / len(self.val_sets)
-            out[f"{s.env_id}_px"] = float(torch.linalg.norm(err, dim=-1).mean())
+            out[f"{s.name}_px"] = float(torch.linalg.norm(err, dim=-1).mean())
             long = bone_lengths(xp.double().numpy()) > self.bone_max.double().numpy()
-            out[f"{s.env_id}_long_bones"] = float(long.any(axis=-1).mean())
+            out[f"{s.name}_long_bones"] = float(long.any(axis=-1).mean())
         return out
 
 
@@ -291,10 +344,13 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
         lr: float = 1e-4,
         minutes: float | None = 45.0, epochs: int = 200, epoch_windows: int = 50_000,
         focus_share: float = 0.5, patience: int = 30, threads: int = 2, seed: int = 0,
-        progress: bool = True, log=print, **train_overrides: Any) -> dict[str, Any]:
+        progress: bool = True, log=print, release_episodes: int = 0,
+        release: ReleasePush = ReleasePush(), **train_overrides: Any) -> dict[str, Any]:
     """Record (or reuse) the closed loops in OUT/closed_loops/, then fine-tune `init` on
     `data` with the closed-loop term; returns `train`'s summary. The first policy given per
-    env is also held out for validation (episodes of other seeds). `focus_share` of every
+    env is also held out for validation (episodes of other seeds). `release_episodes` per
+    policy are `release` pushes and their recovery (half with exploration noise 0.1), a set
+    of their own beside the `CONDITIONS` mix, held out likewise. `focus_share` of every
     epoch comes from the data's policy rollouts and starts at rest (0: none);
     `train_overrides` are further `TrainConfig` fields."""
     import torch
@@ -316,11 +372,23 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
         loops = _cached(loops_dir / f"train_{k}.npz", lambda: record_mix(
             env_id, policy, spec, episodes, seed=300_000 + 100_000 * k))
         train_sets.append(_Loops(loops, actor))
-        if env_id not in seen:
+        held_out = env_id not in seen
+        if held_out:
             seen.add(env_id)
             v = _cached(loops_dir / f"val_{k}.npz", lambda: record(
                 env_id, policy, spec, val_episodes, seed=900_000 + k))
             val_sets.append(_Loops(v, actor))
+        if release_episodes > 0:
+            n = max(1, release_episodes // 2)
+            loops = _cached(loops_dir / f"release_{k}.npz", lambda: ClosedLoops.concat([
+                record(env_id, policy, spec, n, 500_000 + 100_000 * k + 10_000 * j, noise,
+                       release=release) for j, noise in enumerate((0.0, 0.1))]))
+            train_sets.append(_Loops(loops, actor, f"{env_id}_release"))
+            if held_out:
+                v = _cached(loops_dir / f"val_release_{k}.npz", lambda: record(
+                    env_id, policy, spec, max(1, val_episodes // 2), 950_000 + k,
+                    release=release))
+                val_sets.append(_Loops(v, actor, f"{env_id}_release"))
     log(f"closed loops: {', '.join(f'{s.env_id} {s.n}' for s in train_sets)} for training, "
         f"{', '.join(f'{s.env_id} {s.n}' for s in val_sets)} held out "
         f"({time.time() - t0:.0f} s; {loops_dir})")
@@ -349,6 +417,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="weight, within the term, of the penalty on bones too long")
     ap.add_argument("--episodes", type=int, default=1500, help="closed loops per policy")
     ap.add_argument("--val-episodes", type=int, default=200)
+    ap.add_argument("--release-episodes", type=int, default=0,
+                    help="closed loops per policy of a studio-like push that is let go, "
+                         f"{ReleasePush.horizon} steps each (0: none); half as many held out")
     ap.add_argument("--loops-batch", type=int, default=32,
                     help="closed loops per set and training batch")
     ap.add_argument("--lr", type=float, default=1e-4)
@@ -361,13 +432,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
-    if args.episodes < len(CONDITIONS) or args.val_episodes < 1 or args.loops_batch < 1:
-        ap.error(f"--episodes must be >= {len(CONDITIONS)}, --val-episodes and --loops-batch >= 1")
+    if args.episodes < len(CONDITIONS) or args.val_episodes < 1 or args.loops_batch < 1 \
+            or args.release_episodes < 0:
+        ap.error(f"--episodes must be >= {len(CONDITIONS)}, --val-episodes and --loops-batch "
+                 f">= 1, --release-episodes >= 0")
     summary = fit(args.data, args.out, args.init, _parse_policies(args.policy), args.weight,
                   args.bone_weight,
                   args.episodes, args.val_episodes, args.loops_batch, args.lr, args.minutes,
                   args.epochs, args.epoch_windows, args.focus_share, threads=args.threads,
-                  seed=args.seed, progress=not args.no_progress)
+                  seed=args.seed, progress=not args.no_progress,
+                  release_episodes=args.release_episodes)
     print(f"model: {Path(args.out) / 'dyn' / 'best.pt'} ({summary['stop_reason']})")
     return 0
 

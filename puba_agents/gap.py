@@ -13,7 +13,12 @@ state and targets) on the learned model and on MuJoCo physics:
 * bones: the share of env-steps where any 2D bone is longer than 1.1x the longest the body
   can project, on the raw model (no projection) under random, bang-bang and policy actions,
   and how often the envs' projection acts;
-* the paper's push with zero policy torque: thorax displacement on each backend.
+* the paper's push with zero policy torque: thorax displacement on each backend;
+* the studio's uses, on the Reach policy from starts at rest: a push of the studio's kind
+  (`puba_agents.closed_loop.ReleasePush`: a force on a torso or head keypoint, its torques
+  recorded on MuJoCo and applied alike on the model) held and let go, and how far the body
+  is from its start 50 steps after the release and at the end of 150 steps; and a pose held
+  still for 10 s (500 steps, the wrists' targets where they are), how far it drifts.
 
 `gap_report` returns all of it as a dict; `format_report` as markdown tables;
 `benchmarks/model_gap.py` prints it. Rollouts also record the MuJoCo joint states and the
@@ -177,6 +182,57 @@ def run(env_id: str, controller, episodes: int, seed: int = 0, dynamics: str = "
                    int(counts[-1]) if counts is not None else 0)
 
 
+class PushedPolicy:
+    """A policy acting while recorded one-step torques (N, T, 14) N·m push the bodies."""
+
+    name = "pushed"
+
+    def __init__(self, policy, torques: np.ndarray) -> None:
+        self.policy, self.torques = policy, np.asarray(torques, dtype=np.float64)
+
+    def act(self, obs: np.ndarray, core) -> np.ndarray:
+        core.external_torque[:] = self.torques[:, int(core.t[0])]
+        return np.asarray(self.policy.predict(obs, deterministic=True)[0])
+
+
+def release_probe(policy, episodes: int, seed: int = 0, model_path=None,
+                  env_id: str = "Puba-Reach-v4") -> dict[str, Any]:
+    """The studio's push, held and let go, on both backends (see the module docstring):
+    thorax distance (px) from its start 50 steps after the release and at the end, and the
+    mean keypoint distance between the two closed loops."""
+    from puba_agents.closed_loop import ReleasePush, record
+    rp = ReleasePush()
+    mj = record(env_id, policy, "probe", episodes, seed, pool_split="test", release=rp)
+    lr = run(env_id, PushedPolicy(policy, mj.push), episodes, seed=seed, model_path=model_path,
+             env_kwargs={"horizon": rp.horizon}, rest_share=0.5)
+    th = KEYPOINT_INDEX["thorax"]
+    pushed = np.abs(mj.push).sum(-1) > 0
+    after = np.minimum(rp.horizon, pushed.shape[1] - np.argmax(pushed[:, ::-1], 1) + 50)
+    n = np.arange(episodes)
+    out: dict[str, Any] = {"closed_loops_px": float(np.linalg.norm(
+        lr.keypoints[:, 1:] - mj.x[:, 1:], axis=-1).mean())}
+    for name, x in (("learned", lr.keypoints), ("mujoco", mj.x)):
+        d = np.linalg.norm(x[:, :, th] - x[:, :1, th], axis=-1)
+        out[name] = {"thorax_release50": float(d[n, after].mean()),
+                     "thorax_end": float(d[:, -1].mean())}
+    return out
+
+
+def hold_probe(policy, episodes: int, seed: int = 0, model_path=None, steps: int = 500
+               ) -> dict[str, float]:
+    """A pose held still for `steps` on both backends: the mean over episodes of the largest
+    keypoint displacement from the start at the end (px)."""
+    from puba_agents.baselines import PolicyController
+    out = {}
+    for dyn in ("learned", "mujoco"):
+        r = run("Puba-Reach-v4", PolicyController(policy), 2 * episodes, seed=seed,
+                dynamics=dyn, model_path=model_path, env_kwargs={"horizon": steps},
+                rest_share=1.0)
+        held = r.keypoints[1::2]  # every other rest start holds its wrists where they are
+        out[dyn] = float(np.linalg.norm(held[:, -1] - held[:, 0], axis=-1).max(-1).mean())
+    return out
+
+
 def mean_distance(a: Rollout, b: Rollout) -> float:
     """Mean keypoint distance (px) over steps 1..T, keypoints and episodes."""
     return float(np.linalg.norm(a.keypoints[:, 1:] - b.keypoints[:, 1:], axis=-1).mean())
@@ -249,6 +305,11 @@ def gap_report(policies: dict[str, Any], model_path=None, episodes: int = 200, s
                             "thorax_max": float(d.max(1).mean())}
     out["push"]["ratio_t30"] = out["push"]["learned"]["thorax_t30"] / max(
         out["push"]["mujoco"]["thorax_t30"], 1e-9)
+    if "Puba-Reach-v4" in policies:
+        reach = policies["Puba-Reach-v4"]
+        out["release"] = release_probe(reach, episodes, seed, model_path)
+        out["hold"] = hold_probe(reach, max(1, episodes // 2), seed, model_path)
+        log(f"studio probes: {out['release']} {out['hold']}")
     return out
 
 
@@ -286,8 +347,22 @@ def format_report(r: dict[str, Any]) -> str:
               f"{p['learned']['thorax_t30']:.1f} px, MuJoCo {p['mujoco']['thorax_t30']:.1f} px "
               f"(ratio {p['ratio_t30']:.2f}); largest: {p['learned']['thorax_max']:.1f} / "
               f"{p['mujoco']['thorax_max']:.1f} px."]
+    if "release" in r:
+        rel, hold = r["release"], r["hold"]
+        lines += ["", "| the studio's uses (Reach policy, starts at rest) | learned model | "
+                  "MuJoCo physics |", "|---|---|---|",
+                  f"| a push let go: thorax from its start 50 steps after the release | "
+                  f"{rel['learned']['thorax_release50']:.1f} px | "
+                  f"{rel['mujoco']['thorax_release50']:.1f} px |",
+                  f"| a push let go: thorax from its start after 150 steps | "
+                  f"{rel['learned']['thorax_end']:.1f} px | {rel['mujoco']['thorax_end']:.1f} px |",
+                  f"| a push let go: its closed loops on the two backends, mean keypoint "
+                  f"distance | {rel['closed_loops_px']:.2f} px | — |",
+                  f"| a pose held for 10 s: largest keypoint drift | {hold['learned']:.1f} px | "
+                  f"{hold['mujoco']:.1f} px |"]
     return "\n".join(lines)
 
 
-__all__ = ["Rollout", "OUTorque", "BangBang", "Replay", "NoisyPolicy", "run", "mean_distance",
+__all__ = ["Rollout", "OUTorque", "BangBang", "Replay", "NoisyPolicy", "PushedPolicy", "run",
+           "release_probe", "hold_probe", "mean_distance",
            "bone_violation_rate", "gap_report", "format_report"]

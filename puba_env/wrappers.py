@@ -24,6 +24,23 @@ def _core(env: gym.Env):
     return core
 
 
+def force_torques(agent, qpos: np.ndarray, keypoint: str, force, data=None) -> np.ndarray:
+    """Joint torques (num_dofs,) N·m of a 2D force (newtons, image axes: +u right, +v down)
+    on `keypoint` of the proxy agent at joint angles `qpos`: τ = Jᵀ F. The image plane of the
+    canonical camera is the agent's x-z plane, so the force has no depth component. `data`:
+    an `mujoco.MjData` of the agent's model to reuse (it is overwritten)."""
+    import mujoco
+    m = agent.model
+    d = mujoco.MjData(m) if data is None else data
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    jacp = np.zeros((3, m.nv))
+    mujoco.mj_jacSite(m, d, jacp, None, int(agent.site_ids[KEYPOINT_INDEX[keypoint]]))
+    f = np.asarray(force, dtype=np.float64)
+    return jacp.T @ np.array([f[0], 0.0, -f[1]])
+
+
 class ImpulsePush(gym.Wrapper):
     """Add fixed impulse torques every episode: `ImpulsePush(env, joint="waist_lateral",
     torque=150.0, start=20, end=30)` or `ImpulsePush(env, pushes=[{...}, ...])`."""
@@ -106,20 +123,11 @@ class ImageSpacePush(gym.Wrapper):
         self.keypoint = keypoint
         self.force = f
         self.start, self.end = int(start), int(end)
+
     def torques(self) -> np.ndarray:
         """Joint torques (14,) N·m of the force at the current pose."""
-        import mujoco
         core = _core(self.env)
-        agent = core.agent
-        m = agent.model
-        d = mujoco.MjData(m)
-        d.qpos[:] = core.joint_angles(0)
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        jacp = np.zeros((3, m.nv))
-        mujoco.mj_jacSite(m, d, jacp, None, int(agent.site_ids[KEYPOINT_INDEX[self.keypoint]]))
-        f_world = np.array([self.force[0], 0.0, -self.force[1]])
-        return jacp.T @ f_world
+        return force_torques(core.agent, core.joint_angles(0), self.keypoint, self.force)
 
     def step(self, action):
         core = _core(self.env)

@@ -225,13 +225,17 @@ class Animator:
             targets = x[list(WRISTS)].copy()
         t0 = len(self._canonical) - 1
         options = {"keypoints": x, "targets": targets, "pushes": self._local_pushes(t0)}
-        if self._seg_step > 0:
-            # A re-plan within a segment carries the motion on; only a new segment (and the
-            # photo itself) starts at rest.
+        if self._seg_step > 0 and self._can_continue(env, x):
+            # A re-plan within a segment is the policy's business, not the body's: the
+            # dynamics go on from their own state. Restarting the learned model from the pose
+            # reached (its hidden state rebuilt from keypoints, offsets and the holding
+            # torque) gives every re-plan a small jolt, and a held pose slumped by 30 px in
+            # 8 s of such re-plans.
+            options = {"continue": True, "targets": targets, "pushes": options["pushes"]}
+        elif self._seg_step > 0:
+            # The body left the image and was clipped back in (or another env ran): carry the
+            # motion on from the clipped pose.
             options["offsets"] = self._canonical[-1] - self._canonical[-2]
-            pose = self._pose_now(env, x)
-            if pose is not None:
-                options["qpos"], options["qvel"] = pose
         elif t0 == 0:
             # The photo's own start: the fitted body, not a fresh lift of its keypoints.
             options["qpos"] = self.fit.qpos
@@ -246,17 +250,10 @@ class Animator:
         self._env = self._last_env = env
         self._episode_step = 0
 
-    def _pose_now(self, env, x: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """The body's 3D state where the running episode of `env` stands, for a re-plan that
-        goes on from it (`PubaCore.body_state`: MuJoCo's own, or joint angles tracked by 2D
-        IK from the episode's start pose, whose continuity keeps them off the mirror poses a
-        fresh fit can pick). None where the dynamics would not read it or there is nothing
-        to carry on."""
-        core = env.unwrapped.core
-        if not core.backend.reads_pose or self._last_env is not env \
-                or not np.allclose(core.x[0], x):
-            return None  # another env ran, or the body left the image and was clipped
-        return core.body_state(0)
+    def _can_continue(self, env, x: np.ndarray) -> bool:
+        """Whether the running episode of `env` is where the animation stands (the same env
+        ran last and its body was not clipped back into the image)."""
+        return self._last_env is env and np.allclose(env.unwrapped.core.x[0], x)
 
     def simulate_step(self) -> bool:
         """Advance the dynamics one step; False once the plan is done."""

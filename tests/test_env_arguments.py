@@ -80,6 +80,9 @@ def test_reset_options_are_checked(kw):
         ({"qvel": np.zeros(14)}, "needs 'qpos'"),
         ({"qpos": np.zeros(14), "qvel": np.full(14, 80.0)}, "at most"),
         ({"keypoints": kp, "offsets": np.zeros((13, 2)), "qpos": np.zeros(14)}, "need 'qvel'"),
+        ({"continue": 1}, "True or False"),
+        ({"continue": True, "keypoints": kp}, "cannot be given with keypoints"),
+        ({"continue": True, "qpos": np.zeros(14), "qvel": np.zeros(14)}, "with qpos, qvel"),
     ]
     for options, match in cases:
         with pytest.raises(BAD, match=match):
@@ -91,6 +94,8 @@ def test_reset_options_are_checked(kw):
     with pytest.raises(BAD):
         env.reset(options={"keypoints": kp, "targets": [[1e6, 0.0], [0.0, 0.0]]})
     np.testing.assert_array_equal(env.unwrapped.core.x, before)
+    with pytest.raises(BAD, match="has not been reset yet"):
+        gym.make("Puba-Reach-v4", **kw).reset(options={"continue": True})
 
 
 def test_track_targets_are_checked(kw):
@@ -305,3 +310,30 @@ def test_a_reset_from_body_state_goes_on_as_if_uninterrupted():
         _, _, _, _, ia = a.step(zero)
         _, _, _, _, ib = b.step(zero)
     np.testing.assert_allclose(ib["keypoints"], ia["keypoints"], atol=1e-3)
+
+
+@pytest.mark.parametrize("dynamics", ["learned", "mujoco"])
+def test_episodes_chained_by_continue_are_one_motion(dynamics):
+    """Reset option `continue` keeps the whole dynamics state (the learned model's hidden
+    state, MuJoCo's bodies): four chained 25-step episodes of a policy are its one 100-step
+    episode, step for step, while the targets and the step count start anew."""
+    import puba_agents
+    policy = puba_agents.pretrained("Puba-Reach-v4")
+    long = gym.make("Puba-Reach-v4", dynamics=dynamics, horizon=100, max_episode_steps=100)
+    short = gym.make("Puba-Reach-v4", dynamics=dynamics, horizon=25, max_episode_steps=25)
+    obs_l, _ = long.reset(seed=5)
+    obs_s, info = short.reset(seed=5)
+    targets = info["targets"].astype(np.float64)
+    long.reset(seed=5, options={"targets": targets})
+    kl, ks = [], []
+    for t in range(100):
+        if t and t % 25 == 0:
+            obs_s, info = short.reset(seed=t, options={"continue": True, "targets": targets})
+            assert info["step"] == 0
+        obs_l, *_, il = long.step(policy.predict(obs_l, deterministic=True)[0])
+        obs_s, _, _, trunc, i_s = short.step(policy.predict(obs_s, deterministic=True)[0])
+        kl.append(il["keypoints"])
+        ks.append(i_s["keypoints"])
+        assert trunc == (t % 25 == 24)
+    np.testing.assert_allclose(np.array(ks), np.array(kl), atol=1e-3)
+    assert np.abs(np.array(kl)[-1] - np.array(kl)[0]).max() > 0.5  # the policy moved it

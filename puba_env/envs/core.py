@@ -169,6 +169,11 @@ MAX_START_QVEL = 50.0
 
 DEFAULT_HORIZON = 50  # the paper's episode length, and the registered max_episode_steps
 
+#: What `reset(options=...)` reads. 'continue': True starts the episode where the env's body
+#: is, in its motion, with the dynamics' whole state kept (MuJoCo's bodies, the learned model's
+#: hidden state): episodes chained so are one long motion, as a re-plan needs.
+RESET_OPTIONS = ("keypoints", "offsets", "targets", "pushes", "qpos", "qvel", "continue")
+
 
 def resolve_horizon(horizon: Any, max_episode_steps: Any) -> int:
     """The horizon of a vector env or the SB3 adapter: `max_episode_steps`, unless `horizon`
@@ -258,6 +263,7 @@ class PubaCore:
         self.x = np.zeros((B, NUM_KEYPOINTS, 2))
         self.dx = np.zeros((B, NUM_KEYPOINTS, 2))
         self.t = np.zeros(B, dtype=np.int64)
+        self.started = np.zeros(B, dtype=bool)  # whether env b has a body state to go on from
         self.targets = np.zeros((B,) + self.task.target_shape)
         self._paths: list[np.ndarray | None] = [None] * B  # per-step tasks: each env's path
         self._legs = np.zeros(B, dtype=np.int64)  # steps per leg of each back-and-forth path
@@ -375,10 +381,10 @@ class PubaCore:
             options = {}
         if not isinstance(options, Mapping):
             raise TypeError(f"reset options must be a dict, got {type(options).__name__}")
-        unknown = set(options) - {"keypoints", "offsets", "targets", "pushes", "qpos", "qvel"}
+        unknown = set(options) - set(RESET_OPTIONS)
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; "
-                             f"known: keypoints, offsets, targets, pushes, qpos, qvel")
+                             f"known: {', '.join(RESET_OPTIONS)}")
         qpos0, qvel0 = self._check_pose_options(options)
         kp = options.get("keypoints")
         if kp is None and qpos0 is not None:
@@ -461,12 +467,34 @@ class PubaCore:
     def _check_points(self, arr: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
         return check_points(arr, shape, what, (self.width, self.height))
 
+    def _check_continue(self, options: Mapping[str, Any] | None, idx: np.ndarray) -> bool:
+        """Whether reset option 'continue' asks envs idx to go on from their body's state."""
+        if not options or options.get("continue") is None:
+            return False
+        go_on = options["continue"]
+        if not isinstance(go_on, (bool, np.bool_)):
+            raise TypeError(f"reset option 'continue' must be True or False, got "
+                            f"{type(go_on).__name__}")
+        if not go_on:
+            return False
+        clash = sorted(k for k in ("keypoints", "offsets", "qpos", "qvel")
+                       if options.get(k) is not None)
+        if clash:
+            raise ValueError(f"reset option 'continue' goes on from the body's own state; it "
+                             f"cannot be given with {', '.join(clash)}")
+        never = idx[~self.started[idx]]
+        if never.size:
+            raise ValueError(f"reset option 'continue' needs an episode to go on from; env "
+                             f"{int(never[0])} has not been reset yet")
+        return True
+
     def reset(self, idx: Sequence[int], seeds: Sequence[int | None] | None = None,
               options: Mapping[str, Any] | None = None) -> None:
         """Start new episodes in envs `idx` (draws from each env's own generator)."""
         idx = np.asarray(idx, dtype=np.int64)
         x_user, dx_user, user_targets, user_pushes, q_user, qd_user = \
             self._check_options(options)
+        go_on = self._check_continue(options, idx)
         part = self.part
         # Each env draws from its own generator in a fixed order (start pose, targets, push),
         # so the loops go env by env; the array work is done once for all of them.
@@ -475,7 +503,11 @@ class PubaCore:
             if seeds is not None and seeds[i] is not None:
                 self.seed(b, seeds[i])
             ks[i] = self.rngs[b].integers(part.keypoints.shape[0])
-        if x_user is not None:
+        if go_on:
+            # The backend's state (MuJoCo's bodies, the learned model's hidden state) and the
+            # joint-angle estimate stay as they are: the body does not notice the new episode.
+            x0, dx0 = self.x[idx].copy(), self.dx[idx].copy()
+        elif x_user is not None:
             x0 = np.repeat(x_user[None], idx.size, axis=0)
             dx0 = np.zeros_like(x0) if dx_user is None else np.repeat(dx_user[None], idx.size, 0)
             if q_user is None:
@@ -504,6 +536,7 @@ class PubaCore:
             for push in (user_pushes if user_pushes is not None else self._sample_pushes(b)):
                 self.add_push(b, push)
         self.x[idx], self.dx[idx] = x0, dx0
+        self.started[idx] = True
         self.t[idx] = 0
         self.external_torque[idx] = 0.0
         self.last_push[idx] = 0.0

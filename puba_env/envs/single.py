@@ -85,8 +85,14 @@ _COMMON_DOC = """
     its motion over the last step; MuJoCo reads it, and so does the shipped model, whose
     torque embedding reads the torque that holds that pose still: given keypoints alone,
     MuJoCo lifts them by 2D IK and the shipped model reads no holding torque, while a model
-    that needs the pose gets it lifted); `"targets"`: see below; and `"pushes"`: a list of
-    push dicts replacing the configured schedule for that episode.
+    that needs the pose gets it lifted); `"targets"`: see below; `"pushes"`: a list of
+    push dicts replacing the configured schedule for that episode; and `"continue"`: True
+    starts the episode where the last one left the body, in its motion, with the dynamics'
+    whole state kept (the learned model's hidden state, MuJoCo's bodies), so that chained
+    episodes are one motion (a policy re-planning every 50 steps over a long animation); only
+    the targets, the pushes and the step count start anew, and it cannot be given with
+    `"keypoints"`, `"offsets"`, `"qpos"` or `"qvel"`. A fresh start from a pose in motion
+    rebuilds the learned model's hidden state from the pose, so it is not the same motion.
 
     ## Episode end
 
@@ -126,6 +132,7 @@ _COMMON_DOC = """
 
     ## Version history
 
+    * v4, later: reset option `continue`.
     * v4: a dynamics model whose torque embedding also reads the torque that holds the start
       pose still (MuJoCo's inverse dynamics of the pool's pose, or of reset option `qpos`;
       a start given as keypoints alone reads none), fine-tuned from v3's on starts at rest
