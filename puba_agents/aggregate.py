@@ -90,13 +90,41 @@ def rollouts_to_episodes(rollout, split_rng: np.random.Generator):
     return out
 
 
+def collect_release(env_id: str, policy, model_path, episodes: int, seed: int, noise: float,
+                    split_rng: np.random.Generator) -> list:
+    """True transitions of pushes of the studio's kind held and let go
+    (`closed_loop.ReleasePush`, 150-step episodes, half from rest): half the episodes the
+    policy on physics, exploring; half its actions on the learned model under the same push
+    torques, replayed on physics with them (how the body answers what the policy does where
+    the model has not let it recover)."""
+    from puba_agents.baselines import PolicyController
+    from puba_agents.closed_loop import ReleasePush, ReleasePushes
+    from puba_agents.gap import NoisyPolicy, Pushed, Replay, run
+    rp = ReleasePush()
+    kw = dict(env_kwargs={"horizon": rp.horizon}, pool_split="train", rest_share=0.5)
+    half = episodes // 2
+    pushing = ReleasePushes(NoisyPolicy(policy, noise, seed), rp, seed)
+    on_mj = run(env_id, pushing, half, seed=seed, dynamics="mujoco", **kw)
+    pushes = np.stack(pushing.torques, axis=1)
+    closed = run(env_id, Pushed(PolicyController(policy, deterministic=False), pushes), half,
+                 seed=seed, dynamics="learned", model_path=model_path, **kw)
+    replay = run(env_id, Pushed(Replay(closed.actions), pushes), half, seed=seed,
+                 dynamics="mujoco", **kw)
+    return rollouts_to_episodes(on_mj, split_rng) + rollouts_to_episodes(replay, split_rng)
+
+
 def collect(env_id: str, policy, model_path, episodes: int, seed: int, noise: float,
-            rest_share: float = 0.0) -> list:
+            rest_share: float = 0.0, release_share: float = 0.0) -> list:
     """True transitions where the policy drives the body (see the module docstring);
-    `rest_share` of the policy's own episodes on physics start at rest (`gap.run`)."""
+    `rest_share` of the policy's own episodes on physics start at rest (`gap.run`);
+    `release_share` of the episodes are `collect_release`'s instead."""
     from puba_agents.baselines import PolicyController
     from puba_agents.gap import NoisyPolicy, Replay, run
     rng = np.random.default_rng([seed, 7])
+    n_release = int(round(release_share * episodes))
+    released = collect_release(env_id, policy, model_path, n_release, seed + 50_000, noise,
+                               rng) if n_release >= 2 else []
+    episodes -= n_release
     half = episodes // 2
     # 1. The policy on physics, exploring and pushed.
     on_mj = run(env_id, NoisyPolicy(policy, noise, seed), half, seed=seed, dynamics="mujoco",
@@ -109,7 +137,7 @@ def collect(env_id: str, policy, model_path, episodes: int, seed: int, noise: fl
     replay = run(env_id, Replay(closed.actions), episodes - half, seed=seed + half,
                  dynamics="mujoco", env_kwargs={"random_push": COLLECT_PUSH},
                  pool_split="train")
-    return rollouts_to_episodes(on_mj, rng) + rollouts_to_episodes(replay, rng)
+    return rollouts_to_episodes(on_mj, rng) + rollouts_to_episodes(replay, rng) + released
 
 
 def _write_round_data(base: Path, round_dirs: list[Path], dest: Path) -> Path:
@@ -150,13 +178,14 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
                dyn_minutes: float = 10.0, dyn_lr: float = 5e-4,
                policy_steps: int | dict[str, int] = 1_000_000,
                report_episodes: int = 200, seed: int = 0, dyn_epochs: int = 200,
-               focus_share: float = 0.4, rest_share: float = 0.0,
+               focus_share: float = 0.4, rest_share: float = 0.0, release_share: float = 0.0,
                log: Callable[[str], None] = _log) -> list[dict[str, Any]]:
     """Run (or resume) `rounds` rounds; returns the per-round reports.
 
     `policy_steps`: PPO steps added per round, for both policies or per env id; with 0 a
     policy is kept as it is (the round then refits only the model to it). `rest_share`: the
-    share of the collected episodes on physics that start at rest (`collect`).
+    share of the collected episodes on physics that start at rest, `release_share` the share
+    that are pushes let go (`collect`).
     """
     from puba_agents.gap import format_report, gap_report
     from puba_env.agent import ProxyAgent
@@ -211,7 +240,8 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
             for j, env_id in enumerate(ENVS):
                 pol = _load_policy(cur_pol[env_id], env_id)
                 eps = collect(env_id, pol, str(cur_model), episodes, seed=seed + 100_000 * k
-                              + 10_000 * j, noise=noise, rest_share=rest_share)
+                              + 10_000 * j, noise=noise, rest_share=rest_share,
+                              release_share=release_share)
                 arrays = episodes_to_arrays(agent, eps, first_id=(1000 + 10 * k + j) * 1_000_000)
                 write_npz_atomic(rdir / f"policy_{env_id}.npz", **arrays)
                 info[env_id] = int(arrays["episode"].shape[0])
@@ -328,6 +358,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="share of the episodes collected on physics that start at rest, as "
                          "a photo or the studio starts a person (half of Reach's holding the "
                          "wrists still)")
+    ap.add_argument("--release-share", type=float, default=0.0,
+                    help="share of the episodes collected that are pushes of the studio's "
+                         "kind held and let go, 150 steps each (closed_loop.ReleasePush)")
     ap.add_argument("--report-episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
@@ -336,10 +369,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"puba-aggregate: error: --{name.replace('_', '-')} is too small: "
                   f"{getattr(args, name)}", file=sys.stderr)
             return 2
-    if not 0.0 <= args.rest_share <= 1.0:
-        print(f"puba-aggregate: error: --rest-share must lie in [0, 1], got "
-              f"{args.rest_share}", file=sys.stderr)
-        return 2
+    for name in ("rest_share", "release_share"):
+        if not 0.0 <= getattr(args, name) <= 1.0:
+            print(f"puba-aggregate: error: --{name.replace('_', '-')} must lie in [0, 1], got "
+                  f"{getattr(args, name)}", file=sys.stderr)
+            return 2
     if not 0.0 <= args.focus_share < 1.0:
         print(f"puba-aggregate: error: --focus-share must lie in [0, 1), got "
               f"{args.focus_share}", file=sys.stderr)
@@ -360,7 +394,8 @@ def main(argv: list[str] | None = None) -> int:
                    dyn_lr=args.dyn_lr,
                    policy_steps=dict(zip(ENVS, (int(args.reach_steps), int(args.track_steps)))),
                    focus_share=args.focus_share, rest_share=args.rest_share,
-                   report_episodes=args.report_episodes, seed=args.seed)
+                   release_share=args.release_share, report_episodes=args.report_episodes,
+                   seed=args.seed)
     except (FileNotFoundError, ValueError) as exc:
         print(f"puba-aggregate: error: {exc}", file=sys.stderr)
         return 2

@@ -65,6 +65,36 @@ class ReleasePush:
                                                          self.duration[1] + 1, n)
 
 
+
+class ReleasePushes:
+    """Wraps a controller (`act(obs, core)`) on MuJoCo: every env's episode gets a
+    `ReleasePush`, applied each step as one-step torques through its body's Jacobian (the
+    core's `external_torque`, so a controller called after sees them); `torques` keeps
+    them, (B, 14) N·m per step."""
+
+    def __init__(self, controller, release: ReleasePush, seed: int) -> None:
+        self.controller, self.release = controller, release
+        self.name = getattr(controller, "name", "controller")
+        self.rng = np.random.default_rng([seed, 11])
+        self._drawn: tuple | None = None
+        self._data = None
+        self.torques: list[np.ndarray] = []
+
+    def act(self, obs: np.ndarray, core) -> np.ndarray:
+        import mujoco
+        from puba_env.wrappers import force_torques
+        if core.backend.name != "mujoco":
+            raise ValueError("ReleasePushes computes its torques from MuJoCo's bodies")
+        if self._drawn is None:
+            self._drawn = self.release.draw(self.rng, core.num_envs)
+            self._data = mujoco.MjData(core.agent.model)
+        names, force, start, end = self._drawn
+        for b in np.nonzero((start <= core.t) & (core.t < end))[0]:
+            core.external_torque[b] = force_torques(core.agent, core.backend.qpos[b], names[b],
+                                                    force[b], self._data)
+        self.torques.append(core.external_torque.copy())
+        return self.controller.act(obs, core)
+
 @dataclass
 class ClosedLoops:
     """N closed-loop episodes of T steps of one policy on MuJoCo, with what the model needs
@@ -116,36 +146,18 @@ class _Recorder:
 
     name = "recorder"
 
-    def __init__(self, policy, noise: float, seed: int, release: ReleasePush | None = None
-                 ) -> None:
+    def __init__(self, policy, noise: float, seed: int) -> None:
         self.policy, self.sigma = policy, float(noise)
         self.rng = np.random.default_rng(seed)
-        self.release = release
-        self._release: tuple | None = None  # the episodes' drawn release pushes
-        self._data = None
         self.obs: list[np.ndarray] = []
         self.noise: list[np.ndarray] = []
         self.push: list[np.ndarray] = []
         self.core = None
 
-    def _push_release(self, core) -> None:
-        """This step's image-space forces as one-step torques on the MuJoCo bodies."""
-        import mujoco
-        from puba_env.wrappers import force_torques
-        if self._release is None:
-            self._release = self.release.draw(self.rng, core.num_envs)
-            self._data = mujoco.MjData(core.agent.model)
-        names, force, start, end = self._release
-        for b in np.nonzero((start <= core.t) & (core.t < end))[0]:
-            core.external_torque[b] = force_torques(core.agent, core.backend.qpos[b], names[b],
-                                                    force[b], self._data)
-
     def act(self, obs: np.ndarray, core) -> np.ndarray:
         self.core = core
         n = np.arange(obs.shape[0])
         rows = core.push_torque.shape[1]
-        if self.release is not None:
-            self._push_release(core)
         self.push.append(core.push_torque[n, np.minimum(core.t, rows - 1)]
                          * (core.t < rows)[:, None] + core.external_torque)
         self.obs.append(np.asarray(obs, dtype=np.float32).copy())
@@ -168,12 +180,13 @@ def record(env_id: str, policy, spec: str, episodes: int, seed: int, noise: floa
     from puba_agents.aggregate import COLLECT_PUSH
     from puba_agents.gap import run
     from puba_env.skeleton import NUM_KEYPOINTS as K
-    rec = _Recorder(policy, noise, seed, release)
+    rec = _Recorder(policy, noise, seed)
     kw: dict[str, Any] = {"random_push": COLLECT_PUSH} if push else {}
     if release is not None:
         kw["horizon"] = release.horizon
-    r = run(env_id, rec, episodes, seed=seed, dynamics="mujoco", pool_split=pool_split,
-            env_kwargs=kw or None, rest_share=0.5 if release is not None else 0.0)
+    r = run(env_id, rec if release is None else ReleasePushes(rec, release, seed), episodes,
+            seed=seed, dynamics="mujoco", pool_split=pool_split, env_kwargs=kw or None,
+            rest_share=0.5 if release is not None else 0.0)
     core = rec.core
     keep = np.ones(len(r.alive), dtype=bool) if release is not None else r.alive[:, -1]
     obs = np.stack(rec.obs, 1)[keep]

@@ -182,17 +182,17 @@ def run(env_id: str, controller, episodes: int, seed: int = 0, dynamics: str = "
                    int(counts[-1]) if counts is not None else 0)
 
 
-class PushedPolicy:
-    """A policy acting while recorded one-step torques (N, T, 14) N·m push the bodies."""
+class Pushed:
+    """A controller acting while recorded one-step torques (N, T, 14) N·m push the bodies
+    (the core's `external_torque`, set before the controller acts)."""
 
-    name = "pushed"
-
-    def __init__(self, policy, torques: np.ndarray) -> None:
-        self.policy, self.torques = policy, np.asarray(torques, dtype=np.float64)
+    def __init__(self, controller, torques: np.ndarray) -> None:
+        self.controller, self.torques = controller, np.asarray(torques, dtype=np.float64)
+        self.name = getattr(controller, "name", "controller")
 
     def act(self, obs: np.ndarray, core) -> np.ndarray:
         core.external_torque[:] = self.torques[:, int(core.t[0])]
-        return np.asarray(self.policy.predict(obs, deterministic=True)[0])
+        return self.controller.act(obs, core)
 
 
 def release_probe(policy, episodes: int, seed: int = 0, model_path=None,
@@ -200,11 +200,12 @@ def release_probe(policy, episodes: int, seed: int = 0, model_path=None,
     """The studio's push, held and let go, on both backends (see the module docstring):
     thorax distance (px) from its start 50 steps after the release and at the end, and the
     mean keypoint distance between the two closed loops."""
+    from puba_agents.baselines import PolicyController
     from puba_agents.closed_loop import ReleasePush, record
     rp = ReleasePush()
     mj = record(env_id, policy, "probe", episodes, seed, pool_split="test", release=rp)
-    lr = run(env_id, PushedPolicy(policy, mj.push), episodes, seed=seed, model_path=model_path,
-             env_kwargs={"horizon": rp.horizon}, rest_share=0.5)
+    lr = run(env_id, Pushed(PolicyController(policy), mj.push), episodes, seed=seed,
+             model_path=model_path, env_kwargs={"horizon": rp.horizon}, rest_share=0.5)
     th = KEYPOINT_INDEX["thorax"]
     pushed = np.abs(mj.push).sum(-1) > 0
     after = np.minimum(rp.horizon, pushed.shape[1] - np.argmax(pushed[:, ::-1], 1) + 50)
@@ -363,6 +364,6 @@ def format_report(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["Rollout", "OUTorque", "BangBang", "Replay", "NoisyPolicy", "PushedPolicy", "run",
+__all__ = ["Rollout", "OUTorque", "BangBang", "Replay", "NoisyPolicy", "Pushed", "run",
            "release_probe", "hold_probe", "mean_distance",
            "bone_violation_rate", "gap_report", "format_report"]

@@ -38,6 +38,27 @@ def test_mujoco_rollouts_record_states_that_replay(agent):
     np.testing.assert_allclose(nq, r.qpos[:, 1:].reshape(-1, 14), atol=1e-9)
 
 
+def test_pushes_let_go_are_collected_with_the_torques_that_moved_the_body(agent, tiny_model):
+    """`collect`'s release share: 150-step episodes of a studio-like push and its release,
+    whose recorded torques (the policy's plus the push's) replay the recorded states."""
+    import puba_agents
+    from puba_agents.aggregate import collect
+    from puba_env.simulation import Simulator
+    policy = puba_agents.pretrained("Puba-Reach-v4")
+    eps = collect("Puba-Reach-v4", policy, tiny_model, 8, seed=1, noise=0.1,
+                  release_share=0.5)
+    long = [e for e in eps if e.qpos.shape[0] == 151]
+    assert len(eps) == 8 and len(long) == 4
+    sim = Simulator(agent)
+    for e in long:
+        nq, _ = sim.step(e.qpos[:-1], e.qvel[:-1], e.action[:-1])
+        np.testing.assert_allclose(nq, e.qpos[1:], atol=1e-9)
+    # A push held: the waist bends further from its start than in the 50-step episodes.
+    bend = lambda e: np.abs(e.qpos[:51, :3] - e.qpos[:1, :3]).max()  # noqa: E731
+    assert np.median([bend(e) for e in long]) > np.median([bend(e) for e in eps
+                                                            if len(e) == 51])
+
+
 def test_rest_starts_begin_still_and_half_of_reachs_hold(tiny_model):
     from puba_agents.baselines import ZeroTorque
     r = run("Puba-Reach-v4", ZeroTorque(), 6, seed=3, dynamics="mujoco", pool_split="train",

@@ -45,9 +45,9 @@ def test_the_replay_on_the_model_is_the_envs_closed_loop(reach, tmp_path):
 def test_a_push_let_go_is_replayed_as_the_env_steps_it(reach):
     """The studio's push recorded on MuJoCo (torques of a force through the body's Jacobian,
     then released) and replayed: the torch replay is the env's learned closed loop under
-    the same torques (`PushedPolicy`), which is also what the gap report's probe runs."""
+    the same torques (`gap.Pushed`), which is also what the gap report's probe runs."""
     from puba_agents.closed_loop import ReleasePush
-    from puba_agents.gap import PushedPolicy
+    from puba_agents.gap import Pushed
     from puba_env.dynamics.checkpoint import load_checkpoint
     from puba_env.dynamics.inference import default_weights_path
     rp = ReleasePush(start=(3, 5), duration=(10, 20), horizon=60)
@@ -57,7 +57,7 @@ def test_a_push_let_go_is_replayed_as_the_env_steps_it(reach):
     assert pushed[:, :3].sum() == 0 and pushed[:, 25:].sum() == 0 and pushed[:, 5:13].all()
     mj_move = np.linalg.norm(loops.x[:, 25] - loops.x[:, 0], axis=-1).max(-1)
     assert np.median(mj_move) > 3.0  # the push moves the body
-    env = run("Puba-Reach-v4", PushedPolicy(reach, loops.push), 6, seed=2, pool_split="train",
+    env = run("Puba-Reach-v4", Pushed(PolicyController(reach), loops.push), 6, seed=2, pool_split="train",
               env_kwargs={"horizon": 60}, rest_share=0.5, bone_limits=False)
     model = load_checkpoint(default_weights_path()).model.float()
     with torch.no_grad():
