@@ -53,6 +53,13 @@ class ReleasePush:
     duration: tuple[int, int] = (5, 50)
     horizon: int = 150
 
+    @classmethod
+    def within(cls, horizon: int) -> "ReleasePush":
+        """The default pushes, started and released early enough in episodes of `horizon`
+        steps that at least 30 % of each is recovery."""
+        return cls(start=(5, max(5, min(30, horizon // 5))),
+                   duration=(5, max(5, min(50, horizon // 2))), horizon=int(horizon))
+
     def draw(self, rng: np.random.Generator, n: int) -> tuple[list[str], np.ndarray, np.ndarray,
                                                              np.ndarray]:
         """Per episode: the keypoint, the force (n, 2) N, the first and the end step."""
@@ -431,8 +438,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=1500, help="closed loops per policy")
     ap.add_argument("--val-episodes", type=int, default=200)
     ap.add_argument("--release-episodes", type=int, default=0,
-                    help="closed loops per policy of a studio-like push that is let go, "
-                         f"{ReleasePush.horizon} steps each (0: none); half as many held out")
+                    help="closed loops per policy of a studio-like push that is let go "
+                         "(0: none); half as many held out")
+    ap.add_argument("--release-horizon", type=int, default=ReleasePush.horizon,
+                    help="steps of each such loop (the push starts and ends early enough "
+                         "to leave 30 %% of it to the recovery)")
     ap.add_argument("--loops-batch", type=int, default=32,
                     help="closed loops per set and training batch")
     ap.add_argument("--lr", type=float, default=1e-4)
@@ -446,15 +456,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     if args.episodes < len(CONDITIONS) or args.val_episodes < 1 or args.loops_batch < 1 \
-            or args.release_episodes < 0:
+            or args.release_episodes < 0 or args.release_horizon < 10:
         ap.error(f"--episodes must be >= {len(CONDITIONS)}, --val-episodes and --loops-batch "
-                 f">= 1, --release-episodes >= 0")
+                 f">= 1, --release-episodes >= 0, --release-horizon >= 10")
     summary = fit(args.data, args.out, args.init, _parse_policies(args.policy), args.weight,
                   args.bone_weight,
                   args.episodes, args.val_episodes, args.loops_batch, args.lr, args.minutes,
                   args.epochs, args.epoch_windows, args.focus_share, threads=args.threads,
                   seed=args.seed, progress=not args.no_progress,
-                  release_episodes=args.release_episodes)
+                  release_episodes=args.release_episodes,
+                  release=ReleasePush.within(args.release_horizon))
     print(f"model: {Path(args.out) / 'dyn' / 'best.pt'} ({summary['stop_reason']})")
     return 0
 
