@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from puba_render.studio.background import CHROMIUM, CHROMIUM_ARGS, running_studio
+from puba_render.studio.push_probe import recovers
 from puba_render.studio.server import build_parser, check_command, main
 from puba_render.studio.uploads import UploadError, decode_photo, parse_keypoints_upload
 
@@ -392,48 +393,25 @@ def test_a_session_retargets_the_running_episode_and_pushes_like_image_space_pus
     s.close()
 
 
-
-def _push_and_let_go(policy) -> dict[str, tuple[float, np.ndarray]]:
-    """The browser test's push (80 px to the right from the thorax, held 0.8 s) stepped
-    without a clock, on both panels: per dynamics the push's peak thorax offset (photo px)
-    and the offsets of the 100 steps after the release."""
-    from puba_env.skeleton import KEYPOINT_INDEX
-    from puba_render.studio.session import StudioSession, demo_photo
-    img, pts = demo_photo(512)
-    s = StudioSession(img, pts, policy)
-    s.set_side_by_side(True)
-    th = KEYPOINT_INDEX["thorax"]
-    for _ in range(15):
-        s.step()
-    rest = {d: s.keypoints(d)[th].copy() for d in s.animators}
-    off = {d: [] for d in s.animators}
-    s.start_push(rest["learned"])
-    for i in range(40 + 100):
-        if i < 40:
-            s.drag_push([80.0 * min(1.0, (i + 1) / 4), 0.0])
-        elif i == 40:
-            s.end_push()
-        s.step()
-        for d in s.animators:
-            off[d].append(float(np.linalg.norm(s.keypoints(d)[th] - rest[d])))
-    s.close()
-    return {d: (max(o[:40]), np.asarray(o[40:])) for d, o in off.items()}
-
-
 @pytest.fixture(scope="module")
 def pushed(policy):
-    return _push_and_let_go(policy)
+    """The browser test's push stepped without a clock, on both panels."""
+    from puba_render.studio.push_probe import push_and_let_go
+    return push_and_let_go(policy)
 
 
-def _recovers(peak: float, after: np.ndarray) -> bool:
-    """Back within half the push's reach in a second, within a quarter after two."""
-    return bool(after[:50].min() < 0.5 * peak and after[50:].min() < 0.25 * peak)
+def test_recovery_asks_for_half_the_push_in_a_second_and_a_quarter_after():
+    back = np.r_[np.linspace(60.0, 20.0, 50), np.full(50, 10.0)]
+    assert recovers(60.0, back)
+    assert not recovers(60.0, back + 12.0)  # 32 px at 1 s: not within half of 60
+    assert not recovers(60.0, np.r_[back[:50], np.full(50, 16.0)])  # never within a quarter
+    assert not recovers(60.0, np.full(100, 60.0))
 
 
 def test_a_pushed_person_recovers_on_physics(pushed):
     peak, after = pushed["mujoco"]
     assert peak > 30.0  # the push moved the chest
-    assert _recovers(peak, after), (peak, after[::10].round(1))
+    assert recovers(peak, after), (peak, after[::10].round(1))
 
 
 @pytest.mark.xfail(strict=True, reason="known defect of the shipped model (see the README, "
@@ -441,4 +419,4 @@ def test_a_pushed_person_recovers_on_physics(pushed):
 def test_a_pushed_person_recovers_on_the_learned_model(pushed):
     peak, after = pushed["learned"]
     assert peak > 30.0
-    assert _recovers(peak, after), (peak, after[::10].round(1))
+    assert recovers(peak, after), (peak, after[::10].round(1))
