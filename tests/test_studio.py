@@ -400,11 +400,12 @@ def pushed(policy):
     return push_and_let_go(policy)
 
 
-def test_recovery_asks_for_half_the_push_in_a_second_and_a_quarter_after():
+def test_recovery_asks_for_half_the_push_in_a_second_and_a_quarter_at_the_end():
     back = np.r_[np.linspace(60.0, 20.0, 50), np.full(50, 10.0)]
     assert recovers(60.0, back)
     assert not recovers(60.0, back + 12.0)  # 32 px at 1 s: not within half of 60
     assert not recovers(60.0, np.r_[back[:50], np.full(50, 16.0)])  # never within a quarter
+    assert not recovers(60.0, np.r_[back[:95], np.full(5, 16.0)])  # drifts off at the end
     assert not recovers(60.0, np.full(100, 60.0))
 
 

@@ -54,8 +54,9 @@ def push_and_let_go(policy: Any, model_path: str | Path | None = None, size: int
 
 
 def recovers(peak: float, after: np.ndarray) -> bool:
-    """Back within half the push's reach in a second (50 steps), within a quarter later."""
-    return bool(after[:50].min() < 0.5 * peak and after[50:].min() < 0.25 * peak)
+    """Back within half the push's reach in a second (50 steps), and still within a quarter
+    of it over the last 10 steps (a person that comes back and drifts off again does not)."""
+    return bool(after[:50].min() < 0.5 * peak and after[-10:].max() < 0.25 * peak)
 
 
 __all__ = ["push_and_let_go", "recovers", "PUSH_PX", "HOLD_STEPS", "AFTER_STEPS"]
