@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from puba_render.studio.background import CHROMIUM, CHROMIUM_ARGS, running_studio
-from puba_render.studio.push_probe import recovers
+from puba_render.studio.push_probe import push_and_let_go, recovers
 from puba_render.studio.server import build_parser, check_command, main
 from puba_render.studio.uploads import UploadError, decode_photo, parse_keypoints_upload
 
@@ -396,7 +396,6 @@ def test_a_session_retargets_the_running_episode_and_pushes_like_image_space_pus
 @pytest.fixture(scope="module")
 def pushed(policy):
     """The browser test's push stepped without a clock, on both panels."""
-    from puba_render.studio.push_probe import push_and_let_go
     return push_and_let_go(policy)
 
 
