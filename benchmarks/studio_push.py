@@ -14,6 +14,7 @@ import time
 
 import puba_agents
 from puba_render.studio.push_probe import push_and_let_go, recovers
+from puba_render.studio.session import FPS
 
 
 def main() -> None:
@@ -24,10 +25,11 @@ def main() -> None:
     res = push_and_let_go(puba_agents.pretrained("Puba-Reach-v4"), args.model_path)
     print("| panel | peak while pushed | 0.5 s after | 1 s after | 2 s after | comes back |")
     print("|---|---|---|---|---|---|")
+    at = [int(s * FPS) - 1 for s in (0.5, 1.0, 2.0)]  # the step ending each time
     for d in ("learned", "mujoco"):
         peak, after = res[d]
-        print(f"| {d} | {peak:.1f} px | {after[24]:.1f} px | {after[49]:.1f} px | "
-              f"{after[99]:.1f} px | {'yes' if recovers(peak, after) else 'no'} |")
+        cells = " | ".join(f"{after[i]:.1f} px" for i in at)
+        print(f"| {d} | {peak:.1f} px | {cells} | {'yes' if recovers(peak, after) else 'no'} |")
     print(f"\n({time.perf_counter() - t0:.0f} s)")
 
 

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from puba_render.studio.background import CHROMIUM, CHROMIUM_ARGS, running_studio
-from puba_render.studio.push_probe import push_and_let_go, recovers
+from puba_render.studio.push_probe import PUSH_PX, push_and_let_go, recovers
 from puba_render.studio.server import build_parser, check_command, main
 from puba_render.studio.uploads import UploadError, decode_photo, parse_keypoints_upload
 
@@ -204,7 +204,7 @@ def test_a_push_displaces_the_thorax_and_ends_on_release(studio, browser):
     box = page.locator("#overlay").bounding_box()
     page.mouse.move(box["x"] + rest[0], box["y"] + rest[1])
     page.mouse.down()
-    page.mouse.move(box["x"] + rest[0] + 80, box["y"] + rest[1], steps=4)
+    page.mouse.move(box["x"] + rest[0] + PUSH_PX, box["y"] + rest[1], steps=4)
     peak = 0.0
     arrow_seen = False
     t0 = time.monotonic()

@@ -15,11 +15,14 @@ from typing import Any
 
 import numpy as np
 
+from puba_env.skeleton import KEYPOINT_INDEX
+from puba_render.studio.session import FPS, StudioSession, demo_photo
+
 #: The push of the browser test: 80 photo px to the right from the thorax, built up over
-#: 4 steps and held for 40 (0.8 s at the studio's 50 steps/s), then let go.
+#: 4 steps and held for 0.8 s, then let go and watched for 2 s (steps at the studio's FPS).
 PUSH_PX = 80.0
-HOLD_STEPS = 40
-AFTER_STEPS = 100
+HOLD_STEPS = int(0.8 * FPS)
+AFTER_STEPS = 2 * FPS
 SETTLE_STEPS = 15
 
 
@@ -28,8 +31,6 @@ def push_and_let_go(policy: Any, model_path: str | Path | None = None, size: int
     """The push on the built-in person, both panels: per dynamics ("learned", "mujoco") the
     push's peak thorax offset (photo px) and the thorax offsets of the `AFTER_STEPS` steps
     after the release, from where the thorax stood before the push."""
-    from puba_env.skeleton import KEYPOINT_INDEX
-    from puba_render.studio.session import StudioSession, demo_photo
     img, pts = demo_photo(size)
     s = StudioSession(img, pts, policy, model_path=model_path)
     try:
@@ -54,9 +55,9 @@ def push_and_let_go(policy: Any, model_path: str | Path | None = None, size: int
 
 
 def recovers(peak: float, after: np.ndarray) -> bool:
-    """Back within half the push's reach in a second (50 steps), and still within a quarter
-    of it over the last 10 steps (a person that comes back and drifts off again does not)."""
-    return bool(after[:50].min() < 0.5 * peak and after[-10:].max() < 0.25 * peak)
+    """Back within half the push's reach in a second, and still within a quarter of it over
+    the last 10 steps (a person that comes back and drifts off again does not)."""
+    return bool(after[:FPS].min() < 0.5 * peak and after[-10:].max() < 0.25 * peak)
 
 
 __all__ = ["push_and_let_go", "recovers", "PUSH_PX", "HOLD_STEPS", "AFTER_STEPS"]
