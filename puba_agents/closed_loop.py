@@ -453,6 +453,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="share of every epoch drawn from the data's policy and rest sources")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--keep-epochs", action="store_true",
+                    help="also keep every epoch's weights as OUT/dyn/epoch_NNN.pt")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     if args.episodes < len(CONDITIONS) or args.val_episodes < 1 or args.loops_batch < 1 \
@@ -465,7 +467,8 @@ def main(argv: list[str] | None = None) -> int:
                   args.epochs, args.epoch_windows, args.focus_share, threads=args.threads,
                   seed=args.seed, progress=not args.no_progress,
                   release_episodes=args.release_episodes,
-                  release=ReleasePush.within(args.release_horizon))
+                  release=ReleasePush.within(args.release_horizon),
+                  keep_epochs=args.keep_epochs)
     print(f"model: {Path(args.out) / 'dyn' / 'best.pt'} ({summary['stop_reason']})")
     return 0
 

@@ -67,9 +67,15 @@ def test_checkpoint_round_trip_and_resume(toy, trained, tmp_path):
     run = tmp_path / "resume"
     run.mkdir()
     (run / "last.pt").write_bytes((out / "last.pt").read_bytes())
-    summary = train(_cfg(toy, run, epochs=4, resume=True), log=lambda *_: None)
+    summary = train(_cfg(toy, run, epochs=4, resume=True, keep_epochs=True),
+                    log=lambda *_: None)
     assert summary["epochs"] == 4 and len(summary["history"]) == 4
     assert summary["history"][:3] == last.payload["history"]
+    # --keep-epochs: the epoch run here is kept beside last.pt, with the envs' mirror.
+    assert sorted(p.name for p in run.glob("epoch_*")) == ["epoch_004.npz", "epoch_004.pt"]
+    kept, now = load_checkpoint(run / "epoch_004.pt"), load_checkpoint(run / "last.pt")
+    for k, v in now.model.state_dict().items():
+        torch.testing.assert_close(kept.model.state_dict()[k], v)
     with pytest.raises(CheckpointError, match="cannot resume"):
         train(_cfg(toy, run, epochs=5, resume=True, hidden=16), log=lambda *_: None)
     small = strip_for_release(out / "last.pt", tmp_path / "small.pt")

@@ -49,7 +49,7 @@ def _train(args: argparse.Namespace) -> int:
                       layers=args.layers, mlp_hidden=args.mlp_hidden, pose_input=args.pose_input,
                       pose_dropout=args.pose_dropout, hold_input=args.hold_input,
                       hold_share=args.hold_share, hold_weight=args.hold_weight,
-                      pose_aux_weight=args.pose_aux_weight,
+                      pose_aux_weight=args.pose_aux_weight, keep_epochs=args.keep_epochs,
                       mlp_layers=args.mlp_layers, window=args.window, batch=args.batch,
                       lr=args.lr, epochs=args.epochs, epoch_windows=args.epoch_windows,
                       patience=args.patience, minutes=args.minutes, resume=args.resume,
@@ -188,6 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--pose-input", action="store_true",
                    help="GRU: h_0 also reads the start's joint angles and velocities; a 2D "
                         "--init model gains them with zero weights")
+    t.add_argument("--keep-epochs", action="store_true",
+                   help="also keep every epoch's weights as OUT/epoch_NNN.pt")
     t.add_argument("--pose-aux-weight", type=float, default=0.0,
                    help="GRU: weight of an auxiliary loss on reading the 3D joint angles out "
                         "of every step's hidden state (training only; 0: off)")

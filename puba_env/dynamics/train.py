@@ -103,6 +103,9 @@ class TrainConfig:
     #: pose after every step (a linear read-out of it, trained with the model and not part
     #: of the shipped model, so the envs' step is unchanged). 0: off.
     pose_aux_weight: float = 0.0
+    #: Also keep every epoch's weights as `epoch_NNN.pt` (with its mirror), for choosing
+    #: among the epochs by what the validation loss does not see (the envs' probes).
+    keep_epochs: bool = False
 
     @property
     def train_window(self) -> int:
@@ -554,6 +557,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None,
         else:
             state["bad_epochs"] = int(state["bad_epochs"]) + 1
         save_atomic(payload(full=True), last_path)
+        if cfg.keep_epochs:
+            save_best(payload(full=False), out / f"epoch_{epoch:03d}.pt")
         log(f"epoch {epoch}: train {rec['train_loss']:.5g}  val {val['val_loss']:.5g}  "
             f"val L2 {val['val_l2_px']:.3f} px  lr {rec['lr']:.2g}  {rec['seconds']:.0f} s"
             + (f"  pose {rec['train_loss_pose']:.4f}" if readout is not None else "")
