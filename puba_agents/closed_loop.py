@@ -453,6 +453,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="share of every epoch drawn from the data's policy and rest sources")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--project", action="store_true",
+                    help="drop the part of the closed-loop gradient that opposes the data's "
+                         "(PCGrad), so that the closed loops are not bought with the data's fit")
     ap.add_argument("--keep-epochs", action="store_true",
                     help="also keep every epoch's weights as OUT/dyn/epoch_NNN.pt")
     ap.add_argument("--no-progress", action="store_true")
@@ -468,7 +471,7 @@ def main(argv: list[str] | None = None) -> int:
                   seed=args.seed, progress=not args.no_progress,
                   release_episodes=args.release_episodes,
                   release=ReleasePush.within(args.release_horizon),
-                  keep_epochs=args.keep_epochs)
+                  keep_epochs=args.keep_epochs, extra_projection=args.project)
     print(f"model: {Path(args.out) / 'dyn' / 'best.pt'} ({summary['stop_reason']})")
     return 0
 

@@ -223,3 +223,22 @@ def test_cli_widens_and_focuses(toy, trained, tmp_path, capsys):
     assert cli_main(base + ["--out", str(tmp_path / "bad"), "--focus-sources", "passive",
                             "--focus-share", "1.5"]) == 2
     assert "--focus-share" in capsys.readouterr().err
+
+
+def test_conflict_projection_never_trades_the_data_loss_to_first_order():
+    from puba_env.dynamics.train import _project_conflict
+    torch.manual_seed(0)
+    w, unused = torch.nn.Parameter(torch.randn(6)), torch.nn.Parameter(torch.randn(2))
+    A, B = torch.randn(6), torch.randn(6)
+    for sign in (1.0, -1.0):  # an extra term along the data's, then against it
+        extra_dir = sign * A + 0.5 * B
+        _project_conflict([w, unused], (A * w).sum(), (extra_dir * w).sum())
+        g = w.grad.clone()
+        if float(A @ extra_dir) >= 0:  # no conflict: the plain sum
+            torch.testing.assert_close(g, A + extra_dir)
+        else:  # the data loss falls along the step exactly as under its own gradient
+            torch.testing.assert_close(g @ A, A @ A)
+            # and the extra term keeps all of its gradient that is free of the conflict.
+            torch.testing.assert_close(g - A, extra_dir - (extra_dir @ A) / (A @ A) * A)
+        assert torch.equal(unused.grad, torch.zeros(2))
+        w.grad = unused.grad = None

@@ -103,6 +103,10 @@ class TrainConfig:
     #: pose after every step (a linear read-out of it, trained with the model and not part
     #: of the shipped model, so the envs' step is unchanged). 0: off.
     pose_aux_weight: float = 0.0
+    #: With an extra term (`train(extra=)`): where its gradient opposes the data loss's,
+    #: drop its component along the data's (as in PCGrad), so that to first order no step
+    #: buys the extra term with the data's loss.
+    extra_projection: bool = False
     #: Also keep every epoch's weights as `epoch_NNN.pt` (with its mirror), for choosing
     #: among the epochs by what the validation loss does not see (the envs' probes).
     keep_epochs: bool = False
@@ -290,6 +294,22 @@ def kept_settings(ck: Checkpoint) -> dict[str, Any]:
         out.update(hold_input=True, hold_share=float(was.get("hold_share") or 0.0),
                    hold_weight=float(was.get("hold_weight") or 1.0))
     return out
+
+
+def _project_conflict(params: list[torch.nn.Parameter], data_loss: torch.Tensor,
+                      extra_loss: torch.Tensor) -> None:
+    """Set the parameters' gradients to the data loss's plus the extra term's, the latter
+    without its component against the former's (`TrainConfig.extra_projection`)."""
+    zeros = [torch.zeros_like(p) for p in params]
+    g_d = [z if g is None else g for g, z in zip(
+        torch.autograd.grad(data_loss, params, allow_unused=True), zeros)]
+    g_e = [z if g is None else g for g, z in zip(
+        torch.autograd.grad(extra_loss, params, allow_unused=True), zeros)]
+    dot = sum((a * b).sum() for a, b in zip(g_d, g_e))
+    norm2 = sum((a * a).sum() for a in g_d)
+    c = torch.clamp(dot, max=0.0) / torch.clamp(norm2, min=1e-30)
+    for p, a, b in zip(params, g_d, g_e):
+        p.grad = a + b - c * a
 
 
 class ExtraTerm(Protocol):
@@ -513,10 +533,13 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None,
                                        pose_target=None if readout is None
                                        else readout.target(q_seq),
                                        pose_weight=cfg.pose_aux_weight)
-            if extra is not None:
-                loss = loss + extra.weight * extra.batch_loss(model)
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            if extra is None:
+                loss.backward()
+            elif cfg.extra_projection:
+                _project_conflict(params, loss, extra.weight * extra.batch_loss(model))
+            else:
+                (loss + extra.weight * extra.batch_loss(model)).backward()
             if cfg.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
             opt.step()
