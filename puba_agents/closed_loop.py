@@ -413,8 +413,11 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
         f"{', '.join(f'{s.env_id} {s.n}' for s in val_sets)} held out "
         f"({time.time() - t0:.0f} s; {loops_dir})")
     torch.manual_seed(seed)
+    # An override of what the checkpoint fixes (e.g. a wider hidden state) widens it first.
+    kept = kept_settings(ck)
+    kept.update({k: train_overrides.pop(k) for k in list(train_overrides) if k in kept})
     cfg = TrainConfig(data=str(data), out=str(out_dir / "dyn"), init=str(init),
-                      **kept_settings(ck), lr=lr, minutes=minutes, epochs=epochs,
+                      **kept, lr=lr, minutes=minutes, epochs=epochs,
                       epoch_windows=epoch_windows, patience=patience, resume=True,
                       threads=threads, progress=progress, seed=seed,
                       focus_sources=("policy", "rest") if focus_share > 0 else None,
@@ -453,6 +456,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="share of every epoch drawn from the data's policy and rest sources")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--hidden", type=int, default=None,
+                    help="widen the model's hidden state to this size first "
+                         "(function-preserving; default: the --init model's)")
+    ap.add_argument("--action-size", type=int, default=None,
+                    help="widen its torque embedding to this size first")
     ap.add_argument("--project", action="store_true",
                     help="drop the part of the closed-loop gradient that opposes the data's "
                          "(PCGrad), so that the closed loops are not bought with the data's fit")
@@ -471,7 +479,9 @@ def main(argv: list[str] | None = None) -> int:
                   seed=args.seed, progress=not args.no_progress,
                   release_episodes=args.release_episodes,
                   release=ReleasePush.within(args.release_horizon),
-                  keep_epochs=args.keep_epochs, extra_projection=args.project)
+                  keep_epochs=args.keep_epochs, extra_projection=args.project,
+                  **{k: v for k, v in (("hidden", args.hidden),
+                                       ("action_size", args.action_size)) if v is not None})
     print(f"model: {Path(args.out) / 'dyn' / 'best.pt'} ({summary['stop_reason']})")
     return 0
 

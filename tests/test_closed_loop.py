@@ -97,6 +97,23 @@ def test_fitting_the_closed_loops_brings_the_model_closer(reach, tiny_model, tmp
     assert (tmp_path / "run" / "closed_loops" / "train_0.npz").stat().st_mtime_ns == stamp
 
 
+def test_a_wider_model_starts_from_the_narrow_one(tiny_model, tmp_path):
+    from puba_env.dynamics.checkpoint import load_checkpoint
+    from puba_env.dynamics.toydata import make_toy_dataset
+    data = make_toy_dataset(tmp_path / "data", episodes=8, length=30, seed=1)
+    narrow = load_checkpoint(tiny_model).config
+    logs: list[str] = []
+    fit(str(data), str(tmp_path / "run"), str(tiny_model), [("Puba-Reach-v4", "pretrained")],
+        weight=1.0, episodes=4, val_episodes=2, loops_batch=2, minutes=None, epochs=1,
+        epoch_windows=10, focus_share=0.0, threads=1, progress=False, log=logs.append,
+        window=10, batch=10, val_max_windows=4, hidden=narrow.hidden_size + 8,
+        extra_projection=True)
+    wide = load_checkpoint(tmp_path / "run" / "dyn" / "best.pt").config
+    assert wide.hidden_size == narrow.hidden_size + 8
+    assert wide.embed_size == narrow.embed_size
+    assert any(m.startswith("widened") for m in logs)
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(SystemExit):
         main(["--data", "d", "--out", "o", "--init", "m", "--policy", "Puba-Nope=pretrained"])
