@@ -34,6 +34,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from puba_agents.gap import ENV_TASKS
+from puba_env.dataset import SOURCES
 
 #: Recording conditions, cycled over a policy's episodes: (exploration noise in action
 #: units, random waist / neck pushes on).
@@ -363,7 +364,8 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
         bone_weight: float = 1.0, episodes: int = 1500, val_episodes: int = 200, loops_batch: int = 32,
         lr: float = 1e-4,
         minutes: float | None = 45.0, epochs: int = 200, epoch_windows: int = 50_000,
-        focus_share: float = 0.5, patience: int = 30, threads: int = 2, seed: int = 0,
+        focus_share: float = 0.5, focus_sources: Sequence[str] = ("policy", "rest"),
+        patience: int = 30, threads: int = 2, seed: int = 0,
         progress: bool = True, log=print, release_episodes: int = 0,
         release: ReleasePush = ReleasePush(), **train_overrides: Any) -> dict[str, Any]:
     """Record (or reuse) the closed loops in OUT/closed_loops/, then fine-tune `init` on
@@ -371,7 +373,8 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
     env is also held out for validation (episodes of other seeds). `release_episodes` per
     policy are `release` pushes and their recovery (half with exploration noise 0.1), a set
     of their own beside the `CONDITIONS` mix, held out likewise. `focus_share` of every
-    epoch comes from the data's policy rollouts and starts at rest (0: none);
+    epoch comes from the data's `focus_sources` (by default the policy rollouts and the
+    starts at rest; 0: none);
     `train_overrides` are further `TrainConfig` fields."""
     import torch
     from puba_agents.evaluate import load_policy
@@ -420,7 +423,7 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
                       **kept, lr=lr, minutes=minutes, epochs=epochs,
                       epoch_windows=epoch_windows, patience=patience, resume=True,
                       threads=threads, progress=progress, seed=seed,
-                      focus_sources=("policy", "rest") if focus_share > 0 else None,
+                      focus_sources=tuple(focus_sources) if focus_share > 0 else None,
                       focus_share=focus_share, **train_overrides)
     return train(cfg, log=log, extra=ClosedLoopTerm(train_sets, val_sets, weight, loops_batch,
                                                              seed, bone_weight))
@@ -453,7 +456,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=200)
     ap.add_argument("--epoch-windows", type=int, default=50_000)
     ap.add_argument("--focus-share", type=float, default=0.5,
-                    help="share of every epoch drawn from the data's policy and rest sources")
+                    help="share of every epoch drawn from the --focus-sources")
+    ap.add_argument("--focus-sources", nargs="+", default=["policy", "rest"],
+                    choices=SOURCES, metavar="SOURCE",
+                    help=f"the data's sources that --focus-share draws from, of "
+                         f"{', '.join(SOURCES)} (default: policy rest)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--hidden", type=int, default=None,
@@ -475,7 +482,8 @@ def main(argv: list[str] | None = None) -> int:
     summary = fit(args.data, args.out, args.init, _parse_policies(args.policy), args.weight,
                   args.bone_weight,
                   args.episodes, args.val_episodes, args.loops_batch, args.lr, args.minutes,
-                  args.epochs, args.epoch_windows, args.focus_share, threads=args.threads,
+                  args.epochs, args.epoch_windows, args.focus_share,
+                  focus_sources=args.focus_sources, threads=args.threads,
                   seed=args.seed, progress=not args.no_progress,
                   release_episodes=args.release_episodes,
                   release=ReleasePush.within(args.release_horizon),

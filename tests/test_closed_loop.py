@@ -120,5 +120,8 @@ def test_bad_arguments_are_refused():
     with pytest.raises(SystemExit):
         main(["--data", "d", "--out", "o", "--init", "m", "--policy", "Puba-Reach-v4=x",
               "--episodes", "2"])
+    with pytest.raises(SystemExit):
+        main(["--data", "d", "--out", "o", "--init", "m", "--policy", "Puba-Reach-v4=x",
+              "--focus-sources", "nope"])
     with pytest.raises(ValueError, match="weight must be"):
         ClosedLoopTerm([], [], weight=0.0)
