@@ -142,19 +142,9 @@ def collect(env_id: str, policy, model_path, episodes: int, seed: int, noise: fl
 
 def _write_round_data(base: Path, round_dirs: list[Path], dest: Path) -> Path:
     """A dataset folder of links to the base shards and every round's policy shards."""
-    from puba_env.dataset import (STATS_FILE, compute_stats, load_shard_arrays,
-                                  shard_paths, write_json_atomic)
-    dest.mkdir(parents=True, exist_ok=True)
-    for old in dest.glob("shard_*.npz"):
-        old.unlink()
-    shards = shard_paths(base) + [p for r in round_dirs for p in sorted(r.glob("policy_*.npz"))]
-    for k, p in enumerate(shards):
-        (dest / f"shard_{k:05d}.npz").symlink_to(p.resolve())
-    stats = json.loads((base / STATS_FILE).read_text())
-    stats["counts"] = compute_stats(load_shard_arrays(dest))["counts"]
-    stats["aggregated_from"] = [str(p.resolve()) for p in shards]
-    write_json_atomic(dest / STATS_FILE, stats)
-    return dest
+    from puba_env.dataset import link_datasets
+    return link_datasets(dest, [base], [p for r in round_dirs
+                                        for p in sorted(r.glob("policy_*.npz"))])
 
 
 def heldout_errors(model: Path, data: Path) -> dict[str, float]:

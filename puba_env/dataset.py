@@ -156,6 +156,31 @@ def load_shard_arrays(root: str | Path) -> dict[str, np.ndarray]:
     return arrays
 
 
+def link_datasets(dest: str | Path, sources: list[Path], extra_shards: list[Path] = ()) -> Path:
+    """A dataset folder of links to the shards of `sources`, then `extra_shards`, with the
+    first source's normalisation statistics and the counts of them all: more data without
+    copying it, scaled for a model as the first source is. Reruns replace the links."""
+    dest = Path(dest)
+    if not sources:
+        raise DatasetError("no dataset to link")
+    for src in sources:
+        if not (Path(src) / STATS_FILE).is_file() or not shard_paths(src):
+            raise DatasetError(f"{src} is not a dataset (no {STATS_FILE} and shards)")
+    if Path(dest).resolve() in {Path(s).resolve() for s in sources}:
+        raise DatasetError(f"{dest} is one of the datasets it would link")
+    shards = [p for src in sources for p in shard_paths(src)] + list(extra_shards)
+    dest.mkdir(parents=True, exist_ok=True)
+    for old in dest.glob("shard_*.npz"):
+        old.unlink()
+    for k, path in enumerate(shards):
+        (dest / SHARD_PATTERN.format(k)).symlink_to(Path(path).resolve())
+    stats = json.loads((Path(sources[0]) / STATS_FILE).read_text())
+    stats["counts"] = compute_stats(load_shard_arrays(dest))["counts"]
+    stats["linked_from"] = [str(Path(p).resolve()) for p in shards]
+    write_json_atomic(dest / STATS_FILE, stats)
+    return dest
+
+
 def load_dataset(root: str | Path) -> Dataset:
     """Load every shard under `root` and its stats; errors name the file and the problem."""
     root = Path(root)

@@ -198,3 +198,23 @@ def test_h36m_file_round_trip(tmp_path, agent):
     got = ds["keypoints"][real]
     want = agent.keypoints(clip.qpos)[1:1 + len(got)]
     assert np.abs(got - want).mean() < 1.0  # px
+
+
+def test_cli_link_joins_datasets_normalised_as_the_first(tmp_path, capsys):
+    from puba_env.dynamics.toydata import make_toy_dataset
+    a = make_toy_dataset(tmp_path / "a", episodes=6, length=20, seed=0)
+    b = make_toy_dataset(tmp_path / "b", episodes=4, length=30, seed=1)
+    out = tmp_path / "ab"
+    for _ in range(2):  # a rerun replaces the links
+        assert cli.main(["link", str(a), str(b), "--out", str(out)]) == 0
+    assert f"{out.resolve()}" in capsys.readouterr().out
+    joined, first, second = load_dataset(out), load_dataset(a), load_dataset(b)
+    n = len(first.arrays["episode"]) + len(second.arrays["episode"])
+    assert len(joined.arrays["episode"]) == n == joined.stats["counts"]["frames"]
+    np.testing.assert_array_equal(joined.arrays["keypoints"], np.concatenate(
+        [first.arrays["keypoints"], second.arrays["keypoints"]]))
+    assert {k: v for k, v in joined.stats.items() if k not in ("counts", "linked_from")} == \
+        {k: v for k, v in first.stats.items() if k != "counts"}
+    assert cli.main(["link", str(a), str(tmp_path / "none"), "--out", str(tmp_path / "x")]) == 2
+    assert cli.main(["link", str(a), "--out", str(a)]) == 2
+    assert "is one of the datasets" in capsys.readouterr().err

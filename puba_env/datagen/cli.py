@@ -5,11 +5,13 @@
     puba-data inspect DIR [--sheet FILE]
     puba-data pool --data DIR [--out FILE] [--seed S] [--families paper|all|LIST]
     puba-data bones [--out FILE]      # the longest 2D length of each bone under physics
+    puba-data link DIR... --out DIR   # one dataset of links to several, normalised as the first
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -198,6 +200,19 @@ def _bones(args: argparse.Namespace) -> int:
     return 0
 
 
+def _link(args: argparse.Namespace) -> int:
+    from puba_env.dataset import STATS_FILE, link_datasets
+    try:
+        out = link_datasets(args.out, [Path(s) for s in args.sources])
+    except DatasetError as exc:
+        print(f"puba-data link: error: {exc}", file=sys.stderr)
+        return 2
+    counts = json.loads((out / STATS_FILE).read_text())["counts"]
+    print(f"{counts['frames']} frames, {counts['episodes']} episodes from "
+          f"{len(args.sources)} datasets: {out.resolve()}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     from puba_env.datagen.pipeline import MIXES
     parser = argparse.ArgumentParser(prog="puba-data", description=__doc__,
@@ -237,6 +252,12 @@ def main(argv: list[str] | None = None) -> int:
                         "'paper' (default: the paper's eight, so the tasks stay the "
                         "benchmark's), 'all', or a comma-separated list")
     p.set_defaults(func=_pool)
+    k = sub.add_parser("link", help="one dataset of links to the shards of several, "
+                                    "normalised as the first")
+    k.add_argument("sources", nargs="+", help="dataset directories (the first sets the "
+                                              "normalisation statistics)")
+    k.add_argument("--out", required=True, help="the new dataset's directory")
+    k.set_defaults(func=_link)
     b = sub.add_parser("bones", help="measure the longest 2D length of each bone over the "
                                      "joint ranges (the envs' bone limits)")
     b.add_argument("--out", help="JSON file (default: the one shipped in puba_env/data)")
