@@ -6,9 +6,9 @@ style YAML file (`puba_agents/configs/ppo.yml` by default); checkpoints with the
 normalisation statistics, an evaluation on the test part of the start-pose pool, TensorBoard
 logs, learning-curve plots, and resuming from any checkpoint.
 
-    puba-train --env Puba-Reach-v4 --out runs/ppo_reach
-    puba-train --env Puba-Track-v4 --timesteps 3000000 --seed 1 --out runs/ppo_track
-    puba-train --env Puba-Reach-v4 --resume runs/ppo_reach/checkpoints/rl_model_500000_steps.zip --trust-pickle
+    puba-train --env Puba-Reach-v5 --out runs/ppo_reach
+    puba-train --env Puba-Track-v5 --timesteps 3000000 --seed 1 --out runs/ppo_track
+    puba-train --env Puba-Reach-v5 --resume runs/ppo_reach/checkpoints/rl_model_500000_steps.zip --trust-pickle
 """
 
 from __future__ import annotations
@@ -244,7 +244,7 @@ def _write_run_config(out: Path, spec: TrainSpec, env_kwargs: dict[str, Any],
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="puba-train", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env", default="Puba-Reach-v4", help="Puba-Reach-v4 or Puba-Track-v4")
+    p.add_argument("--env", default="Puba-Reach-v5", help="Puba-Reach-v5 or Puba-Track-v5")
     p.add_argument("--config", default=None, help="RL-Zoo3 style YAML (default: shipped ppo.yml)")
     p.add_argument("--timesteps", type=float, default=None, help="total env steps")
     p.add_argument("--seed", type=int, default=0)

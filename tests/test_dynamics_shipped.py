@@ -32,8 +32,9 @@ def test_shipped_weights_load_and_match_torch(agent):
         xt, _ = ck.model.rollout(*(torch.tensor(v, dtype=torch.float32)
                                    for v in (x0, dx0, torque, q, qd)))
     xn, _ = model.rollout(x0, dx0, torque, q, qd)
-    # float32 rounding, amplified by 50 recurrent steps, stays far below a pixel.
-    np.testing.assert_allclose(xn, xt.numpy(), atol=1e-3)
+    # float32 rounding, amplified by 50 recurrent steps, stays far below a pixel (v4's model
+    # amplified it to 0.7e-3 px, v5's to 1.3e-3; exactness is the float64 check below).
+    np.testing.assert_allclose(xn, xt.numpy(), atol=5e-3)
     # float64 numpy follows the float32 torch model to 1e-5 px per offset over 50 steps.
     _, dx64 = DynamicsModel.load(dtype=np.float64, backend="numpy").rollout(x0, dx0, torque,
                                                                              q, qd)

@@ -94,7 +94,7 @@ def test_the_command_prints_the_url_and_warns_off_localhost():
 @pytest.fixture(scope="module")
 def policy():
     import puba_agents
-    return puba_agents.pretrained("Puba-Reach-v4")
+    return puba_agents.pretrained("Puba-Reach-v5")
 
 
 @pytest.fixture(scope="module")
@@ -414,8 +414,6 @@ def test_a_pushed_person_recovers_on_physics(pushed):
     assert recovers(peak, after), (peak, after[::10].round(1))
 
 
-@pytest.mark.xfail(strict=True, reason="known defect of the shipped model (see the README, "
-                   "PUBA Studio): after a push is let go the learned person does not come back")
 def test_a_pushed_person_recovers_on_the_learned_model(pushed):
     peak, after = pushed["learned"]
     assert peak > 30.0

@@ -1,4 +1,4 @@
-"""`Puba-Reach-v4` and `Puba-Track-v4`: the Gymnasium environments (one env each).
+"""`Puba-Reach-v5` and `Puba-Track-v5`: the Gymnasium environments (one env each).
 
 The classes here are thin: all state and arithmetic live in `puba_env.envs.core.PubaCore`
 with B = 1, which the native vector env and the SB3 adapter share.
@@ -132,6 +132,13 @@ _COMMON_DOC = """
 
     ## Version history
 
+    * v5: the dynamics model fitted to the shipped policies' closed loops on MuJoCo
+      (`puba-closed-loop`, on v4's data refitted with studio-like pushes that are let go),
+      with the data's mocap-like windows weighted up at the end. Same size and cost as v4's.
+      The shipped policies now score on the model nearly as on the body (Reach 83.5 % against
+      MuJoCo's 85.0 %; v4 73.0 %), Track tracks to 6.40 px (v4 8.05), and a person pushed
+      and let go comes back. Spaces, rewards, start poses and policies are v4's; scores are
+      not comparable, so older ids raise `DeprecatedEnv`.
     * v4, later: reset option `continue`.
     * v4: a dynamics model whose torque embedding also reads the torque that holds the start
       pose still (MuJoCo's inverse dynamics of the pool's pose, or of reset option `qpos`;
@@ -179,7 +186,7 @@ class PubaEnv(gym.Env):
         if goal_obs and not issubclass(cls, _GoalEnvMixin):
             if cls.task_name != "reach":
                 # A goal that moves every step cannot be relabelled by HER.
-                raise ValueError("goal_obs=True is for Puba-Reach-v4; Track's goal changes "
+                raise ValueError("goal_obs=True is for Puba-Reach-v5; Track's goal changes "
                                  "every step")
             cls = _goal_variant(cls)
         return super().__new__(cls)
@@ -381,19 +388,19 @@ def _set_backend_state(backend, state: dict) -> None:
 
 
 class PubaReachEnv(PubaEnv):
-    __doc__ = ("Puba-Reach-v4: move both wrists to two target points of the image.\n"
+    __doc__ = ("Puba-Reach-v5: move both wrists to two target points of the image.\n"
                + _COMMON_DOC.format(width=256, height=256, obs_dim=56, goal_rows=_REACH_GOAL))
     task_name = "reach"
 
 
 class PubaTrackEnv(PubaEnv):
-    __doc__ = ("Puba-Track-v4: follow one target point per step with each wrist.\n"
+    __doc__ = ("Puba-Track-v5: follow one target point per step with each wrist.\n"
                + _COMMON_DOC.format(width=256, height=256, obs_dim=56 + 4 * PREVIEW,
                                     goal_rows=_TRACK_GOAL.format(preview=PREVIEW)))
     task_name = "track"
 
 
 class PubaReachGoalEnv(_GoalEnvMixin, PubaReachEnv):
-    """`Puba-Reach-v4` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
+    """`Puba-Reach-v5` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
 
 
