@@ -375,7 +375,8 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
     of their own beside the `CONDITIONS` mix, held out likewise. `focus_share` of every
     epoch comes from the data's `focus_sources` (by default the policy rollouts and the
     starts at rest; 0: none);
-    `train_overrides` are further `TrainConfig` fields."""
+    `train_overrides` are further `TrainConfig` fields; a larger `hidden` or `action_size`
+    than the checkpoint's widens it first."""
     import torch
     from puba_agents.evaluate import load_policy
     from puba_env.dynamics.checkpoint import load_checkpoint

@@ -27,6 +27,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -156,7 +157,8 @@ def load_shard_arrays(root: str | Path) -> dict[str, np.ndarray]:
     return arrays
 
 
-def link_datasets(dest: str | Path, sources: list[Path], extra_shards: list[Path] = ()) -> Path:
+def link_datasets(dest: str | Path, sources: Sequence[str | Path],
+                  extra_shards: Sequence[str | Path] = ()) -> Path:
     """A dataset folder of links to the shards of `sources`, then `extra_shards`, with the
     first source's normalisation statistics and the counts of them all: more data without
     copying it, scaled for a model as the first source is. Reruns replace the links."""
@@ -166,7 +168,7 @@ def link_datasets(dest: str | Path, sources: list[Path], extra_shards: list[Path
     for src in sources:
         if not (Path(src) / STATS_FILE).is_file() or not shard_paths(src):
             raise DatasetError(f"{src} is not a dataset (no {STATS_FILE} and shards)")
-    if Path(dest).resolve() in {Path(s).resolve() for s in sources}:
+    if dest.resolve() in {Path(s).resolve() for s in sources}:
         raise DatasetError(f"{dest} is one of the datasets it would link")
     shards = [p for src in sources for p in shard_paths(src)] + list(extra_shards)
     dest.mkdir(parents=True, exist_ok=True)

@@ -576,12 +576,14 @@ def train(cfg: TrainConfig, log: Callable[[str], None] | None = None,
         if improved:
             state["best_val"] = val["val_loss"]
             state["bad_epochs"] = 0
-            save_best(payload(full=False), best_path)
         else:
             state["bad_epochs"] = int(state["bad_epochs"]) + 1
+        weights = payload(full=False) if improved or cfg.keep_epochs else None
+        if improved:
+            save_best(weights, best_path)
         save_atomic(payload(full=True), last_path)
         if cfg.keep_epochs:
-            save_best(payload(full=False), out / f"epoch_{epoch:03d}.pt")
+            save_best(weights, out / f"epoch_{epoch:03d}.pt")
         log(f"epoch {epoch}: train {rec['train_loss']:.5g}  val {val['val_loss']:.5g}  "
             f"val L2 {val['val_l2_px']:.3f} px  lr {rec['lr']:.2g}  {rec['seconds']:.0f} s"
             + (f"  pose {rec['train_loss_pose']:.4f}" if readout is not None else "")
