@@ -177,26 +177,35 @@ class _Recorder:
 
 def record(env_id: str, policy, spec: str, episodes: int, seed: int, noise: float = 0.0,
            push: bool = False, pool_split: str = "train",
-           release: ReleasePush | None = None) -> ClosedLoops:
+           release: ReleasePush | None = None, hold_horizon: int | None = None
+           ) -> ClosedLoops:
     """The policy's closed loops on MuJoCo (episodes seeded `seed ..`); episodes that end in
     a fall are left out (the envs stop them, so there is nothing to compare after it).
 
     With `release`, every episode gets such a push and lasts `release.horizon` steps; half
     of them start at rest, as the studio's person does (Reach then holds the wrists where
     they are in every other one), and all are kept, as an animation goes on after a fall.
+    With `hold_horizon` (and no `release`), every episode starts at rest and lasts that
+    many steps, Reach holding the wrists where they are in every other one: the studio's
+    idle person and the start of a photo's animation; all are kept likewise.
     """
+    if release is not None and hold_horizon is not None:
+        raise ValueError("record takes release pushes or holds from rest, not both")
     from puba_agents.aggregate import COLLECT_PUSH
     from puba_agents.gap import run
     from puba_env.skeleton import NUM_KEYPOINTS as K
     rec = _Recorder(policy, noise, seed)
     kw: dict[str, Any] = {"random_push": COLLECT_PUSH} if push else {}
+    rest_share = 0.0
     if release is not None:
-        kw["horizon"] = release.horizon
+        kw["horizon"], rest_share = release.horizon, 0.5
+    elif hold_horizon is not None:
+        kw["horizon"], rest_share = int(hold_horizon), 1.0
     r = run(env_id, rec if release is None else ReleasePushes(rec, release, seed), episodes,
             seed=seed, dynamics="mujoco", pool_split=pool_split, env_kwargs=kw or None,
-            rest_share=0.5 if release is not None else 0.0)
+            rest_share=rest_share)
     core = rec.core
-    keep = np.ones(len(r.alive), dtype=bool) if release is not None else r.alive[:, -1]
+    keep = r.alive[:, -1] if "horizon" not in kw else np.ones(len(r.alive), dtype=bool)
     obs = np.stack(rec.obs, 1)[keep]
     dx = obs[:, :, 2 * K:4 * K].astype(np.float64).reshape(obs.shape[:2] + (K, 2)) \
         * core.dx_scale
@@ -367,12 +376,15 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
         focus_share: float = 0.5, focus_sources: Sequence[str] = ("policy", "rest"),
         patience: int = 30, threads: int = 2, seed: int = 0,
         progress: bool = True, log=print, release_episodes: int = 0,
-        release: ReleasePush = ReleasePush(), **train_overrides: Any) -> dict[str, Any]:
+        release: ReleasePush = ReleasePush(), hold_episodes: int = 0, hold_horizon: int = 250,
+        **train_overrides: Any) -> dict[str, Any]:
     """Record (or reuse) the closed loops in OUT/closed_loops/, then fine-tune `init` on
     `data` with the closed-loop term; returns `train`'s summary. The first policy given per
     env is also held out for validation (episodes of other seeds). `release_episodes` per
     policy are `release` pushes and their recovery (half with exploration noise 0.1), a set
-    of their own beside the `CONDITIONS` mix, held out likewise. `focus_share` of every
+    of their own beside the `CONDITIONS` mix, held out likewise; `hold_episodes` per policy
+    are holds from rest of `hold_horizon` steps (`record`), another such set (0: none).
+    `focus_share` of every
     epoch comes from the data's `focus_sources` (by default the policy rollouts and the
     starts at rest; 0: none);
     `train_overrides` are further `TrainConfig` fields; a larger `hidden` or `action_size`
@@ -413,6 +425,17 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
                     env_id, policy, spec, max(1, val_episodes // 2), 950_000 + k,
                     release=release))
                 val_sets.append(_Loops(v, actor, f"{env_id}_release"))
+        if hold_episodes > 0:
+            n = max(1, hold_episodes // 2)
+            loops = _cached(loops_dir / f"hold_{k}.npz", lambda: ClosedLoops.concat([
+                record(env_id, policy, spec, n, 700_000 + 100_000 * k + 10_000 * j, noise,
+                       hold_horizon=hold_horizon) for j, noise in enumerate((0.0, 0.1))]))
+            train_sets.append(_Loops(loops, actor, f"{env_id}_hold"))
+            if held_out:
+                v = _cached(loops_dir / f"val_hold_{k}.npz", lambda: record(
+                    env_id, policy, spec, max(1, val_episodes // 2), 970_000 + k,
+                    hold_horizon=hold_horizon))
+                val_sets.append(_Loops(v, actor, f"{env_id}_hold"))
     log(f"closed loops: {', '.join(f'{s.env_id} {s.n}' for s in train_sets)} for training, "
         f"{', '.join(f'{s.env_id} {s.n}' for s in val_sets)} held out "
         f"({time.time() - t0:.0f} s; {loops_dir})")
@@ -450,6 +473,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--release-horizon", type=int, default=ReleasePush.horizon,
                     help="steps of each such loop (the push starts and ends early enough "
                          "to leave 30 %% of it to the recovery)")
+    ap.add_argument("--hold-episodes", type=int, default=0,
+                    help="closed loops per policy that start at rest and hold (Reach keeps "
+                         "the wrists where they are in every other one; 0: none); half as "
+                         "many held out")
+    ap.add_argument("--hold-horizon", type=int, default=250, help="steps of each such loop")
     ap.add_argument("--loops-batch", type=int, default=32,
                     help="closed loops per set and training batch")
     ap.add_argument("--lr", type=float, default=1e-4)
@@ -477,9 +505,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     if args.episodes < len(CONDITIONS) or args.val_episodes < 1 or args.loops_batch < 1 \
-            or args.release_episodes < 0 or args.release_horizon < 10:
+            or args.release_episodes < 0 or args.release_horizon < 10 \
+            or args.hold_episodes < 0 or args.hold_horizon < 2:
         ap.error(f"--episodes must be >= {len(CONDITIONS)}, --val-episodes and --loops-batch "
-                 f">= 1, --release-episodes >= 0, --release-horizon >= 10")
+                 f">= 1, --release-episodes and --hold-episodes >= 0, --release-horizon "
+                 f">= 10, --hold-horizon >= 2")
     summary = fit(args.data, args.out, args.init, _parse_policies(args.policy), args.weight,
                   args.bone_weight,
                   args.episodes, args.val_episodes, args.loops_batch, args.lr, args.minutes,
@@ -488,6 +518,7 @@ def main(argv: list[str] | None = None) -> int:
                   seed=args.seed, progress=not args.no_progress,
                   release_episodes=args.release_episodes,
                   release=ReleasePush.within(args.release_horizon),
+                  hold_episodes=args.hold_episodes, hold_horizon=args.hold_horizon,
                   keep_epochs=args.keep_epochs, extra_projection=args.project,
                   **{k: v for k, v in (("hidden", args.hidden),
                                        ("action_size", args.action_size)) if v is not None})

@@ -66,6 +66,23 @@ def test_a_push_let_go_is_replayed_as_the_env_steps_it(reach):
     assert np.linalg.norm(xp - env.keypoints[:, 1:], axis=-1).max() < 0.05
 
 
+def test_holds_from_rest_start_still_and_keep_every_episode(reach):
+    """The holds that `--hold-episodes` records: every episode starts at rest (the body
+    still, as a photo's person starts), every other Reach one with its wrists as targets,
+    and none is dropped, however it ends."""
+    from puba_env.skeleton import NUM_KEYPOINTS as K
+    loops = record("Puba-Reach-v5", reach, "pretrained", 4, seed=3, hold_horizon=40)
+    assert len(loops) == 4 and loops.x.shape[1] == 41
+    assert np.all(loops.qvel0 == 0) and np.abs(loops.dx[:, 0]).max() < 1e-9
+    goal = loops.obs[:, 0, 4 * K:4 * K + 4]  # (wrist - target) / half at the start
+    assert np.abs(goal[1::2]).max() < 1e-6 and np.abs(goal[0::2]).max() > 0.02
+    assert np.abs(loops.push).max() == 0
+    with pytest.raises(ValueError, match="not both"):
+        from puba_agents.closed_loop import ReleasePush
+        record("Puba-Reach-v5", reach, "pretrained", 2, seed=3, hold_horizon=40,
+               release=ReleasePush())
+
+
 def test_fitting_the_closed_loops_brings_the_model_closer(reach, tiny_model, tmp_path):
     from puba_env.dynamics.checkpoint import load_checkpoint
     from puba_env.dynamics.toydata import make_toy_dataset
@@ -103,15 +120,20 @@ def test_a_wider_model_starts_from_the_narrow_one(tiny_model, tmp_path):
     data = make_toy_dataset(tmp_path / "data", episodes=8, length=30, seed=1)
     narrow = load_checkpoint(tiny_model).config
     logs: list[str] = []
-    fit(str(data), str(tmp_path / "run"), str(tiny_model), [("Puba-Reach-v5", "pretrained")],
-        weight=1.0, episodes=4, val_episodes=2, loops_batch=2, minutes=None, epochs=1,
-        epoch_windows=10, focus_share=0.0, threads=1, progress=False, log=logs.append,
-        window=10, batch=10, val_max_windows=4, hidden=narrow.hidden_size + 8,
-        extra_projection=True)
+    summary = fit(str(data), str(tmp_path / "run"), str(tiny_model),
+                  [("Puba-Reach-v5", "pretrained")], weight=1.0, episodes=4, val_episodes=2,
+                  loops_batch=2, minutes=None, epochs=1, epoch_windows=10, focus_share=0.0,
+                  threads=1, progress=False, log=logs.append, window=10, batch=10,
+                  val_max_windows=4, hidden=narrow.hidden_size + 8, extra_projection=True,
+                  hold_episodes=2, hold_horizon=12)
     wide = load_checkpoint(tmp_path / "run" / "dyn" / "best.pt").config
     assert wide.hidden_size == narrow.hidden_size + 8
     assert wide.embed_size == narrow.embed_size
     assert any(m.startswith("widened") for m in logs)
+    # The holds from rest are a set of their own, scored with the others.
+    hist = summary["history"]
+    assert any("closed loops: Puba-Reach-v5 4, Puba-Reach-v5 2" in m for m in logs), logs
+    assert np.isfinite(hist[-1]["val_extra_Puba-Reach-v5_hold_px"])
 
 
 def test_bad_arguments_are_refused():
@@ -123,5 +145,8 @@ def test_bad_arguments_are_refused():
     with pytest.raises(SystemExit):
         main(["--data", "d", "--out", "o", "--init", "m", "--policy", "Puba-Reach-v5=x",
               "--focus-sources", "nope"])
+    with pytest.raises(SystemExit):
+        main(["--data", "d", "--out", "o", "--init", "m", "--policy", "Puba-Reach-v5=x",
+              "--hold-horizon", "1"])
     with pytest.raises(ValueError, match="weight must be"):
         ClosedLoopTerm([], [], weight=0.0)
