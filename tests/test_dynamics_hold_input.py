@@ -97,6 +97,34 @@ def test_trained_hold_model_routes_agree_and_envs_feed_it(hold_model, agent):
     env.close()
 
 
+def test_each_start_poses_holding_torque_is_worked_out_once(hold_model, agent, monkeypatch):
+    """Envs restart from the same pool poses again and again; a model remembers each pose's
+    holding torque, and what it remembers is what it would compute (whatever the order of
+    the batch, and after its memory fills and starts over)."""
+    import puba_env.inverse_dynamics as inverse_dynamics
+    from puba_env.dynamics import inference
+    real, rows = inverse_dynamics.holding_torques, []
+    monkeypatch.setattr(inverse_dynamics, "holding_torques",
+                        lambda ag, q: rows.append(len(q)) or real(ag, q))
+    x0, dx0, _, q, qd = _inputs(agent, B=6, seed=4)
+    m = inference.DynamicsModel.load(hold_model[1], dtype=np.float64)
+    first = m.initial_hidden(x0, dx0, q, qd)
+    assert rows == [6]
+    order = np.array([5, 0, 3, 3, 1, 2])
+    again = m.initial_hidden(x0[order], dx0[order], q[order], qd[order])
+    assert rows == [6]  # nothing recomputed
+    np.testing.assert_array_equal(again, first[order])
+    monkeypatch.setattr(inference, "HOLD_CACHE_POSES", 4)
+    small = inference.DynamicsModel.load(hold_model[1], dtype=np.float64)
+    # (other batch sizes: BLAS may sum in another order)
+    np.testing.assert_allclose(small.initial_hidden(x0[:3], dx0[:3], q[:3], qd[:3]), first[:3],
+                               atol=1e-12, rtol=0)
+    np.testing.assert_allclose(small.initial_hidden(x0, dx0, q, qd), first, atol=1e-12, rtol=0)
+    assert rows[-2:] == [3, 3] and len(small._hold_cache) == 3  # full: started over
+    # Other poses, other torques: the memory is keyed by the pose itself.
+    assert np.abs(small.initial_hidden(x0, dx0, q + 0.05, qd) - first).max() > 1e-6
+
+
 def test_still_windows_are_what_physics_does(agent, tmp_path):
     from puba_env.dataset import load_dataset
     from puba_env.dynamics.toydata import make_toy_dataset

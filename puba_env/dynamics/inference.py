@@ -30,16 +30,19 @@ pixels, flattened to (B, 4K).
 from __future__ import annotations
 
 import os
+import threading
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from puba_env.dynamics.kernels import gru_gates, gru_step, tanh_scale
+from puba_env.dynamics.kernels import gru_gates, gru_step, tanh_bias, tanh_scale
 from puba_env.dynamics.weights import InferenceWeights, from_checkpoint, load_weights
 
 DEFAULT_WEIGHTS = "dynamics_default.pt"
 BACKENDS: tuple[str, ...] = ("auto", "numba", "numpy", "torch")
+#: Start poses whose holding torques a model remembers (the start pool has 4096 a part).
+HOLD_CACHE_POSES = 16384
 
 
 def available_cores() -> int:
@@ -110,6 +113,8 @@ class DynamicsModel:
         self._blas = None if num_threads is None else _BlasThreads(num_threads)
         self.blas_min_batch = int(blas_min_batch)
         self._torch_net = None
+        self._scratch: dict[int, tuple[np.ndarray, ...]] = {}
+        self._hold_cache: dict[bytes, np.ndarray] = {}  # start pose -> its holding torque
         if not isinstance(weights, InferenceWeights):  # a loaded torch Checkpoint
             weights = from_checkpoint(weights)
         self.weights = weights
@@ -244,6 +249,15 @@ class DynamicsModel:
         `pose_input` model the start's joint angles (B, D) rad and velocities (B, D) rad/s; a
         `hold_input` model reads the holding torque of qpos0 (a `pose_optional` one none
         without it, or for its NaN rows); other models ignore them."""
+        if self._blas is None:
+            return self._initial_hidden(x0, dx0, qpos0, qvel0)
+        # The model's thread count holds here too: a reset's few rows wait for BLAS threads
+        # on a busy core far longer than they compute.
+        with self._blas:
+            return self._initial_hidden(x0, dx0, qpos0, qvel0)
+
+    def _initial_hidden(self, x0: np.ndarray, dx0: np.ndarray, qpos0: np.ndarray | None,
+                        qvel0: np.ndarray | None) -> np.ndarray:
         K = self.num_keypoints
         x0 = self._as(x0, (K, 2), "x0")
         dx0 = self._as(dx0, (K, 2), "dx0")
@@ -295,8 +309,19 @@ class DynamicsModel:
             raise ValueError("qpos0 must be finite for this model (it has no start without a "
                              "pose; see pose_optional)")
         q = np.where(known[:, None], q, 0.0).astype(np.float64)
-        tau = holding_torques(shared_agent(), q)
-        tau = np.clip(tau, -self._limit, self._limit).astype(self.dtype)
+        # Envs start from a pool of a few thousand poses over and over: each pose's torque
+        # is worked out once (MuJoCo's inverse dynamics is most of a vector env's resets).
+        keys = [row.tobytes() for row in q]
+        cache = self._hold_cache
+        rows = [cache.get(k) for k in keys]
+        missing = [i for i, r in enumerate(rows) if r is None]
+        if missing:
+            if len(cache) + len(missing) > HOLD_CACHE_POSES:
+                cache.clear()
+            tau = holding_torques(shared_agent(), q[missing])
+            for i, t in zip(missing, np.clip(tau, -self._limit, self._limit).astype(self.dtype)):
+                rows[i] = cache[keys[i]] = t
+        tau = np.array(rows, dtype=self.dtype).reshape(len(q), self.num_dofs)
         return (tau @ self._Wr + self._br) * known[:, None]
 
     def step(self, h: np.ndarray, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -347,28 +372,45 @@ class DynamicsModel:
         if route == "mlp":
             h[...], dx_out[...] = self._step_mlp(h, a)
             return
-        pre = a @ self._Wa + self._ba
+        B, H = len(h), self.hidden_size
+        pre, emb, gi, gh, hc, dxp = self._buffers(B)
+        np.matmul(a, self._Wa, out=pre)
         if self.hold_input:
-            H = self.hidden_size
             pre += h[:, H:]
             layers = [h[:, :H]]
         else:
             layers = [h] if self.num_layers == 1 else [h[:, i] for i in range(self.num_layers)]
-        inp = np.tanh(pre)
+        tanh_bias(pre, self._ba, emb)  # out of place: in place it does not vectorise
+        inp = emb
         for i, hl in enumerate(layers):
-            gi = inp @ self._Wih[i]
-            gi += self._bih[i]
-            gh = hl @ self._Whh[i]
-            gh += self._bhh[i]
-            if not hl.flags.c_contiguous:  # a layer of a multi-layer or hold state
-                hc = np.ascontiguousarray(hl)
-                gru_gates(gi, gh, hc)
+            np.matmul(inp, self._Wih[i], out=gi)
+            np.matmul(hl, self._Whh[i], out=gh)
+            if hl.flags.c_contiguous:
+                gru_gates(gi, self._bih[i], gh, self._bhh[i], hl)  # in the caller's buffer
+                inp = hl
+            else:  # a layer of a multi-layer or hold state: strided, 4x slower in place
+                np.copyto(hc, hl)
+                gru_gates(gi, self._bih[i], gh, self._bhh[i], hc)
                 hl[...] = hc
-            else:
-                gru_gates(gi, gh, hl)  # in the caller's buffer
-            inp = hl
-        tanh_scale(inp @ self._Wdx + self._bdx, self._dx_scale_flat,
-                   dx_out.reshape(len(h), 2 * self.num_keypoints))
+                inp = hc
+        np.matmul(inp, self._Wdx, out=dxp)
+        tanh_scale(dxp, self._bdx, self._dx_scale_flat,
+                   dx_out.reshape(B, 2 * self.num_keypoints))
+
+    def _buffers(self, batch: int) -> tuple[np.ndarray, ...]:
+        """Scratch arrays of the batched step (FC_a's product and the embedding, both gate
+        products, a hidden layer, FC_dx's product), kept per thread for its last batch size:
+        an env steps one size again and again, and fresh megabyte arrays every step cost
+        page faults."""
+        key = threading.get_ident()
+        bufs = self._scratch.get(key)
+        if bufs is None or len(bufs[0]) != batch:
+            f, H, E = self.dtype, self.hidden_size, self._Wa.shape[1]
+            bufs = self._scratch[key] = (
+                np.empty((batch, E), f), np.empty((batch, E), f), np.empty((batch, 3 * H), f),
+                np.empty((batch, 3 * H), f), np.empty((batch, H), f),
+                np.empty((batch, 2 * self.num_keypoints), f))
+        return bufs
 
     def _step_torch(self, h: np.ndarray, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         import torch

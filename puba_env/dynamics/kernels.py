@@ -5,7 +5,8 @@ ufunc and matmul calls on arrays of a few hundred numbers, each costing far more
 than in arithmetic; `gru_step` does the whole step (torque saturation, FC_a, the GRU cell,
 FC_dx) as one numba-compiled loop over the batch with the same gate equations as
 `torch.nn.GRU`. Large batches leave the products to BLAS and run the element-wise rest in
-`gru_gates` and `tanh_scale`, one pass each (see `inference.py`).
+`gru_gates`, `tanh_bias` and `tanh_scale`, one pass each, biases included (numpy's own
+tanh and bias additions cost as much as the products there; see `inference.py`).
 
 Weights come in torch's (out, in) layout, so every output is a contiguous dot product that
 LLVM vectorises (sums may be reordered: results agree with torch to float rounding, not
@@ -130,28 +131,41 @@ def gru_step(h, torque, limit, Wa, ba, Wih, bih, Whh, bhh, Wdx, bdx, dx_scale, d
 
 
 @njit(fastmath=_FLAGS, error_model="numpy")
-def gru_gates(gi, gh, h):
+def gru_gates(gi, bih, gh, bhh, h):
     """The element-wise half of a GRU step, for batches whose products BLAS computes.
 
-    gi = W_ih e + b_ih and gh = W_hh h + b_hh, both (B, 3H) in torch's (r, z, n) order;
-    h (B, H) is overwritten with h' = n + z (h - n). One pass instead of numpy's dozen.
+    gi = W_ih e and gh = W_hh h, both (B, 3H) in torch's (r, z, n) order, their biases
+    b_ih and b_hh (3H,) added here; h (B, H), which may be a strided view (a `hold_input`
+    state's first H columns), is overwritten with h' = n + z (h - n). One pass instead of
+    numpy's dozen.
     """
     B, H = h.shape
     for b in range(B):
         for j in range(H):
-            r = _HALF * (_ONE + tanh_of(_HALF * (gi[b, j] + gh[b, j])))
-            z = _HALF * (_ONE + tanh_of(_HALF * (gi[b, H + j] + gh[b, H + j])))
-            n = tanh_of(gi[b, 2 * H + j] + r * gh[b, 2 * H + j])
+            r = _HALF * (_ONE + tanh_of(_HALF * (gi[b, j] + bih[j] + gh[b, j] + bhh[j])))
+            z = _HALF * (_ONE + tanh_of(_HALF * (gi[b, H + j] + bih[H + j] + gh[b, H + j]
+                                                 + bhh[H + j])))
+            n = tanh_of(gi[b, 2 * H + j] + bih[2 * H + j]
+                        + r * (gh[b, 2 * H + j] + bhh[2 * H + j]))
             h[b, j] = n + z * (h[b, j] - n)
 
 
 @njit(fastmath=_FLAGS, error_model="numpy")
-def tanh_scale(v, scale, out):
-    """out = tanh(v) * scale, row by row (v, out (B, n); scale (n,))."""
+def tanh_bias(v, bias, out):
+    """out = tanh(v + bias), row by row (v, out (B, n); bias (n,)); out may be v."""
     B, n = v.shape
     for b in range(B):
         for k in range(n):
-            out[b, k] = tanh_of(v[b, k]) * scale[k]
+            out[b, k] = tanh_of(v[b, k] + bias[k])
 
 
-__all__ = ["gru_step", "gru_gates", "tanh_scale", "fast_tanh", "fast_tanh_array"]
+@njit(fastmath=_FLAGS, error_model="numpy")
+def tanh_scale(v, bias, scale, out):
+    """out = tanh(v + bias) * scale, row by row (v, out (B, n); bias, scale (n,))."""
+    B, n = v.shape
+    for b in range(B):
+        for k in range(n):
+            out[b, k] = tanh_of(v[b, k] + bias[k]) * scale[k]
+
+
+__all__ = ["gru_step", "gru_gates", "tanh_bias", "tanh_scale", "fast_tanh", "fast_tanh_array"]

@@ -524,14 +524,15 @@ class PubaCore:
             x0 = self.backend.reset(idx, x0, dx0, qpos0, part.qvel[ks].astype(np.float64))
             self.q_estimate[idx] = qpos0
         self.push_torque[idx] = 0.0
-        w = list(WRISTS)
+        wrist_min, wrist_max = self.kp_min[list(WRISTS)], self.kp_max[list(WRISTS)]
         for i, b in enumerate(idx.tolist()):
             if user_targets is not None:
                 path = self.task.validate(user_targets, x0[i], (self.width, self.height))
             else:
-                # Sampled targets stay where the wrists can go, as keypoints do.
-                path = np.clip(self.task.sample(self.rngs[b], part, x0[i]),
-                               self.kp_min[w], self.kp_max[w])
+                # Sampled targets stay where the wrists can go, as keypoints do (the
+                # ufuncs, not np.clip: its dispatch costs more than these few points).
+                path = np.minimum(np.maximum(self.task.sample(self.rngs[b], part, x0[i]),
+                                             wrist_min), wrist_max)
             self._set_targets(b, path)
             for push in (user_pushes if user_pushes is not None else self._sample_pushes(b)):
                 self.add_push(b, push)
