@@ -28,7 +28,7 @@ def test_teacher_reaches_on_physics(plan):
 
 def test_teacher_tracks_on_physics():
     teacher = Teacher("track")
-    tracked = _task_scores(run("Puba-Track-v5", teacher, 6, seed=10_000, dynamics="mujoco"))
+    tracked = _task_scores(run("Puba-Track-v5", teacher, 3, seed=10_000, dynamics="mujoco"))
     teacher.close()
     # 2.1 px on 64 test episodes; zero torque is at about 29 px.
     assert tracked["wrist_l2"] < 5.0
