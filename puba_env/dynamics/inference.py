@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from puba_env.dynamics.kernels import gru_gates, gru_step, tanh_bias, tanh_scale
+from puba_env.dynamics.kernels import gru_gates, gru_step, saturate, tanh_bias, tanh_scale
 from puba_env.dynamics.weights import InferenceWeights, from_checkpoint, load_weights
 
 DEFAULT_WEIGHTS = "dynamics_default.pt"
@@ -368,12 +368,13 @@ class DynamicsModel:
 
     def _advance_blas(self, h: np.ndarray, torque: np.ndarray, dx_out: np.ndarray,
                       route: str) -> None:
-        a = np.clip(torque, -self._limit, self._limit).astype(self.dtype, copy=False)
         if route == "mlp":
+            a = np.clip(torque, -self._limit, self._limit).astype(self.dtype, copy=False)
             h[...], dx_out[...] = self._step_mlp(h, a)
             return
         B, H = len(h), self.hidden_size
-        pre, emb, gi, gh, hc, dxp = self._buffers(B)
+        a, pre, emb, gi, gh, hc, dxp = self._buffers(B)
+        saturate(torque, self._limit, a)
         np.matmul(a, self._Wa, out=pre)
         if self.hold_input:
             pre += h[:, H:]
@@ -384,12 +385,13 @@ class DynamicsModel:
         inp = emb
         for i, hl in enumerate(layers):
             np.matmul(inp, self._Wih[i], out=gi)
-            np.matmul(hl, self._Whh[i], out=gh)
             if hl.flags.c_contiguous:
+                np.matmul(hl, self._Whh[i], out=gh)
                 gru_gates(gi, self._bih[i], gh, self._bhh[i], hl)  # in the caller's buffer
                 inp = hl
             else:  # a layer of a multi-layer or hold state: strided, 4x slower in place
                 np.copyto(hc, hl)
+                np.matmul(hc, self._Whh[i], out=gh)
                 gru_gates(gi, self._bih[i], gh, self._bhh[i], hc)
                 hl[...] = hc
                 inp = hc
@@ -398,8 +400,8 @@ class DynamicsModel:
                    dx_out.reshape(B, 2 * self.num_keypoints))
 
     def _buffers(self, batch: int) -> tuple[np.ndarray, ...]:
-        """Scratch arrays of the batched step (FC_a's product and the embedding, both gate
-        products, a hidden layer, FC_dx's product), kept per thread for its last batch size:
+        """Scratch arrays of the batched step (the saturated torque, FC_a's product and the
+        embedding, both gate products, a hidden layer, FC_dx's product), kept per thread for its last batch size:
         an env steps one size again and again, and fresh megabyte arrays every step cost
         page faults."""
         key = threading.get_ident()
@@ -407,7 +409,7 @@ class DynamicsModel:
         if bufs is None or len(bufs[0]) != batch:
             f, H, E = self.dtype, self.hidden_size, self._Wa.shape[1]
             bufs = self._scratch[key] = (
-                np.empty((batch, E), f), np.empty((batch, E), f), np.empty((batch, 3 * H), f),
+                np.empty((batch, self.num_dofs), f), np.empty((batch, E), f), np.empty((batch, E), f), np.empty((batch, 3 * H), f),
                 np.empty((batch, 3 * H), f), np.empty((batch, H), f),
                 np.empty((batch, 2 * self.num_keypoints), f))
         return bufs

@@ -150,6 +150,20 @@ def gru_gates(gi, bih, gh, bhh, h):
             h[b, j] = n + z * (h[b, j] - n)
 
 
+@njit(error_model="numpy")
+def saturate(torque, limit, out):
+    """out = torque clipped to ±limit, in out's precision (NaN stays NaN)."""
+    B, D = torque.shape
+    for b in range(B):
+        for d in range(D):
+            v = torque[b, d]
+            if v > limit[d]:
+                v = limit[d]
+            elif v < -limit[d]:
+                v = -limit[d]
+            out[b, d] = v
+
+
 @njit(fastmath=_FLAGS, error_model="numpy")
 def tanh_bias(v, bias, out):
     """out = tanh(v + bias), row by row (v, out (B, n); bias (n,)); out may be v."""
@@ -168,4 +182,4 @@ def tanh_scale(v, bias, scale, out):
             out[b, k] = tanh_of(v[b, k] + bias[k]) * scale[k]
 
 
-__all__ = ["gru_step", "gru_gates", "tanh_bias", "tanh_scale", "fast_tanh", "fast_tanh_array"]
+__all__ = ["gru_step", "gru_gates", "saturate", "tanh_bias", "tanh_scale", "fast_tanh", "fast_tanh_array"]
