@@ -35,13 +35,21 @@ class InverseKinematics:
     """IK solver bound to one agent; keeps its own MjData so it can be reused cheaply."""
 
     def __init__(self, agent: ProxyAgent, prior_weight: float = 1e-6, max_iter: int = 100,
-                 restarts: int = 64) -> None:
+                 restarts: int = 64, patience: int | None = 16) -> None:
+        """`restarts`: random restarts at most when the first solution misses; `patience`:
+        stop them after that many in a row that lower the best cost by less than 0.1 %
+        (None: try them all). Targets no pose reaches (keypoints off the body's fixed
+        pelvis, say) end every restart in the same minimum, and trying all 64 takes
+        seconds; poses the body can take are found within a few."""
         if prior_weight < 0:
             raise ValueError(f"prior_weight must be >= 0, got {prior_weight}")
+        if patience is not None and patience < 1:
+            raise ValueError(f"patience must be >= 1 or None, got {patience}")
         self.agent = agent
         self.prior_weight = float(prior_weight)
         self.max_iter = int(max_iter)
         self.restarts = int(restarts)
+        self.patience = patience
         self._data = mujoco.MjData(agent.model)
         self._jacp = np.zeros((3, agent.model.nv))
 
@@ -97,12 +105,15 @@ class InverseKinematics:
         if best[1] > good_enough and restarts > 0:
             # Fixed seed: IK stays deterministic. Starts mix the prior with uniform samples.
             rng = np.random.default_rng(12345)
+            stale = 0
             for _ in range(restarts):
                 u = rng.uniform(a.lower, a.upper)
                 cand = run(u if rng.random() < 0.5 else 0.5 * (u + q_prior))
+                stale = 0 if cand[2] < (1.0 - 1e-3) * best[2] else stale + 1
                 if cand[2] < best[2]:
                     best = cand
-                if best[1] <= good_enough:
+                if best[1] <= good_enough or (self.patience is not None
+                                              and stale >= self.patience):
                     break
         if best[1] > good_enough and restarts > 0:
             # The prior biases the fit by up to a few mm; re-centre it on the solution so it

@@ -49,6 +49,28 @@ def test_unreachable_target_gives_nearest_pose(agent, ik):
         assert np.linalg.norm(agent.landmarks(q)[R_WRIST] - target[R_WRIST]) >= dist - 1e-4
 
 
+def test_restarts_stop_when_they_stop_helping(agent, monkeypatch):
+    """Keypoints off the body's fixed pelvis: no pose reaches them and every restart ends in
+    the same minimum. The restarts stop after `patience` that do not help, with the answer
+    that trying them all gives."""
+    from puba_env import ik as ik_module
+    runs = []
+    real = ik_module.minimize.least_squares
+    monkeypatch.setattr(ik_module.minimize, "least_squares",
+                        lambda *a, **kw: runs.append(1) or real(*a, **kw))
+    px = agent.keypoints(agent.rest_qpos()) + [10.0, 0.0]  # the whole body 10 px aside
+    results = {}
+    for patience in (None, 4):
+        runs.clear()
+        solver = InverseKinematics(agent, restarts=20, patience=patience)
+        results[patience] = (solver.solve_2d(px), len(runs))
+    (full, n_full), (early, n_early) = results[None], results[4]
+    assert n_full == 1 + 20 + 1 and n_early < 10
+    assert abs(float(early.error) - float(full.error)) < 0.01 and float(full.error) > 2.0
+    with pytest.raises(ValueError, match="patience"):
+        InverseKinematics(agent, patience=0)
+
+
 def test_2d_ik_with_depth_prior(agent, ik):
     rng = np.random.default_rng(2)
     for _ in range(8):
