@@ -46,6 +46,23 @@ def test_blas_threads_during_the_step_and_restored_after(n, tiny_model, monkeypa
     assert _blas_threads() == before
 
 
+def test_overlapping_steps_restore_the_count_the_first_found():
+    """Envs stepped from two threads (the studio's sessions): one's step may begin before
+    the other's ends, and the process's BLAS thread count must come back as it was, not as
+    the second step found it."""
+    from threadpoolctl import threadpool_limits
+    from puba_env.dynamics.inference import _BlasThreads
+    with threadpool_limits(limits=3, user_api="blas"):
+        before = _blas_threads()
+        a, b = _BlasThreads(1), _BlasThreads(1)
+        a.__enter__()
+        b.__enter__()  # finds 1 thread, set by a
+        assert _blas_threads() == [1] * len(before)
+        a.__exit__(None, None, None)
+        b.__exit__(None, None, None)
+        assert _blas_threads() == before == [3] * len(before)
+
+
 def test_mujoco_threads_follow_num_threads():
     venv = gym.make_vec("Puba-Reach-v5", num_envs=4, vectorization_mode="vector_entry_point",
                         dynamics="mujoco", num_threads=2)

@@ -65,10 +65,15 @@ class _BlasThreads:
 
     Uses threadpoolctl's controllers of numpy's BLAS (the libraries shipped inside numpy,
     or every BLAS loaded if numpy uses a system one), found once; a switch costs about a
-    microsecond, against a millisecond per batched step.
+    microsecond, against a millisecond per batched step. The thread count is the process's,
+    so the count is saved when the first of any overlapping contexts (envs stepped from
+    several threads, as the studio's sessions are) begins and restored when the last ends.
     """
 
     _libs: list | None = None
+    _lock = threading.Lock()
+    _depth = 0
+    _saved: list[int] = []
 
     def __init__(self, n: int) -> None:
         if _BlasThreads._libs is None:
@@ -80,17 +85,24 @@ class _BlasThreads:
                 (numpy_dir + os.sep, numpy_dir + ".libs"))]
             _BlasThreads._libs = own or libs
         self.n = int(n)
-        self._saved: list[int] = []
 
     def __enter__(self) -> "_BlasThreads":
-        self._saved = [lib.get_num_threads() for lib in self._libs]
-        for lib in self._libs:
-            lib.set_num_threads(self.n)
+        cls = _BlasThreads
+        with cls._lock:
+            if cls._depth == 0:
+                cls._saved = [lib.get_num_threads() for lib in self._libs]
+            cls._depth += 1
+            for lib in self._libs:
+                lib.set_num_threads(self.n)
         return self
 
     def __exit__(self, *exc) -> None:
-        for lib, n in zip(self._libs, self._saved):
-            lib.set_num_threads(n)
+        cls = _BlasThreads
+        with cls._lock:
+            cls._depth -= 1
+            if cls._depth == 0:
+                for lib, n in zip(self._libs, cls._saved):
+                    lib.set_num_threads(n)
 
 
 def default_weights_path() -> Path:
