@@ -69,3 +69,35 @@ def test_mujoco_threads_follow_num_threads():
     assert venv.unwrapped.core.backend.sim.nthread == 2
     env = gym.make("Puba-Reach-v5", dynamics="mujoco", num_threads=2)
     assert env.unwrapped.core.backend.sim.nthread == 1  # one env: one thread is enough
+
+
+def test_one_model_stepped_from_several_threads_at_once():
+    """The batched step keeps scratch arrays per thread: threads stepping one model at the
+    same time (different batches) each get exactly what stepping alone gives."""
+    import threading
+    from puba_env.dynamics.inference import DynamicsModel
+    m = DynamicsModel.load()
+    rng = np.random.default_rng(0)
+    batches = []
+    for i in range(6):
+        B = 16 + 8 * i  # BLAS route, and a batch size of its own per thread
+        x0 = rng.normal(128, 20, (B, 13, 2))
+        h = m.initial_hidden(x0, np.zeros_like(x0), np.zeros((B, 14)), np.zeros((B, 14)))
+        batches.append((h, rng.uniform(-30, 30, (B, 14))))
+    alone = [m.step(h, tq) for h, tq in batches]
+    got: dict[int, list] = {}
+
+    def work(i: int) -> None:
+        h, tq = batches[i]
+        got[i] = [m.step(h, tq) for _ in range(30)]
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(len(batches))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for i, (h_ref, dx_ref) in enumerate(alone):
+        for h_new, dx in got[i]:
+            np.testing.assert_array_equal(h_new, h_ref)
+            np.testing.assert_array_equal(dx, dx_ref)
+    assert len(m._scratch) <= 4

@@ -419,6 +419,8 @@ class DynamicsModel:
         key = threading.get_ident()
         bufs = self._scratch.get(key)
         if bufs is None or len(bufs[0]) != batch:
+            if len(self._scratch) >= 4:  # threads come and go (a server's): keep a few
+                self._scratch.pop(next(iter(self._scratch)))
             f, H, E = self.dtype, self.hidden_size, self._Wa.shape[1]
             bufs = self._scratch[key] = (
                 np.empty((batch, self.num_dofs), f), np.empty((batch, E), f), np.empty((batch, E), f), np.empty((batch, 3 * H), f),
