@@ -413,9 +413,9 @@ class DynamicsModel:
 
     def _buffers(self, batch: int) -> tuple[np.ndarray, ...]:
         """Scratch arrays of the batched step (the saturated torque, FC_a's product and the
-        embedding, both gate products, a hidden layer, FC_dx's product), kept per thread for its last batch size:
-        an env steps one size again and again, and fresh megabyte arrays every step cost
-        page faults."""
+        embedding, both gate products, a hidden layer, FC_dx's product), kept per thread for
+        its last batch size: an env steps one size again and again, and fresh megabyte
+        arrays every step cost page faults."""
         key = threading.get_ident()
         bufs = self._scratch.get(key)
         if bufs is None or len(bufs[0]) != batch:
@@ -423,7 +423,8 @@ class DynamicsModel:
                 self._scratch.pop(next(iter(self._scratch)))
             f, H, E = self.dtype, self.hidden_size, self._Wa.shape[1]
             bufs = self._scratch[key] = (
-                np.empty((batch, self.num_dofs), f), np.empty((batch, E), f), np.empty((batch, E), f), np.empty((batch, 3 * H), f),
+                np.empty((batch, self.num_dofs), f), np.empty((batch, E), f),
+                np.empty((batch, E), f), np.empty((batch, 3 * H), f),
                 np.empty((batch, 3 * H), f), np.empty((batch, H), f),
                 np.empty((batch, 2 * self.num_keypoints), f))
         return bufs

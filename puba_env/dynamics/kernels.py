@@ -135,9 +135,9 @@ def gru_gates(gi, bih, gh, bhh, h):
     """The element-wise half of a GRU step, for batches whose products BLAS computes.
 
     gi = W_ih e and gh = W_hh h, both (B, 3H) in torch's (r, z, n) order, their biases
-    b_ih and b_hh (3H,) added here; h (B, H), which may be a strided view (a `hold_input`
-    state's first H columns), is overwritten with h' = n + z (h - n). One pass instead of
-    numpy's dozen.
+    b_ih and b_hh (3H,) added here; h (B, H) is overwritten with h' = n + z (h - n). One
+    pass instead of numpy's dozen. A strided h (a `hold_input` state's first H columns)
+    works but runs about 4x slower than a contiguous copy of it.
     """
     B, H = h.shape
     for b in range(B):
@@ -166,7 +166,8 @@ def saturate(torque, limit, out):
 
 @njit(fastmath=_FLAGS, error_model="numpy")
 def tanh_bias(v, bias, out):
-    """out = tanh(v + bias), row by row (v, out (B, n); bias (n,)); out may be v."""
+    """out = tanh(v + bias), row by row (v, out (B, n); bias (n,)); out may be v, but then
+    the loop does not vectorise (about 3x slower)."""
     B, n = v.shape
     for b in range(B):
         for k in range(n):
@@ -182,4 +183,5 @@ def tanh_scale(v, bias, scale, out):
             out[b, k] = tanh_of(v[b, k] + bias[k]) * scale[k]
 
 
-__all__ = ["gru_step", "gru_gates", "saturate", "tanh_bias", "tanh_scale", "fast_tanh", "fast_tanh_array"]
+__all__ = ["gru_step", "gru_gates", "saturate", "tanh_bias", "tanh_scale", "fast_tanh",
+           "fast_tanh_array"]
