@@ -414,28 +414,21 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
             v = _cached(loops_dir / f"val_{k}.npz", lambda: record(
                 env_id, policy, spec, val_episodes, seed=900_000 + k))
             val_sets.append(_Loops(v, actor))
-        if release_episodes > 0:
-            n = max(1, release_episodes // 2)
-            loops = _cached(loops_dir / f"release_{k}.npz", lambda: ClosedLoops.concat([
-                record(env_id, policy, spec, n, 500_000 + 100_000 * k + 10_000 * j, noise,
-                       release=release) for j, noise in enumerate((0.0, 0.1))]))
-            train_sets.append(_Loops(loops, actor, f"{env_id}_release"))
+        # Sets of their own: studio-like pushes let go, and holds from rest.
+        for name, count, seed0, val_seed, kind in (
+                ("release", release_episodes, 500_000, 950_000, {"release": release}),
+                ("hold", hold_episodes, 700_000, 970_000, {"hold_horizon": hold_horizon})):
+            if count <= 0:
+                continue
+            n = max(1, count // 2)  # half without exploration noise, half with 0.1
+            loops = _cached(loops_dir / f"{name}_{k}.npz", lambda: ClosedLoops.concat([
+                record(env_id, policy, spec, n, seed0 + 100_000 * k + 10_000 * j, noise,
+                       **kind) for j, noise in enumerate((0.0, 0.1))]))
+            train_sets.append(_Loops(loops, actor, f"{env_id}_{name}"))
             if held_out:
-                v = _cached(loops_dir / f"val_release_{k}.npz", lambda: record(
-                    env_id, policy, spec, max(1, val_episodes // 2), 950_000 + k,
-                    release=release))
-                val_sets.append(_Loops(v, actor, f"{env_id}_release"))
-        if hold_episodes > 0:
-            n = max(1, hold_episodes // 2)
-            loops = _cached(loops_dir / f"hold_{k}.npz", lambda: ClosedLoops.concat([
-                record(env_id, policy, spec, n, 700_000 + 100_000 * k + 10_000 * j, noise,
-                       hold_horizon=hold_horizon) for j, noise in enumerate((0.0, 0.1))]))
-            train_sets.append(_Loops(loops, actor, f"{env_id}_hold"))
-            if held_out:
-                v = _cached(loops_dir / f"val_hold_{k}.npz", lambda: record(
-                    env_id, policy, spec, max(1, val_episodes // 2), 970_000 + k,
-                    hold_horizon=hold_horizon))
-                val_sets.append(_Loops(v, actor, f"{env_id}_hold"))
+                v = _cached(loops_dir / f"val_{name}_{k}.npz", lambda: record(
+                    env_id, policy, spec, max(1, val_episodes // 2), val_seed + k, **kind))
+                val_sets.append(_Loops(v, actor, f"{env_id}_{name}"))
     log(f"closed loops: {', '.join(f'{s.env_id} {s.n}' for s in train_sets)} for training, "
         f"{', '.join(f'{s.env_id} {s.n}' for s in val_sets)} held out "
         f"({time.time() - t0:.0f} s; {loops_dir})")

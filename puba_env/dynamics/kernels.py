@@ -73,6 +73,16 @@ def fast_tanh_array(x, out):
         out.flat[i] = fast_tanh(x.flat[i])
 
 
+@numba.njit(inline="always", error_model="numpy")
+def _saturated(v, lim):
+    """v clipped to [-lim, lim]; NaN stays NaN (both comparisons are false)."""
+    if v > lim:
+        return lim
+    if v < -lim:
+        return -lim
+    return v
+
+
 @njit(fastmath=_FLAGS, error_model="numpy")
 def gru_step(h, torque, limit, Wa, ba, Wih, bih, Whh, bhh, Wdx, bdx, dx_scale, dx_out):
     """One step of B envs in place: h (B, H) is overwritten, dx (B, 2K) px written to dx_out.
@@ -96,12 +106,7 @@ def gru_step(h, torque, limit, Wa, ba, Wih, bih, Whh, bhh, Wdx, bdx, dx_scale, d
     hn = np.empty(H, dtype=h.dtype)
     for b in range(B):
         for d in range(D):
-            v = torque[b, d]
-            if v > limit[d]:
-                v = limit[d]
-            elif v < -limit[d]:
-                v = -limit[d]
-            a[d] = v
+            a[d] = _saturated(torque[b, d], limit[d])
         for j in range(E):
             s = ba[j] + h[b, H + j] if hold else ba[j]
             for d in range(D):
@@ -156,12 +161,7 @@ def saturate(torque, limit, out):
     B, D = torque.shape
     for b in range(B):
         for d in range(D):
-            v = torque[b, d]
-            if v > limit[d]:
-                v = limit[d]
-            elif v < -limit[d]:
-                v = -limit[d]
-            out[b, d] = v
+            out[b, d] = _saturated(torque[b, d], limit[d])
 
 
 @njit(fastmath=_FLAGS, error_model="numpy")
