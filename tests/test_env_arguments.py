@@ -337,3 +337,18 @@ def test_episodes_chained_by_continue_are_one_motion(dynamics):
         assert trunc == (t % 25 == 24)
     np.testing.assert_allclose(np.array(ks), np.array(kl), atol=1e-3)
     assert np.abs(np.array(kl)[-1] - np.array(kl)[0]).max() > 0.5  # the policy moved it
+
+
+def test_mujoco_says_when_the_body_cannot_take_the_start_keypoints():
+    """MuJoCo's body starts from the nearest pose it can take; keypoints it cannot take (here
+    the whole body 10 px off its fixed pelvis) are not met silently."""
+    import warnings
+    env = gym.make("Puba-Reach-v5", dynamics="mujoco")
+    _, info = env.reset(seed=0)
+    kp = info["keypoints"].astype(np.float64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.reset(seed=1, options={"keypoints": kp})  # a pose it can take: no warning
+    with pytest.warns(RuntimeWarning, match=r"misses r_hip by 10\.0 px"):
+        _, info = env.reset(seed=1, options={"keypoints": kp + [10.0, 0.0]})
+    assert np.abs(info["keypoints"][0] - kp[0]).max() < 0.5  # where the body starts

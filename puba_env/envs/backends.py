@@ -119,8 +119,13 @@ class MujocoBackend:
 
     A start pose given only as keypoints (e.g. from a photo) is lifted to joint angles by 2D
     inverse kinematics with the rest pose as depth prior; its start keypoints are then those of
-    the fitted pose (within about a pixel of the request for poses the agent can take).
+    the fitted pose (within about a pixel of the request for poses the agent can take). Where
+    the fitted pose misses a keypoint by more than `MISS_WARN_PX` (keypoints the body cannot
+    take: off its fixed pelvis, or bones longer than its own) a warning says by how much; the
+    env's info["keypoints"] holds where the body starts.
     """
+
+    MISS_WARN_PX = 5.0
 
     name = "mujoco"
     reads_pose = True
@@ -139,11 +144,26 @@ class MujocoBackend:
         self.qvel = np.zeros_like(self.qpos)
 
     def reset(self, idx, x0, dx0, qpos0, qvel0):
-        if qpos0 is None:
+        lifted = qpos0 is None
+        if lifted:
             qpos0, qvel0 = lift_start(self.ik, x0, dx0)
         self.qpos[idx] = qpos0
         self.qvel[idx] = qvel0
-        return self.agent.keypoints(self.qpos[idx])
+        start = self.agent.keypoints(self.qpos[idx])
+        if lifted and len(start):
+            miss = np.linalg.norm(start - np.asarray(x0, dtype=np.float64), axis=-1)
+            i, k = np.unravel_index(int(np.argmax(miss)), miss.shape)
+            if miss[i, k] > self.MISS_WARN_PX:
+                import warnings
+                from puba_env.skeleton import KEYPOINT_NAMES
+                warnings.warn(
+                    f"dynamics='mujoco': the body cannot take the start keypoints given: the "
+                    f"nearest pose it can take misses {KEYPOINT_NAMES[k]} by {miss[i, k]:.1f} "
+                    f"px (mean {miss[i].mean():.1f} px over the keypoints); it starts there "
+                    f"(info['keypoints']). Its pelvis is fixed at "
+                    f"{np.round(self.agent.keypoints(self.agent.rest_qpos())[0], 1).tolist()} "
+                    f"px.", RuntimeWarning, stacklevel=2)
+        return start
 
     def step(self, x, torque):
         self.qpos, self.qvel = self.sim.step(self.qpos, self.qvel, torque)
