@@ -100,6 +100,21 @@ def test_noise_augmentation_has_half_the_torque_std(agent):
     assert np.abs(pa).max() < 0.05 * sigma.max() * 6
 
 
+def test_torque_calibration_is_worked_out_once_per_body_and_seed(agent, monkeypatch):
+    from puba_env.datagen import pipeline
+    monkeypatch.setattr(pipeline, "_sigma_cache", {})
+    lib = MotionLibrary(agent)
+    first = pipeline.calibrate_torque_sigma(agent, lib, seed=11, clips=4)
+    first[:] = -1.0  # the caller's copy: the kept answer stays as it was
+    again = pipeline.calibrate_torque_sigma(agent, lib, seed=11, clips=4)
+    assert len(pipeline._sigma_cache) == 1 and np.all(again > 0)
+    monkeypatch.setattr(pipeline, "_sigma_cache", {})
+    np.testing.assert_array_equal(pipeline.calibrate_torque_sigma(agent, lib, 11, clips=4),
+                                  again)  # worked out afresh: the same
+    other = pipeline.calibrate_torque_sigma(agent, lib, seed=12, clips=4)
+    assert len(pipeline._sigma_cache) == 2 and not np.array_equal(other, again)
+
+
 def test_generation_is_deterministic_and_resumes(tmp_path, small_dataset):
     out = tmp_path / "again"
     generate(out, GenerateConfig(**SMALL), progress=False, log=lambda s: None)

@@ -480,18 +480,29 @@ def _shard_rng(seed: int, shard: int) -> np.random.Generator:
     return np.random.default_rng([seed, shard, 0x50554241])
 
 
+_sigma_cache: dict[tuple, np.ndarray] = {}
+
+
 def calibrate_torque_sigma(agent: ProxyAgent, library: MotionLibrary, seed: int,
                            clips: int = 48, families: tuple[str, ...] = PAPER_FAMILIES
                            ) -> np.ndarray:
     """Per-DoF std of mocap-like torques, from a fixed set of procedural clips (of the
-    paper's families, so that the paper's noise level does not depend on the mix)."""
-    rng = np.random.default_rng([seed, 0xCA1])
-    torques = []
-    for k in range(clips):
-        clip = library.sample(rng, families[k % len(families)])
-        idyn = inverse_dynamics(agent, clip.qpos)
-        torques.append(idyn.torque[~idyn.saturated])
-    return np.concatenate(torques).std(axis=0)
+    paper's families, so that the paper's noise level does not depend on the mix).
+
+    The clips take seconds to make, so the answer is kept per body (its model file's
+    content), seed, clip count and families for the rest of the process; `library` must be
+    the body's `MotionLibrary`, as `generate` makes it."""
+    body = hashlib.sha256(Path(agent.model_path).read_bytes()).hexdigest()
+    key = (body, int(seed), int(clips), tuple(families))
+    if key not in _sigma_cache:
+        rng = np.random.default_rng([seed, 0xCA1])
+        torques = []
+        for k in range(clips):
+            clip = library.sample(rng, families[k % len(families)])
+            idyn = inverse_dynamics(agent, clip.qpos)
+            torques.append(idyn.torque[~idyn.saturated])
+        _sigma_cache[key] = np.concatenate(torques).std(axis=0)
+    return _sigma_cache[key].copy()
 
 
 def _config_digest(cfg: GenerateConfig) -> str:
