@@ -197,7 +197,12 @@ def test_observations_stay_inside_finite_bounds(env_id, dynamics, kw):
             kp[:, 0] += 255.0 - kp[:, 0].max()  # the body touches the image's right edge
             targets = [[0.0, 0.0], [255.0, 255.0]] if "Reach" in env_id else None
             options = {"keypoints": kp, **({"targets": targets} if targets else {})}
-        obs, _ = env.reset(seed=episode, options=options)
+        if options is not None and dynamics == "mujoco":
+            # The fixed pelvis cannot follow: the nearest pose starts, with a warning.
+            with pytest.warns(RuntimeWarning, match="cannot take the start keypoints"):
+                obs, _ = env.reset(seed=episode, options=options)
+        else:
+            obs, _ = env.reset(seed=episode, options=options)
         assert space.contains(obs)
         for _ in range(50):
             a = np.sign(rng.normal(size=14)).astype(np.float32)
