@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from puba_agents.closed_loop import (ClosedLoops, ClosedLoopTerm, _Loops, closed_loop_rollout,
-                                     fit, main, record, torch_actor)
+from puba_agents.closed_loop import (ClosedLoops, ClosedLoopTerm, ReleasePush, _Loops,
+                                     closed_loop_rollout, fit, main, record, torch_actor)
 from puba_agents.gap import run
 from puba_agents.baselines import PolicyController
 
@@ -46,7 +46,6 @@ def test_a_push_let_go_is_replayed_as_the_env_steps_it(reach):
     """The studio's push recorded on MuJoCo (torques of a force through the body's Jacobian,
     then released) and replayed: the torch replay is the env's learned closed loop under
     the same torques (`gap.Pushed`), which is also what the gap report's probe runs."""
-    from puba_agents.closed_loop import ReleasePush
     from puba_agents.gap import Pushed
     from puba_env.dynamics.checkpoint import load_checkpoint
     from puba_env.dynamics.inference import default_weights_path
@@ -78,7 +77,6 @@ def test_holds_from_rest_start_still_and_keep_every_episode(reach):
     assert np.abs(goal[1::2]).max() < 1e-6 and np.abs(goal[0::2]).max() > 0.02
     assert np.abs(loops.push).max() == 0
     with pytest.raises(ValueError, match="not both"):
-        from puba_agents.closed_loop import ReleasePush
         record("Puba-Reach-v5", reach, "pretrained", 2, seed=3, hold_horizon=40,
                release=ReleasePush())
 
