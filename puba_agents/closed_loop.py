@@ -205,7 +205,8 @@ def record(env_id: str, policy, spec: str, episodes: int, seed: int, noise: floa
             seed=seed, dynamics="mujoco", pool_split=pool_split, env_kwargs=kw or None,
             rest_share=rest_share)
     core = rec.core
-    keep = r.alive[:, -1] if "horizon" not in kw else np.ones(len(r.alive), dtype=bool)
+    keep_all = release is not None or hold_horizon is not None
+    keep = np.ones(len(r.alive), dtype=bool) if keep_all else r.alive[:, -1]
     obs = np.stack(rec.obs, 1)[keep]
     dx = obs[:, :, 2 * K:4 * K].astype(np.float64).reshape(obs.shape[:2] + (K, 2)) \
         * core.dx_scale

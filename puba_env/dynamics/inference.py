@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from puba_env.dynamics.kernels import gru_gates, gru_step, saturate, tanh_bias, tanh_scale
+from puba_env.dynamics.kernels import gru_gates, gru_step, saturate, tanh_scale
 from puba_env.dynamics.weights import InferenceWeights, from_checkpoint, load_weights
 
 DEFAULT_WEIGHTS = "dynamics_default.pt"
@@ -179,6 +179,7 @@ class DynamicsModel:
             W, b = sd["fc_a.weight"], sd["fc_a.bias"]
             self._Wa = (W / n.torque_std).T.astype(f)
             self._ba = (b - W @ (n.torque_mean / n.torque_std)).astype(f)
+            self._ones_a = np.ones_like(self._ba)  # the embedding's tanh is not scaled
             if self.hold_input:
                 W = sd["fc_r.weight"]
                 self._Wr = np.ascontiguousarray((W / n.torque_std).T.astype(f))
@@ -393,7 +394,7 @@ class DynamicsModel:
             layers = [h[:, :H]]
         else:
             layers = [h] if self.num_layers == 1 else [h[:, i] for i in range(self.num_layers)]
-        tanh_bias(pre, self._ba, emb)  # out of place: in place it does not vectorise
+        tanh_scale(pre, self._ba, self._ones_a, emb)  # out of place: it vectorises
         inp = emb
         for i, hl in enumerate(layers):
             np.matmul(inp, self._Wih[i], out=gi)

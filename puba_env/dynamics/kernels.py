@@ -5,7 +5,7 @@ ufunc and matmul calls on arrays of a few hundred numbers, each costing far more
 than in arithmetic; `gru_step` does the whole step (torque saturation, FC_a, the GRU cell,
 FC_dx) as one numba-compiled loop over the batch with the same gate equations as
 `torch.nn.GRU`. Large batches leave the products to BLAS and run the element-wise rest in
-`gru_gates`, `tanh_bias` and `tanh_scale`, one pass each, biases included (numpy's own
+`gru_gates` and `tanh_scale` (FC_a's and FC_dx's outputs), one pass each, biases included (numpy's own
 tanh and bias additions cost as much as the products there; see `inference.py`).
 
 Weights come in torch's (out, in) layout, so every output is a contiguous dot product that
@@ -165,23 +165,14 @@ def saturate(torque, limit, out):
 
 
 @njit(fastmath=_FLAGS, error_model="numpy")
-def tanh_bias(v, bias, out):
-    """out = tanh(v + bias), row by row (v, out (B, n); bias (n,)); out may be v, but then
-    the loop does not vectorise (about 3x slower)."""
-    B, n = v.shape
-    for b in range(B):
-        for k in range(n):
-            out[b, k] = tanh_of(v[b, k] + bias[k])
-
-
-@njit(fastmath=_FLAGS, error_model="numpy")
 def tanh_scale(v, bias, scale, out):
-    """out = tanh(v + bias) * scale, row by row (v, out (B, n); bias, scale (n,))."""
+    """out = tanh(v + bias) * scale, row by row (v, out (B, n); bias, scale (n,)). out may be
+    v, but then the loop does not vectorise (about 3x slower)."""
     B, n = v.shape
     for b in range(B):
         for k in range(n):
             out[b, k] = tanh_of(v[b, k] + bias[k]) * scale[k]
 
 
-__all__ = ["gru_step", "gru_gates", "saturate", "tanh_bias", "tanh_scale", "fast_tanh",
+__all__ = ["gru_step", "gru_gates", "saturate", "tanh_scale", "fast_tanh",
            "fast_tanh_array"]
