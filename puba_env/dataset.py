@@ -32,7 +32,7 @@ from typing import Sequence
 import numpy as np
 
 SOURCES: tuple[str, ...] = ("mocap", "noise", "reach", "passive", "ou", "bangbang", "push",
-                            "policy", "rest")
+                            "policy", "rest", "white")
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 ARRAYS: tuple[str, ...] = ("qpos", "qvel", "action", "keypoints", "dx", "episode", "source",
                            "family", "split")

@@ -81,6 +81,31 @@ def test_bangbang_torques_hold_levels(builder, agent):
     assert np.abs(a).max() > 0.95
 
 
+def test_white_torques_change_every_step_at_every_scale(builder, agent):
+    a = builder.white_torques(np.zeros((400, 60, 14))) / agent.torque_limit
+    step = np.abs(np.diff(a, axis=1)).mean(axis=(1, 2))
+    assert step.min() < 0.1 and step.max() > 0.8  # 5 % to 100 % of the limit
+    flips = np.mean(np.sign(a[:, 1:]) != np.sign(a[:, :-1]))
+    assert flips > 0.35  # PPO-like: the sign is redrawn often, unlike ou / bangbang
+    # Around the mean it is given.
+    mean = np.full((400, 60, 14), 0.5) * agent.torque_limit
+    moved = builder.white_torques(mean) / agent.torque_limit
+    assert abs(np.median(moved) - 0.5) < 0.1
+
+
+def test_white_mix_spreads_its_starts(tmp_path, agent):
+    generate(tmp_path, GenerateConfig(frames=3000, frames_per_shard=3000, seed=8, mix="white"),
+             progress=False, log=lambda s: None)
+    ds = load_dataset(tmp_path)
+    assert {SOURCES[s] for s in np.unique(ds["source"])} == set(MIXES["white"])
+    white = ds["source"] == SOURCES.index("white")
+    assert white.mean() > 0.5
+    # Half its windows start from states spread over the joint ranges, as coverage's do.
+    assert 0.3 < np.mean(ds["family"][white] == DATA_FAMILIES.index("spread")) < 0.7
+    act = ds["action"][white & ~np.isnan(ds["action"]).any(axis=1)]
+    assert np.all(np.abs(act) <= agent.torque_limit + 1e-9)  # clipped as the envs clip
+
+
 def test_push_torques_act_on_waist_or_neck(builder, agent):
     a = builder.push_torques(np.zeros((60, 60, 14)))
     big = np.abs(a) > 40

@@ -55,6 +55,11 @@ MIXES: dict[str, dict[str, float]] = {
     # pose looks at every re-plan, but which the other mixes visit in only ~2 % of windows.
     # Meant to be added to a coverage dataset for fine-tuning, not used alone.
     "rest": {"mocap": 0.3, "rest": 0.7},
+    # Torques drawn afresh every step, as PPO's Gaussian exploration and the jerky policies
+    # it trains drive the envs (an action's sign flips in 20-40 % of their steps, against
+    # 3-5 % for the shipped policies), where every other source changes torques smoothly.
+    # Meant to be added to a coverage dataset for fine-tuning, as "rest" is.
+    "white": {"mocap": 0.3, "white": 0.7},
 }
 #: Joints that impulse pushes act on (the paper pushes the waist; the neck takes head pushes).
 PUSH_JOINTS: tuple[str, ...] = ("waist_flex", "waist_lateral", "waist_twist", "neck_flex",
@@ -228,7 +233,7 @@ class ShardBuilder:
         states, half (coverage mix) from states spread over the joint ranges."""
         W, D = self.config.window, self.agent.num_dofs
         # A dataset of only the user's clips keeps every window on their motion.
-        n_spread = n // 2 if self.config.mix == "coverage" and self.config.frames > 0 else 0
+        n_spread = n // 2 if self.config.mix != "paper" and self.config.frames > 0 else 0
         starts = self._starts(episodes, n - n_spread, W)
         q0 = [episodes[i].qpos[t] for i, t in starts]
         v0 = [episodes[i].qvel[t] for i, t in starts]
@@ -260,6 +265,18 @@ class ShardBuilder:
         for t in range(1, W):
             u[:, t] = rho * u[:, t - 1] + innov * self.rng.normal(0.0, 1.0, (n, D))
         return base + u * self.agent.torque_limit
+
+    def white_torques(self, base: np.ndarray, std_range: tuple[float, float] = (0.05, 1.0)
+                      ) -> np.ndarray:
+        """Torques drawn independently every step: Gaussian per DoF with a std from 5 % to
+        100 % of the torque limit (log-uniform per window), around `base` and, in half the
+        windows, around smooth random torques too (`ou_torques`, up to 50 % of the limit),
+        as a policy's mean action moves while its exploration noise does not."""
+        n, W, D = base.shape
+        std = np.exp(self.rng.uniform(np.log(std_range[0]), np.log(std_range[1]), (n, 1, 1)))
+        mean = self.ou_torques(base, std_range=(0.03, 0.5))
+        mean = np.where(self.rng.random((n, 1, 1)) < 0.5, mean, base)
+        return mean + std * self.rng.normal(0.0, 1.0, (n, W, D)) * self.agent.torque_limit
 
     def bangbang_torques(self, base: np.ndarray) -> np.ndarray:
         """Held bang-bang torques: each DoF (half of them, at random) holds a level of
@@ -377,7 +394,7 @@ class ShardBuilder:
         out += self.passive_windows(mocap, int(per.get("passive", 0) / W))
         out += self.rest_windows(mocap, int(per.get("rest", 0) / W), library)
         for source, make in (("ou", self.ou_torques), ("bangbang", self.bangbang_torques),
-                             ("push", self.push_torques)):
+                             ("push", self.push_torques), ("white", self.white_torques)):
             if source in mix:
                 out += self._coverage_windows(mocap, int(per[source] / W), library, source,
                                               make)
