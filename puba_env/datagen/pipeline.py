@@ -56,8 +56,8 @@ MIXES: dict[str, dict[str, float]] = {
     # Meant to be added to a coverage dataset for fine-tuning, not used alone.
     "rest": {"mocap": 0.3, "rest": 0.7},
     # Torques drawn afresh every step, as PPO's Gaussian exploration and the jerky policies
-    # it trains drive the envs (an action's sign flips in 20-40 % of their steps, against
-    # 3-5 % for the shipped policies), where every other source changes torques smoothly.
+    # it trains drive the envs (an action's sign flips in 19-38 % of their steps, against
+    # 2.6-5.3 % for the shipped policies), where every other source changes torques smoothly.
     # Meant to be added to a coverage dataset for fine-tuning, as "rest" is.
     "white": {"mocap": 0.3, "white": 0.7},
 }
