@@ -6,6 +6,11 @@ style YAML file (`puba_agents/configs/ppo.yml` by default); checkpoints with the
 normalisation statistics, an evaluation on the test part of the start-pose pool, TensorBoard
 logs, learning-curve plots, and resuming from any checkpoint.
 
+A policy trained on the learned model scores best there late in training, when it has found
+the model's errors; on the body it often scored best early. `--eval-dynamics mujoco` runs the
+evaluations on MuJoCo physics instead, so that `best/` holds the checkpoint that did best on
+the body.
+
     puba-train --env Puba-Reach-v5 --out runs/ppo_reach
     puba-train --env Puba-Track-v5 --timesteps 3000000 --seed 1 --out runs/ppo_track
     puba-train --env Puba-Reach-v5 --resume runs/ppo_reach/checkpoints/rl_model_500000_steps.zip --trust-pickle
@@ -88,7 +93,7 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
           verbose: int = 0, env_overrides: dict[str, Any] | None = None,
           export: str | Path | None = None, command: str | None = None,
           trust_pickle: bool = False, value_warmup: int = 0,
-          freeze_obs_stats: bool = False) -> TrainResult:
+          freeze_obs_stats: bool = False, eval_dynamics: str | None = None) -> TrainResult:
     """Train (or continue training) PPO on `env_id`; returns where the results are.
 
     `timesteps` is the total budget (default: the config's `n_timesteps`); a resumed run
@@ -96,6 +101,8 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
     `value_warmup` env steps at the start of this segment train the value function only (for
     fine-tuning a policy whose critic never learned, such as a `puba-distill` student).
     `freeze_obs_stats` keeps the resumed observation statistics as they are.
+    `eval_dynamics` ("learned" or "mujoco"; default: the training envs' backend) is the
+    backend of the evaluations that pick `best/`.
     """
     import torch
     from stable_baselines3 import PPO
@@ -138,6 +145,12 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
 
     train_kwargs = {**env_kwargs, "pool_split": env_kwargs.get("pool_split", "train")}
     eval_kwargs = {**env_kwargs, "pool_split": "test"}
+    if eval_dynamics is not None:
+        if eval_dynamics not in ("learned", "mujoco"):
+            raise ValueError(f"eval_dynamics must be 'learned' or 'mujoco', got {eval_dynamics!r}")
+        eval_kwargs["dynamics"] = eval_dynamics
+        if eval_dynamics == "mujoco":
+            eval_kwargs.pop("model_path", None)
     venv = make_venv(env_id, n_envs, seed, train_kwargs)
     start_steps = 0
     if resume is not None:
@@ -191,7 +204,9 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
         callbacks.append(TqdmProgressCallback(total=remaining))
 
     _write_run_config(out, spec, env_kwargs, dict(env_id=env_id, seed=seed, total=total,
-                                                  n_envs=n_envs, resume=str(resume or "")))
+                                                  n_envs=n_envs, resume=str(resume or ""),
+                                                  eval_dynamics=eval_kwargs.get(
+                                                      "dynamics", "learned")))
     t0 = time.time()
     model.learn(total_timesteps=remaining, callback=CallbackList(callbacks),
                 reset_num_timesteps=resume is None, tb_log_name="PPO", progress_bar=False)
@@ -260,6 +275,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--eval-freq", type=int, default=100_000, help="env steps between evals")
     p.add_argument("--eval-episodes", type=int, default=200)
+    p.add_argument("--eval-dynamics", choices=("learned", "mujoco"), default=None,
+                   help="backend of the evaluations that pick best/ (default: the training "
+                   "envs'); mujoco keeps the checkpoint that did best on the body")
     p.add_argument("--checkpoint-freq", type=int, default=500_000)
     p.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE",
                    help="override an env constructor argument, e.g. w_task=0.03")
@@ -289,6 +307,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     verbose=args.verbose, env_overrides=parse_env_kwargs(args.env_kwarg),
                     export=args.export, trust_pickle=args.trust_pickle,
                     value_warmup=args.value_warmup, freeze_obs_stats=args.freeze_obs_stats,
+                    eval_dynamics=args.eval_dynamics,
                     command=" ".join(["puba-train", *(argv if argv is not None else sys.argv[1:])]))
     except (ValueError, TypeError, FileNotFoundError) as exc:
         print(f"puba-train: error: {exc}", file=sys.stderr)

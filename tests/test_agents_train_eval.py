@@ -308,6 +308,36 @@ def test_train_export_writes_the_safe_format(tiny_model, tmp_path):
     assert pol.predict(np.zeros(56, np.float32))[0].shape == (14,)
 
 
+def test_eval_dynamics_mujoco_picks_best_on_physics(tiny_model, tmp_path, monkeypatch, capsys):
+    """puba-train --eval-dynamics mujoco: training stays on the model, the evaluations that
+    pick best/ run on MuJoCo (their envs built without the model file)."""
+    import puba_agents.train as tr
+    built = []
+    make = tr.make_venv
+
+    def spy(env_id, n_envs, seed, env_kwargs):
+        venv = make(env_id, n_envs, seed, env_kwargs)
+        built.append((dict(env_kwargs), type(venv.core.backend).__name__))
+        return venv
+
+    monkeypatch.setattr(tr, "make_venv", spy)
+    cfg = tmp_path / "tiny.yml"
+    cfg.write_text(yaml.safe_dump({"Puba-Reach-v5": {**TINY, "n_timesteps": 512}}))
+    args = ["--env", "Puba-Reach-v5", "--config", str(cfg), "--model-path", str(tiny_model),
+            "--eval-freq", "512", "--eval-episodes", "4", "--no-progress"]
+    assert tr.main(args + ["--out", str(tmp_path / "run"), "--eval-dynamics", "mujoco"]) == 0
+    (train_kw, train_backend), (eval_kw, eval_backend) = built
+    assert train_kw["model_path"] == str(tiny_model) and "model_path" not in eval_kw
+    assert eval_kw["dynamics"] == "mujoco" and eval_kw["pool_split"] == "test"
+    assert train_backend != eval_backend
+    assert (tmp_path / "run" / "best" / "policy.pt").exists()
+    assert yaml.safe_load((tmp_path / "run" / "config.yml").read_text())["_run"][
+        "eval_dynamics"] == "mujoco"
+    with pytest.raises(SystemExit):
+        tr.main(args + ["--out", str(tmp_path / "bad"), "--eval-dynamics", "physics"])
+    assert "invalid choice" in capsys.readouterr().err
+
+
 def test_value_warmup_trains_the_critic_only_on_frozen_statistics(tiny_run, tiny_model):
     import torch
     from stable_baselines3 import PPO
