@@ -230,7 +230,7 @@ class ShardBuilder:
                           ) -> list[Episode]:
         """n windows of `source` torques: `make_torque(base)` maps base torques (n, W, D)
         (the data's own torques, or zero) to the window's torques. Half start from data
-        states, half (coverage mix) from states spread over the joint ranges."""
+        states, half (every mix but the paper's) from states spread over the joint ranges."""
         W, D = self.config.window, self.agent.num_dofs
         # A dataset of only the user's clips keeps every window on their motion.
         n_spread = n // 2 if self.config.mix != "paper" and self.config.frames > 0 else 0
