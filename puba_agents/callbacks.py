@@ -2,10 +2,13 @@
 
 * `TqdmProgressCallback`: SB3's own `progress_bar=True` needs `rich`, which PUBA does not
   depend on; tqdm is already a dependency.
-* `TaskErrorEvalCallback`: SB3's `EvalCallback` records returns and `is_success` only; the
-  number PUBA's users care about is the wrist error in pixels, so this also collects the
-  final-step `task_error_px` of each evaluation episode (logged and saved beside
-  `evaluations.npz`).
+* `TaskErrorEvalCallback`: SB3's `EvalCallback` records returns and `is_success` only, and
+  keeps the model of the highest return; the number PUBA's users care about is the wrist
+  error in pixels, so this also collects the final-step `task_error_px` of each evaluation
+  episode (logged and saved beside `evaluations.npz`) and keeps the model of the lowest
+  mean error. The return also counts the upright, control and alive terms, and on MuJoCo
+  physics the Track policy of the highest return (at 200k of 1.5M steps) tracked worse
+  than the last one.
 * `SaveVecNormalizeCallback`: `EvalCallback` saves `best_model.zip` but not the observation
   statistics that model needs; use it as `callback_on_new_best`.
 * `ValueWarmupCallback`: a policy taught by imitation (`puba-distill`) comes with an untrained
@@ -82,6 +85,7 @@ class TaskErrorEvalCallback(EvalCallback):
         super().__init__(*args, **kwargs)
         self._errors: list[float] = []
         self.evaluations_task_errors: list[list[float]] = []
+        self.best_task_error = np.inf
 
     def restore_history(self, upto_timesteps: int) -> None:
         """Continue the files of an earlier segment of the run (when resuming), keeping the
@@ -102,6 +106,8 @@ class TaskErrorEvalCallback(EvalCallback):
             d = np.load(te)
             keep = d["timesteps"] <= upto_timesteps
             self.evaluations_task_errors = [[float(e)] for e in d["mean_errors"][keep]]
+            if self.evaluations_task_errors:
+                self.best_task_error = min(e[0] for e in self.evaluations_task_errors)
 
     def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
         super()._log_success_callback(locals_, globals_)
@@ -114,10 +120,19 @@ class TaskErrorEvalCallback(EvalCallback):
         evaluating = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
         if evaluating:
             self._errors = []
+            # The best model is chosen on the wrist error below, not on the return.
+            self.best_mean_reward = np.inf
         keep_going = super()._on_step()
         if evaluating and self._errors:
             self.evaluations_task_errors.append(list(self._errors))
-            self.logger.record("eval/task_error_px", float(np.mean(self._errors)))
+            mean_error = float(np.mean(self._errors))
+            self.logger.record("eval/task_error_px", mean_error)
+            if mean_error < self.best_task_error:
+                self.best_task_error = mean_error
+                if self.best_model_save_path is not None:
+                    self.model.save(str(Path(self.best_model_save_path) / "best_model"))
+                if self.callback_on_new_best is not None:  # e.g. its VecNormalize statistics
+                    self.callback_on_new_best.on_step()
             if self.verbose >= 1:
                 print(f"Final wrist error: {np.mean(self._errors):.2f} px")
             if self.log_path is not None:

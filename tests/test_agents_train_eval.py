@@ -75,6 +75,50 @@ def test_training_saves_model_stats_logs_and_curves(tiny_run):
     assert summary["env_kwargs"]["success_threshold_px"] == 12.0
     errs = np.load(out / "eval" / "task_errors.npz")
     assert errs["timesteps"].tolist() == [512, 1024] and np.isfinite(errs["mean_errors"]).all()
+    # best/ is the evaluation of the lowest mean wrist error, not of the highest return.
+    from stable_baselines3 import PPO
+    best = PPO.load(str(out / "best" / "best_model.zip"), device="cpu")
+    assert best.num_timesteps == errs["timesteps"][np.argmin(errs["mean_errors"])]
+
+
+def test_best_model_is_the_lowest_wrist_error_not_the_highest_return(tmp_path, monkeypatch):
+    """Two evaluations where the return and the wrist error disagree: best/ takes the one
+    that tracked closer, and a resumed run keeps the best error it had."""
+    import stable_baselines3.common.callbacks as sb3_callbacks
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from puba_agents.callbacks import SaveVecNormalizeCallback, TaskErrorEvalCallback
+    from stable_baselines3.common.logger import configure
+    model = PPO("MlpPolicy", make_vec_env("Pendulum-v1", 1), n_steps=64, batch_size=64,
+                device="cpu")
+    model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
+    evals = iter([(10.0, 30.0), (1.0, 5.0), (20.0, 8.0)])  # (return, wrist error px)
+
+    def fake_evaluate(model, env, n_eval_episodes, callback=None, **kw):
+        ret, err = next(evals)
+        for _ in range(n_eval_episodes):
+            callback({"done": True, "info": {"task_error_px": err}}, {})
+        return [ret] * n_eval_episodes, [50] * n_eval_episodes
+
+    monkeypatch.setattr(sb3_callbacks, "evaluate_policy", fake_evaluate)
+    saved = []
+    monkeypatch.setattr(SaveVecNormalizeCallback, "_on_step",
+                        lambda self: saved.append(model.num_timesteps) or True)
+    cb = TaskErrorEvalCallback(make_vec_env("Pendulum-v1", 1), n_eval_episodes=2, eval_freq=1,
+                               log_path=str(tmp_path / "eval"),
+                               best_model_save_path=str(tmp_path / "best"),
+                               callback_on_new_best=SaveVecNormalizeCallback(tmp_path / "x"))
+    cb.init_callback(model)
+    for step in (100, 200, 300):
+        model.num_timesteps = step
+        cb.on_step()
+    assert saved == [100, 200] and cb.best_task_error == 5.0
+    assert PPO.load(str(tmp_path / "best" / "best_model.zip"), device="cpu").num_timesteps == 200
+    again = TaskErrorEvalCallback(make_vec_env("Pendulum-v1", 1), eval_freq=1,
+                                  log_path=str(tmp_path / "eval"))
+    again.restore_history(300)
+    assert again.best_task_error == 5.0
 
 
 def test_resume_continues_model_and_normalisation(tiny_run, tiny_model):
