@@ -7,9 +7,9 @@ normalisation statistics, an evaluation on the test part of the start-pose pool,
 logs, learning-curve plots, and resuming from any checkpoint.
 
 A policy trained on the learned model scores best there late in training, when it has found
-the model's errors; on the body it often scored best early. `--eval-dynamics mujoco` runs the
-evaluations on MuJoCo physics instead, so that `best/` holds the checkpoint that did best on
-the body.
+the model's errors; on the body it may have done better earlier. `--eval-dynamics mujoco`
+runs the evaluations on MuJoCo physics instead, so that `eval/` holds the curve on the body
+and `best/` the checkpoint of the lowest wrist error there.
 
     puba-train --env Puba-Reach-v5 --out runs/ppo_reach
     puba-train --env Puba-Track-v5 --timesteps 3000000 --seed 1 --out runs/ppo_track
