@@ -57,7 +57,8 @@ MIXES: dict[str, dict[str, float]] = {
     "rest": {"mocap": 0.3, "rest": 0.7},
     # Torques drawn afresh every step, as PPO's Gaussian exploration and the jerky policies
     # it trains drive the envs (an action's sign flips in 19-38 % of their steps, against
-    # 2.6-5.3 % for the shipped policies), where every other source changes torques smoothly.
+    # 2.6-5.3 % for the shipped policies), where the other sources change torques smoothly
+    # or, in "noise", by per-step noise of half the library torques' std.
     # Meant to be added to a coverage dataset for fine-tuning, as "rest" is.
     "white": {"mocap": 0.3, "white": 0.7},
 }
