@@ -86,6 +86,9 @@ class TaskErrorEvalCallback(EvalCallback):
         self._errors: list[float] = []
         self.evaluations_task_errors: list[list[float]] = []
         self.best_task_error = np.inf
+        # The best model is chosen on the wrist error (`_on_step`): SB3's own choice on the
+        # return, which saves only above this, never happens.
+        self.best_mean_reward = np.inf
 
     def restore_history(self, upto_timesteps: int) -> None:
         """Continue the files of an earlier segment of the run (when resuming), keeping the
@@ -120,8 +123,6 @@ class TaskErrorEvalCallback(EvalCallback):
         evaluating = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
         if evaluating:
             self._errors = []
-            # The best model is chosen on the wrist error below, not on the return.
-            self.best_mean_reward = np.inf
         keep_going = super()._on_step()
         if evaluating and self._errors:
             self.evaluations_task_errors.append(list(self._errors))
@@ -134,7 +135,7 @@ class TaskErrorEvalCallback(EvalCallback):
                 if self.callback_on_new_best is not None:  # e.g. its VecNormalize statistics
                     self.callback_on_new_best.on_step()
             if self.verbose >= 1:
-                print(f"Final wrist error: {np.mean(self._errors):.2f} px")
+                print(f"Final wrist error: {mean_error:.2f} px")
             if self.log_path is not None:
                 # Episode counts per evaluation are equal, but means keep the file rectangular
                 # even if a user changes n_eval_episodes on resume.

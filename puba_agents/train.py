@@ -120,12 +120,9 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
     env_id = spec.env_id
     env_kwargs = dict(spec.env_kwargs)
     env_kwargs.update(env_overrides or {})
-    if dynamics is not None:
-        env_kwargs["dynamics"] = dynamics
     if model_path is not None:
         env_kwargs["model_path"] = str(model_path)
-    if env_kwargs.get("dynamics") == "mujoco":
-        env_kwargs.pop("model_path", None)
+    env_kwargs = _on_backend(env_kwargs, dynamics)
     if freeze_obs_stats and resume is None:
         raise ValueError("freeze_obs_stats keeps a resumed run's statistics: it needs resume")
     if int(value_warmup) < 0:
@@ -144,13 +141,7 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
     out.mkdir(parents=True, exist_ok=True)
 
     train_kwargs = {**env_kwargs, "pool_split": env_kwargs.get("pool_split", "train")}
-    eval_kwargs = {**env_kwargs, "pool_split": "test"}
-    if eval_dynamics is not None:
-        if eval_dynamics not in ("learned", "mujoco"):
-            raise ValueError(f"eval_dynamics must be 'learned' or 'mujoco', got {eval_dynamics!r}")
-        eval_kwargs["dynamics"] = eval_dynamics
-        if eval_dynamics == "mujoco":
-            eval_kwargs.pop("model_path", None)
+    eval_kwargs = _on_backend({**env_kwargs, "pool_split": "test"}, eval_dynamics)
     venv = make_venv(env_id, n_envs, seed, train_kwargs)
     start_steps = 0
     if resume is not None:
@@ -242,6 +233,17 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
         from puba_agents.export import export_policy
         export_policy(safe, env_id, export, summary, out / "learning_curves.png")
     return TrainResult(out, model_file, vn_file, int(model.num_timesteps), seconds)
+
+
+def _on_backend(env_kwargs: dict[str, Any], dynamics: str | None) -> dict[str, Any]:
+    """`env_kwargs` on the `dynamics` backend (None: as they are); MuJoCo physics reads no
+    model file. The envs' config refuses an unknown backend."""
+    out = dict(env_kwargs)
+    if dynamics is not None:
+        out["dynamics"] = dynamics
+    if out.get("dynamics") == "mujoco":
+        out.pop("model_path", None)
+    return out
 
 
 def _jsonable(d: dict[str, Any]) -> dict[str, Any]:

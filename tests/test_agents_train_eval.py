@@ -87,9 +87,9 @@ def test_best_model_is_the_lowest_wrist_error_not_the_highest_return(tmp_path, m
     import stable_baselines3.common.callbacks as sb3_callbacks
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import configure
 
     from puba_agents.callbacks import SaveVecNormalizeCallback, TaskErrorEvalCallback
-    from stable_baselines3.common.logger import configure
     model = PPO("MlpPolicy", make_vec_env("Pendulum-v1", 1), n_steps=64, batch_size=64,
                 device="cpu")
     model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
