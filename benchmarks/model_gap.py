@@ -17,7 +17,9 @@ from puba_agents.gap import format_report, gap_report
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--model-path", default=None, help="dynamics checkpoint (default: shipped)")
+    ap.add_argument("--model-path", nargs="+", default=None, metavar="FILE",
+                   help="dynamics checkpoint (default: shipped); several: an ensemble, each "
+                        "episode on one of them")
     ap.add_argument("--policies", default=None, help="folder of policies (default: shipped)")
     ap.add_argument("--reach", default=None, help="a Reach policy run folder or policy.pt")
     ap.add_argument("--track", default=None, help="a Track policy run folder or policy.pt")

@@ -325,7 +325,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="allow loading an SB3 zip / VecNormalize pickle, which can run code: "
                         "only for files you trust")
     p.add_argument("--dynamics", choices=("learned", "mujoco"), default="learned")
-    p.add_argument("--model-path", default=None, help="dynamics checkpoint (learned)")
+    p.add_argument("--model-path", nargs="+", default=None, metavar="FILE",
+                   help="dynamics checkpoint (default: shipped); several: an ensemble, each "
+                        "episode on one of them")
     p.add_argument("--push", choices=("none", "waist"), default="none")
     p.add_argument("--push-torque", type=float, default=None,
                    help=f"N·m on waist_lateral (default {PAPER_PUSH['torque']:g})")

@@ -54,18 +54,24 @@ def make_venv(env_id: str, n_envs: int, seed: int | None, env_kwargs: dict[str, 
     return PubaSB3VecEnv(env_id, num_envs=n_envs, seed=seed, **kwargs)
 
 
-def file_digest(path: str | Path | None) -> str | None:
-    """First 16 hex digits of a file's SHA-256 (which dynamics model a policy was trained on)."""
+def file_digest(path: str | Path | list[Path] | None) -> str | list[str | None] | None:
+    """First 16 hex digits of a file's SHA-256 (which dynamics model a policy was trained on);
+    of each file, for an ensemble's list."""
+    if isinstance(path, list):
+        return [file_digest(p) for p in path]
     if path is None or not Path(path).exists():
         return None
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
-def dynamics_model_file(env_kwargs: dict[str, Any]) -> Path | None:
+def dynamics_model_file(env_kwargs: dict[str, Any]) -> Path | list[Path] | None:
     if env_kwargs.get("dynamics", "learned") != "learned":
         return None
-    if env_kwargs.get("model_path") is not None:
-        return Path(env_kwargs["model_path"])
+    paths = env_kwargs.get("model_path")
+    if isinstance(paths, (list, tuple)):
+        return [Path(p) for p in paths]
+    if paths is not None:
+        return Path(paths)
     from puba_env.dynamics.inference import default_weights_path
     return default_weights_path()
 
@@ -87,8 +93,8 @@ def vecnormalize_for(checkpoint: Path) -> Path:
 
 def train(env_id: str, config: str | Path | None = None, timesteps: int | None = None,
           seed: int = 0, out: str | Path | None = None, resume: str | Path | None = None,
-          dynamics: str | None = None, model_path: str | Path | None = None,
-          n_envs: int | None = None, threads: int = 1, eval_freq: int = 100_000,
+          dynamics: str | None = None,
+          model_path: str | Path | Sequence[str | Path] | None = None, n_envs: int | None = None, threads: int = 1, eval_freq: int = 100_000,
           eval_episodes: int = 200, checkpoint_freq: int = 500_000, progress: bool = True,
           verbose: int = 0, env_overrides: dict[str, Any] | None = None,
           export: str | Path | None = None, command: str | None = None,
@@ -120,7 +126,11 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
     env_id = spec.env_id
     env_kwargs = dict(spec.env_kwargs)
     env_kwargs.update(env_overrides or {})
-    if model_path is not None:
+    if isinstance(model_path, (list, tuple)) and len(model_path) > 1:  # an ensemble
+        env_kwargs["model_path"] = [str(p) for p in model_path]
+    elif isinstance(model_path, (list, tuple)):
+        env_kwargs["model_path"] = str(model_path[0])
+    elif model_path is not None:
         env_kwargs["model_path"] = str(model_path)
     env_kwargs = _on_backend(env_kwargs, dynamics)
     if freeze_obs_stats and resume is None:
@@ -272,7 +282,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trust-pickle", action="store_true",
                    help="allow unpickling the --resume checkpoint (only for files you trust)")
     p.add_argument("--dynamics", choices=("learned", "mujoco"), default=None)
-    p.add_argument("--model-path", default=None, help="dynamics checkpoint (learned)")
+    p.add_argument("--model-path", nargs="+", default=None, metavar="FILE",
+                   help="dynamics checkpoint (learned); several: an ensemble, each episode on "
+                        "one of them")
     p.add_argument("--n-envs", type=int, default=None)
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--eval-freq", type=int, default=100_000, help="env steps between evals")

@@ -7,6 +7,7 @@ start states and targets.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Protocol
 
@@ -30,6 +31,9 @@ class Backend(Protocol):
 
     def step(self, x: np.ndarray, torque: np.ndarray) -> np.ndarray:
         """Next keypoints (B, 13, 2) of all envs from keypoints x and torques (B, 14)."""
+
+    def state_buffers(self) -> dict[str, np.ndarray]:
+        """The per-env arrays a pickled env carries (written back in place)."""
 
 
 def lift_start(ik, x0: np.ndarray, dx0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -73,6 +77,7 @@ class LearnedBackend:
     name = "learned"
     #: Whether the start's 3D pose (reset options `qpos`, `qvel`) changes what the backend does.
     reads_pose: bool = False
+    num_members = 1
 
     def __init__(self, model_path: str | Path | None = None, num_threads: int = 1,
                  bone_limits: bool = True,
@@ -113,6 +118,9 @@ class LearnedBackend:
             self._project(x_new)
         return x_new
 
+    def state_buffers(self) -> dict[str, np.ndarray]:
+        return {"h": self.h}
+
 
 class MujocoBackend:
     """The proxy agent simulated by MuJoCo and projected through the canonical camera.
@@ -129,6 +137,7 @@ class MujocoBackend:
 
     name = "mujoco"
     reads_pose = True
+    num_members = 1
 
     def __init__(self, agent: ProxyAgent | None = None, num_threads: int = 1) -> None:
         from puba_env.ik import InverseKinematics
@@ -169,14 +178,23 @@ class MujocoBackend:
         self.qpos, self.qvel = self.sim.step(self.qpos, self.qvel, torque)
         return self.agent.keypoints(self.qpos)
 
+    def state_buffers(self) -> dict[str, np.ndarray]:
+        return {"qpos": self.qpos, "qvel": self.qvel}
 
-def make_backend(dynamics: str, model_path: str | Path | None = None,
+
+def make_backend(dynamics: str,
+                 model_path: str | Path | Sequence[str | Path] | None = None,
                  num_threads: int = 1, bone_limits: bool = True,
                  keypoint_range: tuple[np.ndarray, np.ndarray] | None = None) -> Backend:
-    """The backend by name; `num_threads`: BLAS threads of the learned model's batched
-    products, or MuJoCo's simulation threads; `bone_limits` and `keypoint_range`: see
+    """The backend by name; `model_path`: one model file, or a list of several for an
+    ensemble (`puba_env.envs.ensemble`); `num_threads`: BLAS threads of the learned model's
+    batched products, or MuJoCo's simulation threads; `bone_limits` and `keypoint_range`: see
     `LearnedBackend`."""
     if dynamics == "learned":
+        if isinstance(model_path, (list, tuple)):
+            from puba_env.envs.ensemble import EnsembleBackend
+            return EnsembleBackend(model_path, num_threads, bone_limits=bone_limits,
+                                   keypoint_range=keypoint_range)
         return LearnedBackend(model_path, num_threads, bone_limits=bone_limits,
                               keypoint_range=keypoint_range)
     if dynamics == "mujoco":

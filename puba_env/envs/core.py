@@ -209,7 +209,7 @@ def make_config(task: str, *, w_task: float = DEFAULT_WEIGHTS.task,
     c = CoreConfig(task=task, weights=weights, pushes=tuple(Push.parse(p) for p in pushes),
                    **kwargs)
     check.choice("dynamics", c.dynamics, ("learned", "mujoco"))
-    c.model_path = check.optional_path("model_path", c.model_path)
+    c.model_path = check.model_paths("model_path", c.model_path)
     c.pool_path = check.optional_path("pool_path", c.pool_path)
     check.choice("pool_split", c.pool_split, ("train", "test"))
     c.horizon = check.integer("horizon", c.horizon, lo=1)
@@ -260,6 +260,9 @@ class PubaCore:
                 self._dof(j)
         self.passive = bool(config.passive)
         self.rngs = [np.random.default_rng() for _ in range(B)]
+        # An ensemble's model is drawn from a generator of its own, so that the start poses,
+        # targets and pushes of a seed are those of the same seed on one model.
+        self.member_rngs = [np.random.default_rng() for _ in range(B)]
         self.x = np.zeros((B, NUM_KEYPOINTS, 2))
         self.dx = np.zeros((B, NUM_KEYPOINTS, 2))
         self.t = np.zeros(B, dtype=np.int64)
@@ -372,6 +375,7 @@ class PubaCore:
     # -- reset ----------------------------------------------------------------------------
     def seed(self, b: int, seed: int | None) -> None:
         self.rngs[b] = np.random.default_rng(seed)
+        self.member_rngs[b] = np.random.default_rng(None if seed is None else [seed, 1])
 
     def _check_options(self, options: Any) -> tuple:
         """(start keypoints or None, their offsets or None, targets or None, pushes or None,
@@ -503,6 +507,9 @@ class PubaCore:
             if seeds is not None and seeds[i] is not None:
                 self.seed(b, seeds[i])
             ks[i] = self.rngs[b].integers(part.keypoints.shape[0])
+        K = self.backend.num_members
+        if K > 1 and not go_on:
+            self.backend.assign(idx, [int(self.member_rngs[b].integers(K)) for b in idx.tolist()])
         if go_on:
             # The backend's state (MuJoCo's bodies, the learned model's hidden state) and the
             # joint-angle estimate stay as they are: the body does not notice the new episode.

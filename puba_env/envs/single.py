@@ -115,7 +115,7 @@ _COMMON_DOC = """
     | argument | default | meaning |
     |---|---|---|
     | `dynamics` | "learned" | "learned" (GRU) or "mujoco" (ground-truth physics) |
-    | `model_path` | None | dynamics checkpoint (`.pt`, read from its torch-free `.npz` mirror while that is current) or such a mirror; None: the shipped model |
+    | `model_path` | None | dynamics checkpoint (`.pt`, read from its torch-free `.npz` mirror while that is current) or such a mirror; None: the shipped model; a list of several: an ensemble, each episode on one of them, drawn at reset from the env's seed (`env.unwrapped.core.backend.member`) |
     | `pool_path` | None | start-pose pool file; None: the shipped pool |
     | `pool_split` | "train" | "train" or "test" part of the pool |
     | `w_task`, `w_upright`, `w_ctrl`, `w_alive` | 0.005, 0.01, 0.02, 1.0 | reward weights (a living step's reward stays positive) |
@@ -243,6 +243,7 @@ class PubaEnv(gym.Env):
         c = self.core
         arrays = {k: getattr(c, k).copy() for k in _CORE_STATE}
         return {"kwargs": self._init_kwargs, "rng": c.rngs[0].bit_generator.state,
+                "member_rng": c.member_rngs[0].bit_generator.state,
                 "ready": self._ready, "arrays": arrays, "backend": _backend_state(c.backend),
                 "paths": list(c._paths), "t_bound": c._t_bound, "legs": c._legs.copy()}
 
@@ -250,6 +251,7 @@ class PubaEnv(gym.Env):
         self.__init__(**state["kwargs"])
         c = self.core
         c.rngs[0].bit_generator.state = state["rng"]
+        c.member_rngs[0].bit_generator.state = state["member_rng"]
         for k, v in state["arrays"].items():
             buf = getattr(c, k)
             if buf.shape == v.shape:
@@ -373,14 +375,16 @@ _CORE_STATE = ("x", "dx", "t", "targets", "push_torque", "external_torque", "las
 
 
 def _backend_state(backend) -> dict:
-    if backend.name == "learned":
-        return {"h": backend.h.copy()}
-    return {"qpos": backend.qpos.copy(), "qvel": backend.qvel.copy()}
+    return {k: v.copy() for k, v in backend.state_buffers().items()}
 
 
 def _set_backend_state(backend, state: dict) -> None:
+    buffers = backend.state_buffers()
+    if set(state) != set(buffers):
+        raise ValueError(f"pickled {backend.name} state has {sorted(state)}, this env's has "
+                         f"{sorted(buffers)}: pickled with another model or ensemble?")
     for k, v in state.items():
-        buf = getattr(backend, k)
+        buf = buffers[k]
         if buf.shape != v.shape or buf.dtype != v.dtype:
             raise ValueError(f"pickled {backend.name} state {k!r} is {v.dtype}{v.shape}, this "
                              f"env's is {buf.dtype}{buf.shape}: pickled with another model?")

@@ -65,6 +65,19 @@ def optional_path(name: str, value: Any) -> Path | None:
     return Path(value)
 
 
+def model_paths(name: str, value: Any) -> Path | tuple[Path, ...] | None:
+    """One model file, or a list or tuple of two or more (an ensemble); a list of one is that
+    file."""
+    if isinstance(value, (list, tuple)):
+        if not value:
+            raise ValueError(f"{name} is an empty list: give one model file or several")
+        paths = tuple(optional_path(f"{name}[{i}]", v) for i, v in enumerate(value))
+        if any(p is None for p in paths):
+            raise TypeError(f"{name} must hold file paths, got {list(value)!r}")
+        return paths[0] if len(paths) == 1 else paths
+    return optional_path(name, value)
+
+
 def interval(name: str, value: Any, kind: str, lo: float | None = None,
              hi: float | None = None) -> tuple:
     """A (low, high) pair with low <= high; kind "int" or "real"; both ends in [lo, hi]."""
