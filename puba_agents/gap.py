@@ -13,6 +13,9 @@ state and targets) on the learned model and on MuJoCo physics:
 * bones: the share of env-steps where any 2D bone is longer than 1.1x the longest the body
   can project, on the raw model (no projection) under random, bang-bang and policy actions,
   and how often the envs' projection acts;
+* joint limits: the share of MuJoCo env-steps where a torque presses a joint into an end of
+  its range, under the policies and the open-loop torques. There the body's motion changes
+  abruptly, and there the learned models are furthest from it;
 * the paper's push with zero policy torque: thorax displacement on each backend;
 * the studio's uses, on the Reach policy from starts at rest: a push of the studio's kind
   (`puba_agents.closed_loop.ReleasePush`: a force on a torso or head keypoint, its torques
@@ -245,6 +248,27 @@ def bone_violation_rate(r: Rollout, limits: np.ndarray, factor: float = BONE_FAC
     return float(np.mean(np.any(L > factor * limits, axis=-1)))
 
 
+#: A joint this close to an end of its range (rad) is at its limit: the simulator projects
+#: every step into the range, so a joint pressed against it sits exactly there.
+LIMIT_TOL_RAD = 1e-3
+#: A torque presses a joint into its limit when it pushes that way with more than this share
+#: of the joint's torque limit (an arm hanging straight rests on its elbow's limit unpressed).
+PRESS_SHARE = 0.1
+
+
+def limit_press_rate(r: Rollout, lower: np.ndarray, upper: np.ndarray,
+                     torque_limit: np.ndarray, tol: float = LIMIT_TOL_RAD,
+                     share: float = PRESS_SHARE) -> float:
+    """Share of the live env-steps (1..T) of a MuJoCo rollout where some joint ends the step
+    within `tol` of an end of its range with the step's torque pushing it further that way
+    by more than `share` of its torque limit."""
+    if r.qpos is None:
+        raise ValueError("joint limits are read from a MuJoCo rollout's joint angles")
+    q, tau, push = r.qpos[:, 1:], r.torque, share * torque_limit
+    pressed = ((q <= lower + tol) & (tau < -push)) | ((q >= upper - tol) & (tau > push))
+    return float(pressed.any(-1)[r.alive[:, 1:]].mean())
+
+
 def _task_scores(r: Rollout, threshold_px: float = 10.0) -> dict[str, float]:
     from puba_agents.evaluate import Episodes, episode_metrics
     m = episode_metrics(Episodes(r.keypoints, r.targets, r.alive), threshold_px)
@@ -257,7 +281,10 @@ def gap_report(policies: dict[str, Any], model_path=None, episodes: int = 200, s
     """Every probe of the module docstring; `policies` maps env id -> policy (SB3 predict on
     raw observations)."""
     from puba_agents.baselines import PolicyController, RandomTorque, ZeroTorque
+    from puba_env.agent import shared_agent
     limits = load_bone_limits()
+    body = shared_agent()
+    press = dict(lower=body.lower, upper=body.upper, torque_limit=body.torque_limit)
     out: dict[str, Any] = {"episodes": episodes, "seed": seed, "policies": {}, "open_loop": {},
                            "bones": {}, "push": {}}
     common = dict(episodes=episodes, seed=seed, model_path=model_path)
@@ -282,6 +309,7 @@ def gap_report(policies: dict[str, Any], model_path=None, episodes: int = 200, s
         rec["bone_projection_rate"] = runs["learned"].bone_projections / (
             runs["learned"].actions.shape[0] * runs["learned"].actions.shape[1])
         rec["bones_mujoco"] = bone_violation_rate(runs["mujoco"], limits)
+        rec["limit_press_mujoco"] = limit_press_rate(runs["mujoco"], **press)
         out["policies"][env_id] = rec
         log(f"{env_id}: {rec}")
     env_id = "Puba-Track-v5"
@@ -297,6 +325,7 @@ def gap_report(policies: dict[str, Any], model_path=None, episodes: int = 200, s
                               "mujoco": bone_violation_rate(mj, limits),
                               "projection_rate": lr.bone_projections / (
                                   lr.actions.shape[0] * lr.actions.shape[1])}
+        out.setdefault("limit_press", {})[name] = limit_press_rate(mj, **press)
     th = KEYPOINT_INDEX["thorax"]
     for dyn in ("learned", "mujoco"):
         base = run(env_id, ZeroTorque(), dynamics=dyn, **common)
@@ -336,13 +365,18 @@ def format_report(r: dict[str, Any]) -> str:
                      f"{100 * rec['bones_raw']:.2f} % raw model, "
                      f"{100 * rec['bone_projection_rate']:.2f} % projected | "
                      f"{100 * rec['bones_mujoco']:.2f} % |")
+        if "limit_press_mujoco" in rec:  # reports written before it was measured lack it
+            lines.append(f"| {env_id.split('-')[1]}: steps with a joint pressed into its "
+                         f"limit | — | {100 * rec['limit_press_mujoco']:.1f} % |")
+    limits = r.get("limit_press", {})
     lines += ["", "| open-loop torques (Track episodes) | learned vs MuJoCo, mean keypoint "
               "distance | steps with a bone > 1.1x max: raw model / MuJoCo | steps "
-              "projected |", "|---|---|---|---|"]
+              "projected | MuJoCo steps with a joint pressed into its limit |", "|---|---|---|---|---|"]
     for name, d in r["open_loop"].items():
         b = r["bones"][name]
+        at = f"{100 * limits[name]:.1f} %" if name in limits else "—"
         lines.append(f"| {name} | {d:.2f} px | {100 * b['raw']:.2f} % / "
-                     f"{100 * b['mujoco']:.2f} % | {100 * b['projection_rate']:.2f} % |")
+                     f"{100 * b['mujoco']:.2f} % | {100 * b['projection_rate']:.2f} % | {at} |")
     p = r["push"]
     lines += ["", f"PAPER_PUSH at zero torque, thorax displacement at t = 30: learned "
               f"{p['learned']['thorax_t30']:.1f} px, MuJoCo {p['mujoco']['thorax_t30']:.1f} px "
@@ -366,4 +400,4 @@ def format_report(r: dict[str, Any]) -> str:
 
 __all__ = ["Rollout", "OUTorque", "BangBang", "Replay", "NoisyPolicy", "Pushed", "run",
            "release_probe", "hold_probe", "mean_distance",
-           "bone_violation_rate", "gap_report", "format_report"]
+           "bone_violation_rate", "limit_press_rate", "gap_report", "format_report"]
