@@ -55,7 +55,8 @@ def _spin() -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", default=None, help="dynamics checkpoint (default: shipped)")
+    parser.add_argument("--model", nargs="+", default=None,
+                        help="dynamics checkpoint (default: shipped); several: an ensemble")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--vector-steps", type=int, default=100)
@@ -64,7 +65,8 @@ def main() -> None:
     parser.add_argument("--num-threads", type=int, default=None,
                         help="num_threads of the PUBA envs (default: theirs)")
     args = parser.parse_args()
-    kw = {} if args.model is None else {"model_path": args.model}
+    kw = {} if args.model is None else {
+        "model_path": args.model[0] if len(args.model) == 1 else args.model}
     if args.num_threads is not None:
         kw["num_threads"] = args.num_threads
     busy = None
