@@ -144,3 +144,26 @@ def test_puba_train_on_an_ensemble_records_every_member(two_models, tmp_path):
     assert len(digests) == 2 and all(len(d) == 16 for d in digests) and digests[0] != digests[1]
     assert yaml.safe_load((out / "config.yml").read_text())["Puba-Reach-v5"]["env_kwargs"][
         "model_path"] == two_models
+
+
+def test_evaluation_episodes_run_on_the_member_their_seed_draws(two_models):
+    """model_gap and puba-eval run seeded episodes through the core: on an ensemble each
+    episode is the one-model episode of the member its seed drew."""
+    from puba_agents.gap import BangBang, run
+    ens = run("Puba-Track-v5", BangBang(3), 12, seed=40, model_path=two_models)
+    singles = [run("Puba-Track-v5", BangBang(3), 12, seed=40, model_path=p) for p in two_models]
+    env = gym.make("Puba-Track-v5", model_path=two_models)
+    members = [int((env.reset(seed=40 + i), env.unwrapped.core.backend.member[0])[1])
+               for i in range(12)]
+    assert set(members) == {0, 1}
+    for i, k in enumerate(members):
+        np.testing.assert_allclose(ens.keypoints[i], singles[k].keypoints[i], atol=1e-3)
+
+
+def test_puba_eval_takes_several_model_files(two_models, tmp_path):
+    from puba_agents.evaluate import main
+    assert main(["--env", "Puba-Reach-v5", "--policy", "pretrained", "--model-path",
+                 *two_models, "--methods", "zero", "--episodes", "4", "--out",
+                 str(tmp_path)]) == 0
+    data = json.loads((tmp_path / "eval_Puba-Reach-v5_learned.json").read_text())
+    assert np.isfinite(data["results"]["zero"]["none"]["l2"])
