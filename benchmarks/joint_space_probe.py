@@ -94,7 +94,7 @@ def train(step: JointStep, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, nxt: 
             loss.backward()
             opt.step()
             sched.step()
-            total += float(loss)
+            total += loss.item()
         losses.append(total / n)
     return losses
 
