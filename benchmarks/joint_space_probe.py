@@ -1,13 +1,15 @@
 """Could a model whose state is the body's joints be right where the 2D GRU is not?
 
     python benchmarks/joint_space_probe.py --data runs/white/data [--epochs 10] [--model M]
+        [--out P.pt | --load P.pt]
 
 Trains, from the dataset's (q, qd, torque) transitions, a one-step model of the change of
 the joint velocities (an MLP), rolls it out through the simulator's own projection into the
 joint ranges (joint at a limit: the velocity into it is dropped) and
 `puba_env.kinematics.TorchKinematics`, and prints its 50-step keypoint error on the test
 windows of every data source beside the 2D GRU's (`--model`, default the shipped one) on the
-same windows. The loss is taken after the projection, as the data's next state is.
+same windows, and MuJoCo's own error from starts a little off (`--start-noise`). The loss is
+taken after the projection, as the data's next state is.
 
 This is a probe, not a dynamics model of the envs: it starts from the true 3D state of each
 window, where the GRU starts from keypoints, offsets and (if it reads it) the start's holding
@@ -32,6 +34,7 @@ from puba_env.dynamics.checkpoint import load_checkpoint
 from puba_env.dynamics.evaluate import EvalWindows, errors, predict, setup_windows
 from puba_env.dynamics.inference import default_weights_path
 from puba_env.kinematics import TorchKinematics
+from puba_env.simulation import Simulator
 
 SOURCES = ("mocap", "noise", "passive", "reach", "ou", "bangbang", "push", "rest", "white")
 
@@ -113,6 +116,21 @@ def rollout(step: JointStep, fk: TorchKinematics, w: EvalWindows) -> np.ndarray:
     return torch.stack(out, dim=1).numpy()
 
 
+def perturbed_physics(agent: ProxyAgent, w: EvalWindows, rad: float, seed: int = 0
+                      ) -> np.ndarray:
+    """MuJoCo's keypoints (N, T, 13, 2) from the windows' starts moved by N(0, rad) in every
+    joint, under the windows' torques: how much the body itself parts from a start that is a
+    little off, the floor under any model's error."""
+    rng = np.random.default_rng(seed)
+    q0 = agent.clip_qpos(w.qpos0 + rng.normal(0.0, rad, w.qpos0.shape))
+    sim = Simulator(agent)
+    try:
+        qs, _ = sim.simulate(q0, w.qvel0, w.torque)
+    finally:
+        sim.close()
+    return agent.keypoints(qs[:, 1:])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="dataset folder (puba-data generate / link)")
@@ -122,6 +140,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="also save the probe's weights here (.pt)")
+    ap.add_argument("--load", default=None, help="probe weights saved by --out: no training")
+    ap.add_argument("--start-noise", type=float, default=0.01, metavar="RAD",
+                    help="the last column: MuJoCo from starts this far off (rad, per joint)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     agent = ProxyAgent()
@@ -130,12 +151,17 @@ def main() -> None:
     q, qd, tau = (ds[k][tr].astype(np.float64) for k in ("qpos", "qvel", "action"))
     nxt = ds["qvel"][tr + 1].astype(np.float64)
     step = JointStep(agent, qd.std(0) + 1e-6, (nxt - qd).std(0) + 1e-6, args.hidden)
-    t0 = time.time()
-    losses = train(step, q, qd, tau, nxt, args.epochs, seed=args.seed)
-    minutes = (time.time() - t0) / 60
-    print(f"trained on {len(tr)} transitions, {args.epochs} epochs in {minutes:.1f} min; "
-          f"loss {losses[0]:.4f} -> {losses[-1]:.4f}")
-    if args.out:
+    if args.load:
+        saved = torch.load(args.load, weights_only=True)
+        step = JointStep(agent, qd.std(0), qd.std(0), saved["hidden"])
+        step.load_state_dict(saved["state_dict"])  # its own normalisation comes with it
+        print(f"probe weights <- {args.load}")
+    else:
+        t0 = time.time()
+        losses = train(step, q, qd, tau, nxt, args.epochs, seed=args.seed)
+        print(f"trained on {len(tr)} transitions, {args.epochs} epochs in "
+              f"{(time.time() - t0) / 60:.1f} min; loss {losses[0]:.4f} -> {losses[-1]:.4f}")
+    if args.out and not args.load:
         tmp = Path(args.out).with_suffix(".tmp")
         torch.save({"state_dict": step.state_dict(), "hidden": args.hidden}, tmp)
         tmp.replace(args.out)
@@ -144,14 +170,16 @@ def main() -> None:
     fk = TorchKinematics(agent)
     step.eval()
     print(f"\n50-step mean keypoint L2 (px), test windows every 50 steps, {args.data}\n")
-    print("| source | windows | 2D GRU | joint-space probe |\n|---|---|---|---|")
+    print(f"| source | windows | 2D GRU | joint-space probe | MuJoCo, start {args.start_noise:g} "
+          f"rad off |\n|---|---|---|---|---|")
     for s in SOURCES:
         w = setup_windows(ds, "synthetic", synthetic_sources=(s,))
         if len(w.x0) == 0:
             continue
         g = errors(predict(gru, w), w.x)["mean_l2"]
         j = errors(rollout(step, fk, w), w.x)["mean_l2"]
-        print(f"| {s} | {len(w.x0)} | {g:.2f} | {j:.2f} |")
+        m = errors(perturbed_physics(agent, w, args.start_noise, args.seed), w.x)["mean_l2"]
+        print(f"| {s} | {len(w.x0)} | {g:.2f} | {j:.2f} | {m:.2f} |")
 
 
 if __name__ == "__main__":
