@@ -132,6 +132,8 @@ _COMMON_DOC = """
 
     ## Version history
 
+    * v5, later: `model_path` may list several model files, an ensemble (each episode on one
+      of them, drawn from the reset seed). One file behaves as before, seed for seed.
     * v5: the dynamics model fitted to the shipped policies' closed loops on MuJoCo
       (`puba-closed-loop`, on v4's data refitted with studio-like pushes that are let go),
       with the data's mocap-like windows weighted up at the end. Same size and cost as v4's.
