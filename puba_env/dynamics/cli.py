@@ -129,6 +129,16 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _joint_train(args: argparse.Namespace) -> int:
+    from puba_env.dynamics.config import is_joint_space_file
+    from puba_env.dynamics.joint_space import train_main
+    if not is_joint_space_file(args.out):
+        raise ValueError(f"--out must end in .joint.pt (envs pick the backend by it), got "
+                         f"{args.out}")
+    train_main(args.data, args.out, args.epochs, args.hidden, args.seed, args.threads)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="puba-dynamics", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -219,6 +229,16 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--model", required=True)
     x.add_argument("--out", required=True)
     x.set_defaults(func=_export)
+
+    j = sub.add_parser("joint-train", help="fit a joint-space model (experimental; see "
+                       "puba_env.dynamics.joint_space) for envs' model_path")
+    j.add_argument("--data", required=True, help="dataset directory (puba-data generate/link)")
+    j.add_argument("--out", required=True, help="model file to write, ending in .joint.pt")
+    j.add_argument("--epochs", type=int, default=40)
+    j.add_argument("--hidden", type=int, default=256)
+    j.add_argument("--seed", type=int, default=0)
+    j.add_argument("--threads", type=int, default=1)
+    j.set_defaults(func=_joint_train)
 
     i = sub.add_parser("info", help="print a checkpoint's config and training summary")
     i.add_argument("--model", required=True)

@@ -111,3 +111,12 @@ class NormStats:
             torque_limit=np.asarray(torque_limit, dtype=np.float64),
             loss_x_scale=0.5 * float(max(image_size)),
         )
+
+
+#: The name every joint-space model file ends with (`puba_env.dynamics.joint_space`): the
+#: envs pick that backend by it, without reading the file or importing torch.
+JOINT_SPACE_SUFFIX = ".joint.pt"
+
+
+def is_joint_space_file(path: object) -> bool:
+    return path is not None and str(path).endswith(JOINT_SPACE_SUFFIX)

@@ -187,14 +187,22 @@ def make_backend(dynamics: str,
                  num_threads: int = 1, bone_limits: bool = True,
                  keypoint_range: tuple[np.ndarray, np.ndarray] | None = None) -> Backend:
     """The backend by name; `model_path`: one model file, or a list of several for an
-    ensemble (`puba_env.envs.ensemble`); `num_threads`: BLAS threads of the learned model's
+    ensemble (`puba_env.envs.ensemble`); a joint-space model (`*.joint.pt`,
+    `puba_env.envs.joint_backend`) runs the joints' learned dynamics; `num_threads`: BLAS threads of the learned model's
     batched products, or MuJoCo's simulation threads; `bone_limits` and `keypoint_range`: see
     `LearnedBackend`."""
     if dynamics == "learned":
+        from puba_env.dynamics.config import is_joint_space_file
         if isinstance(model_path, (list, tuple)):
+            if any(is_joint_space_file(p) for p in model_path):
+                raise ValueError("an ensemble takes 2D models only, not joint-space models "
+                                 "(*.joint.pt)")
             from puba_env.envs.ensemble import EnsembleBackend
             return EnsembleBackend(model_path, num_threads, bone_limits=bone_limits,
                                    keypoint_range=keypoint_range)
+        if is_joint_space_file(model_path):
+            from puba_env.envs.joint_backend import JointSpaceBackend
+            return JointSpaceBackend(model_path)
         return LearnedBackend(model_path, num_threads, bone_limits=bone_limits,
                               keypoint_range=keypoint_range)
     if dynamics == "mujoco":

@@ -1,0 +1,118 @@
+"""The joint-space model: fit, files, the simulator's projection, and envs running on it."""
+
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import puba_env  # noqa: F401
+from puba_env.dynamics import joint_space as js
+from puba_env.kinematics import TorchKinematics
+
+
+@pytest.fixture(scope="module")
+def joint_model(tmp_path_factory):
+    """A small joint-space model fitted for a few seconds on a toy dataset."""
+    from puba_env.dynamics.toydata import make_toy_dataset
+    root = tmp_path_factory.mktemp("joint")
+    data = make_toy_dataset(root / "data", episodes=18, length=80, seed=0)
+    from puba_env.dynamics.cli import main
+    assert main(["joint-train", "--data", str(data), "--out", str(root / "m.joint.pt"),
+                 "--epochs", "2", "--hidden", "32"]) == 0
+    return root / "m.joint.pt"
+
+
+def test_fit_learns_and_the_file_round_trips(agent):
+    rng = np.random.default_rng(0)
+    n = 8192
+    q = rng.uniform(agent.lower, agent.upper, (n, 14))
+    qd = rng.normal(0, 1, (n, 14))
+    tau = rng.normal(0, 0.2, (n, 14)) * agent.torque_limit
+    from puba_env.simulation import Simulator
+    _, nxt = Simulator(agent).step(q, qd, tau)
+    step, losses = js.fit(q, qd, tau, nxt, epochs=25, hidden=32, batch=1024, progress=False)
+    assert losses[-1] < 0.5 * losses[0]
+
+
+def test_saved_model_loads_to_the_same_steps(joint_model, agent, tmp_path):
+    step = js.load(joint_model, agent)
+    q = torch.as_tensor(np.tile(agent.rest_qpos(), (3, 1)))
+    qd, tau = torch.zeros(3, 14, dtype=torch.float64), torch.full((3, 14), 5.0,
+                                                                   dtype=torch.float64)
+    again = js.load(js.save(step, tmp_path / "copy.joint.pt"), agent)
+    for a, b in zip(step(q, qd, tau), again(q, qd, tau)):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="must end in .joint.pt"):
+        js.save(step, tmp_path / "copy.pt")
+    torch.save({"state_dict": {}}, tmp_path / "other.joint.pt")
+    with pytest.raises(ValueError, match="not a joint-space model"):
+        js.load(tmp_path / "other.joint.pt")
+    with pytest.raises(FileNotFoundError):
+        js.load(tmp_path / "none.joint.pt")
+
+
+def test_the_simulators_projection_stops_joints_at_their_ends(joint_model, agent):
+    """Driven hard past its ranges, the model's joints stop exactly at the ends with no
+    velocity into them, as the simulator's do."""
+    step = js.load(joint_model, agent)
+    q = torch.as_tensor(np.tile(agent.rest_qpos(), (2, 1)))
+    qd = torch.as_tensor(np.stack([np.full(14, 400.0), np.full(14, -400.0)]))
+    q1, qd1 = step(q, qd, torch.zeros(2, 14, dtype=torch.float64))
+    lo, hi = torch.as_tensor(agent.lower), torch.as_tensor(agent.upper)
+    assert torch.all(q1 >= lo) and torch.all(q1 <= hi)
+    assert torch.all(qd1[0][q1[0] == hi] <= 0) and torch.all(qd1[1][q1[1] == lo] >= 0)
+    assert (q1[0] == hi).sum() >= 12 and (q1[1] == lo).sum() >= 12
+
+
+def test_env_on_a_joint_space_model_is_its_rollout(joint_model, agent):
+    env = gym.make("Puba-Track-v5", model_path=str(joint_model)).unwrapped
+    assert type(env.core.backend).__name__ == "JointSpaceBackend"
+    _, info = env.reset(seed=3)
+    step, fk = js.load(joint_model, agent), TorchKinematics(agent)
+    q = torch.as_tensor(env.core.backend.qpos.copy())
+    qd = torch.as_tensor(env.core.backend.qvel.copy())
+    np.testing.assert_allclose(fk(q).numpy()[0], info["keypoints"], atol=1e-3)  # a pool start
+    rng = np.random.default_rng(1)
+    for t in range(20):
+        _, _, term, _, info = env.step(rng.uniform(-1, 1, 14).astype(np.float32))
+        with torch.no_grad():
+            q, qd = step(q, qd, torch.as_tensor(env.core.applied_torque.copy()))
+            x = fk(q).numpy()[0]
+        np.testing.assert_allclose(env.core.backend.qpos[0], q.numpy()[0], atol=1e-9)
+        np.testing.assert_allclose(info["keypoints"], np.clip(x, env.core.kp_min,
+                                                              env.core.kp_max), atol=1e-3)
+        if term:
+            break
+    assert t >= 5
+
+
+def test_pickled_and_vector_envs_and_starts_from_keypoints(joint_model):
+    env = gym.make("Puba-Reach-v5", model_path=str(joint_model)).unwrapped
+    env.reset(seed=2)
+    a = np.full(14, 0.3, np.float32)
+    for _ in range(4):
+        env.step(a)
+    copy = pickle.loads(pickle.dumps(env))
+    for _ in range(3):
+        np.testing.assert_array_equal(env.step(a)[0], copy.step(a)[0])
+    x = env.core.x[0].copy()
+    obs, info = env.reset(options={"keypoints": x})  # lifted by 2D IK
+    np.testing.assert_allclose(info["keypoints"], x, atol=1e-6)  # starts where it was told
+    venv = gym.make_vec("Puba-Reach-v5", num_envs=6, vectorization_mode="vector_entry_point",
+                        model_path=str(joint_model))
+    venv.reset(seed=0)
+    o, r, *_ = venv.step(np.zeros((6, 14), np.float32))
+    assert o.shape == (6, 56) and np.isfinite(r).all()
+
+
+def test_an_ensemble_of_joint_space_models_is_refused(joint_model, tiny_model):
+    with pytest.raises(ValueError, match="2D models only"):
+        gym.make("Puba-Reach-v5", model_path=[str(tiny_model), str(joint_model)])
+
+
+def test_cli_refuses_another_suffix(tmp_path, capsys):
+    from puba_env.dynamics.cli import main
+    assert main(["joint-train", "--data", str(tmp_path), "--out", str(tmp_path / "m.pt")]) == 2
+    assert "must end in .joint.pt" in capsys.readouterr().err
