@@ -115,7 +115,7 @@ _COMMON_DOC = """
     | argument | default | meaning |
     |---|---|---|
     | `dynamics` | "learned" | "learned" (GRU) or "mujoco" (ground-truth physics) |
-    | `model_path` | None | dynamics checkpoint (`.pt`, read from its torch-free `.npz` mirror while that is current) or such a mirror; None: the shipped model; a list of several: an ensemble, each episode on one of them, drawn at reset from the env's seed (`env.unwrapped.core.backend.member`) |
+    | `model_path` | None | dynamics checkpoint (`.pt`, read from its torch-free `.npz` mirror while that is current) or such a mirror; None: the shipped model; a list of several: an ensemble, each episode on one of them, drawn at reset from the env's seed (`env.unwrapped.core.backend.member`); a joint-space model (`*.joint.pt`, `puba-dynamics joint-train`, experimental): the joints' learned dynamics, keypoints by the body's kinematics |
     | `pool_path` | None | start-pose pool file; None: the shipped pool |
     | `pool_split` | "train" | "train" or "test" part of the pool |
     | `w_task`, `w_upright`, `w_ctrl`, `w_alive` | 0.005, 0.01, 0.02, 1.0 | reward weights (a living step's reward stays positive) |
@@ -133,7 +133,8 @@ _COMMON_DOC = """
     ## Version history
 
     * v5, later: `model_path` may list several model files, an ensemble (each episode on one
-      of them, drawn from the reset seed). One file behaves as before, seed for seed.
+      of them, drawn from the reset seed), or name a joint-space model (`*.joint.pt`). One 2D
+      model file behaves as before, seed for seed.
     * v5: the dynamics model fitted to the shipped policies' closed loops on MuJoCo
       (`puba-closed-loop`, on v4's data refitted with studio-like pushes that are let go),
       with the data's mocap-like windows weighted up at the end. Same size and cost as v4's.
