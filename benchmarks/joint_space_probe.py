@@ -1,13 +1,12 @@
 """Could a model whose state is the body's joints be right where the 2D GRU is not?
 
     python benchmarks/joint_space_probe.py --data runs/white/data --load M.joint.pt [--model G]
-    python benchmarks/joint_space_probe.py --data runs/white/data --epochs 40 [--out M.joint.pt]
 
-Rolls a joint-space model (`puba_env.dynamics.joint_space`: made by `puba-dynamics
-joint-train`, or here with `--epochs`) out from the 3D start of every test window of each
-data source, and prints its 50-step keypoint error beside the 2D GRU's (`--model`, default
-the shipped one) on the same windows and MuJoCo's own error from starts a little off
-(`--start-noise`), the floor under any model's.
+Rolls a joint-space model (`puba_env.dynamics.joint_space`, made by `puba-dynamics
+joint-train`) out from the 3D start of every test window of each data source, and prints its
+50-step keypoint error beside the 2D GRU's (`--model`, default the shipped one) on the same
+windows and MuJoCo's own error from starts a little off (`--start-noise`), the floor under
+any model's.
 
 The joint-space model starts from the true 3D state of each window, where the GRU starts
 from keypoints, offsets and (if it reads it) the start's holding torque, as the envs start
@@ -18,7 +17,6 @@ where joints are pressed into their limits, are learned from this data.
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 import torch
@@ -28,7 +26,7 @@ from puba_env.dataset import load_dataset
 from puba_env.dynamics.checkpoint import load_checkpoint
 from puba_env.dynamics.evaluate import EvalWindows, errors, predict, setup_windows
 from puba_env.dynamics.inference import default_weights_path
-from puba_env.dynamics.joint_space import JointStep, fit_dataset, load, save
+from puba_env.dynamics.joint_space import JointStep, load
 from puba_env.kinematics import TorchKinematics
 from puba_env.simulation import Simulator
 
@@ -68,32 +66,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="dataset folder (puba-data generate / link)")
     ap.add_argument("--model", default=None, help="2D GRU checkpoint (default: shipped)")
-    ap.add_argument("--epochs", type=int, default=10)
-    ap.add_argument("--hidden", type=int, default=256)
+    ap.add_argument("--load", required=True, help="the joint-space model (*.joint.pt)")
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=None, help="also save the model trained here (.joint.pt)")
-    ap.add_argument("--load", default=None, help="a joint-space model file: no training")
+    ap.add_argument("--seed", type=int, default=0, help="of the start noise")
     ap.add_argument("--start-noise", type=float, default=0.01, metavar="RAD",
                     help="the last column: MuJoCo from starts this far off (rad, per joint)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     agent = ProxyAgent()
     ds = load_dataset(args.data)
-    if args.load:
-        step = load(args.load, agent)
-        print(f"joint-space model <- {args.load}")
-    else:
-        t0 = time.time()
-        step, losses, n = fit_dataset(args.data, args.epochs, args.hidden, args.seed)
-        print(f"trained on {n} transitions, {args.epochs} epochs in "
-              f"{(time.time() - t0) / 60:.1f} min; loss {losses[0]:.4f} -> {losses[-1]:.4f}")
-        if args.out:
-            print(f"joint-space model -> {save(step, args.out)}")
+    step = load(args.load, agent)
     gru = load_checkpoint(args.model or default_weights_path()).model
     fk = TorchKinematics(agent)
     print(f"\n50-step mean keypoint L2 (px), test windows every 50 steps, {args.data}\n")
-    print(f"| source | windows | 2D GRU | joint-space probe | MuJoCo, start {args.start_noise:g} "
+    print(f"| source | windows | 2D GRU | joint-space model | MuJoCo, start {args.start_noise:g} "
           f"rad off |\n|---|---|---|---|---|")
     for s in SOURCES:
         w = setup_windows(ds, "synthetic", synthetic_sources=(s,))
