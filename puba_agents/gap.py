@@ -371,7 +371,8 @@ def format_report(r: dict[str, Any]) -> str:
     limits = r.get("limit_press", {})
     lines += ["", "| open-loop torques (Track episodes) | learned vs MuJoCo, mean keypoint "
               "distance | steps with a bone > 1.1x max: raw model / MuJoCo | steps "
-              "projected | MuJoCo steps with a joint pressed into its limit |", "|---|---|---|---|---|"]
+              "projected | MuJoCo steps with a joint pressed into its limit |",
+              "|---|---|---|---|---|"]
     for name, d in r["open_loop"].items():
         b = r["bones"][name]
         at = f"{100 * limits[name]:.1f} %" if name in limits else "—"

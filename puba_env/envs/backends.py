@@ -188,9 +188,9 @@ def make_backend(dynamics: str,
                  keypoint_range: tuple[np.ndarray, np.ndarray] | None = None) -> Backend:
     """The backend by name; `model_path`: one model file, or a list of several for an
     ensemble (`puba_env.envs.ensemble`); a joint-space model (`*.joint.pt`,
-    `puba_env.envs.joint_backend`) runs the joints' learned dynamics; `num_threads`: BLAS threads of the learned model's
-    batched products, or MuJoCo's simulation threads; `bone_limits` and `keypoint_range`: see
-    `LearnedBackend`."""
+    `puba_env.envs.joint_backend`) runs the joints' learned dynamics; `num_threads`: BLAS
+    threads of the learned model's batched products, or MuJoCo's simulation threads;
+    `bone_limits` and `keypoint_range`: see `LearnedBackend`."""
     if dynamics == "learned":
         from puba_env.dynamics.config import is_joint_space_file
         if isinstance(model_path, (list, tuple)):

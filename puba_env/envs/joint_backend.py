@@ -6,6 +6,9 @@ as keypoints is lifted by 2D inverse kinematics with the rest pose as depth prio
 MuJoCo backend lifts it. The keypoints are the body's kinematics of the angles, plus the
 start's offset from them (zero for the pool's starts, the fit's miss for keypoints the body
 cannot take exactly), so the keypoints given at reset are where the episode starts.
+
+The step runs in torch on the process's torch threads (`torch.set_num_threads`): the envs'
+`num_threads` does not apply, nor does `bone_limits` (its bones are the body's).
 """
 
 from __future__ import annotations
