@@ -65,8 +65,7 @@ def main() -> None:
     parser.add_argument("--num-threads", type=int, default=None,
                         help="num_threads of the PUBA envs (default: theirs)")
     args = parser.parse_args()
-    kw = {} if args.model is None else {
-        "model_path": args.model[0] if len(args.model) == 1 else args.model}
+    kw = {} if args.model is None else {"model_path": args.model}  # one file, or an ensemble
     if args.num_threads is not None:
         kw["num_threads"] = args.num_threads
     busy = None

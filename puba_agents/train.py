@@ -31,6 +31,7 @@ from typing import Any, Sequence
 import yaml
 
 from puba_agents.config import TrainSpec, load_config, parse_env_kwargs
+from puba_env.envs import validation as check
 
 MONITOR_KEYS = ("task_error_px", "is_success")
 
@@ -127,12 +128,10 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
     env_id = spec.env_id
     env_kwargs = dict(spec.env_kwargs)
     env_kwargs.update(env_overrides or {})
-    if isinstance(model_path, (list, tuple)) and len(model_path) > 1:  # an ensemble
-        env_kwargs["model_path"] = [str(p) for p in model_path]
-    elif isinstance(model_path, (list, tuple)):
-        env_kwargs["model_path"] = str(model_path[0])
-    elif model_path is not None:
-        env_kwargs["model_path"] = str(model_path)
+    if model_path is not None:  # one file (a list of one is that file) or an ensemble's
+        paths = check.model_paths("model_path", model_path)
+        env_kwargs["model_path"] = [str(p) for p in paths] if isinstance(paths, tuple) \
+            else str(paths)
     env_kwargs = _on_backend(env_kwargs, dynamics)
     if freeze_obs_stats and resume is None:
         raise ValueError("freeze_obs_stats keeps a resumed run's statistics: it needs resume")

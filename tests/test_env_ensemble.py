@@ -167,3 +167,17 @@ def test_puba_eval_takes_several_model_files(two_models, tmp_path):
                  str(tmp_path)]) == 0
     data = json.loads((tmp_path / "eval_Puba-Reach-v5_learned.json").read_text())
     assert np.isfinite(data["results"]["zero"]["none"]["l2"])
+
+
+def test_a_single_env_steps_exactly_as_its_member(two_models):
+    """One env is always all on one model: it advances that model in place, bit for bit."""
+    ens = gym.make("Puba-Reach-v5", model_path=two_models)
+    for seed in range(6):
+        ens.reset(seed=seed)
+        k = int(ens.unwrapped.core.backend.member[0])
+        one = gym.make("Puba-Reach-v5", model_path=two_models[k])
+        one.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        for _ in range(10):
+            a = rng.uniform(-1, 1, 14).astype(np.float32)
+            np.testing.assert_array_equal(ens.step(a)[0], one.step(a)[0])

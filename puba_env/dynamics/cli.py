@@ -130,11 +130,7 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _joint_train(args: argparse.Namespace) -> int:
-    from puba_env.dynamics.config import is_joint_space_file
     from puba_env.dynamics.joint_space import train_main
-    if not is_joint_space_file(args.out):
-        raise ValueError(f"--out must end in .joint.pt (envs pick the backend by it), got "
-                         f"{args.out}")
     train_main(args.data, args.out, args.epochs, args.hidden, args.seed, args.threads)
     return 0
 

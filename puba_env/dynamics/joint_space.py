@@ -122,7 +122,8 @@ def save(step: JointStep, path: str | Path, info: dict | None = None) -> Path:
     """Write the model to `path` (which must end in `SUFFIX`) through a temporary file."""
     path = Path(path)
     if not is_joint_space_file(path):
-        raise ValueError(f"a joint-space model file must end in {SUFFIX}, got {path}")
+        raise ValueError(f"a joint-space model file must end in {SUFFIX} (envs pick the "
+                         f"backend by it), got {path}")
     tmp = path.with_name(f".{path.name}.tmp")
     torch.save({"format": FORMAT, "hidden": step.hidden, "state_dict": step.state_dict(),
                 "info": dict(info or {})}, tmp)
@@ -147,6 +148,9 @@ def load(path: str | Path, agent: ProxyAgent | None = None) -> JointStep:
 def train_main(data: str, out: str, epochs: int, hidden: int = 256, seed: int = 0,
                threads: int = 1) -> Path:
     """What `puba-dynamics joint-train` runs."""
+    if not is_joint_space_file(out):  # before minutes of fitting, not after
+        raise ValueError(f"a joint-space model file must end in {SUFFIX} (envs pick the "
+                         f"backend by it), got {out}")
     torch.set_num_threads(threads)
     t0 = time.time()
     step, losses, n = fit_dataset(data, epochs, hidden, seed)

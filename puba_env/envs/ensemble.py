@@ -77,16 +77,22 @@ class EnsembleBackend:
         return x0
 
     def step(self, x, torque):
-        x_new = np.array(x, dtype=np.float64)
-        for k, m in enumerate(self.members):
-            envs = np.flatnonzero(self.member == k)
-            if not envs.size:
-                continue
-            # The compiled step writes into contiguous buffers: gather, advance, scatter.
-            h, dx = m.h[envs], m._dx[envs]
-            m.model.advance(h, np.ascontiguousarray(torque[envs]), dx)
-            m.h[envs], m._dx[envs] = h, dx
-            x_new[envs] += dx.reshape(len(envs), *x.shape[1:])
+        first = int(self.member[0])
+        if (self.member == first).all():  # a single env, or all on one model: in place
+            m = self.members[first]
+            m.model.advance(m.h, torque, m._dx)
+            x_new = x + m._dx.reshape(x.shape)
+        else:
+            x_new = np.array(x, dtype=np.float64)
+            for k, m in enumerate(self.members):
+                envs = np.flatnonzero(self.member == k)
+                if not envs.size:
+                    continue
+                # The compiled step writes into contiguous buffers: gather, advance, scatter.
+                h, dx = m.h[envs], m._dx[envs]
+                m.model.advance(h, np.ascontiguousarray(torque[envs]), dx)
+                m.h[envs], m._dx[envs] = h, dx
+                x_new[envs] += dx.reshape(len(envs), *x.shape[1:])
         if self._project is not None:
             self._project(x_new)
         return x_new
