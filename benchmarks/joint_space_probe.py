@@ -66,7 +66,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="dataset folder (puba-data generate / link)")
     ap.add_argument("--model", default=None, help="2D GRU checkpoint (default: shipped)")
-    ap.add_argument("--load", required=True, help="the joint-space model (*.joint.pt)")
+    ap.add_argument("--load", required=True, help="the joint-space model (*.joint.npz)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0, help="of the start noise")
     ap.add_argument("--start-noise", type=float, default=0.01, metavar="RAD",

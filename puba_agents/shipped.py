@@ -1,6 +1,6 @@
 """The policies shipped inside the package (SB3 MLP policies), loaded by env id.
 
-`pretrained("Puba-Reach-v5")` is what the renderer, the examples and `puba-eval --policy
+`pretrained("Puba-Reach-v6")` is what the renderer, the examples and `puba-eval --policy
 pretrained` use; it returns a `NormalizedPolicy`, which takes raw env observations. The files
 are PUBA's pickle-free policy format (`puba_agents.policy`), so loading them runs no code.
 """
@@ -12,7 +12,7 @@ from pathlib import Path
 
 from puba_agents.policy import POLICY_SUFFIX, STATS_SUFFIX, NormalizedPolicy
 
-_NAMES = {"Puba-Reach-v5": "reach", "Puba-Track-v5": "track"}
+_NAMES = {"Puba-Reach-v6": "reach", "Puba-Track-v6": "track"}
 
 
 def pretrained_dir() -> Path:
@@ -34,7 +34,7 @@ def file_names(env_id: str) -> tuple[str, str]:
 
 
 def pretrained(env_id: str, directory: str | Path | None = None) -> NormalizedPolicy:
-    """The shipped policy for `env_id` ("Puba-Reach-v5" or "Puba-Track-v5").
+    """The shipped policy for `env_id` ("Puba-Reach-v6" or "Puba-Track-v6").
 
     Both were taught on MuJoCo physics by a 3D controller (`puba-distill`) and are scored on
     the shipped learned dynamics model and on MuJoCo in the README; `predict(obs,

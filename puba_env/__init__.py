@@ -4,7 +4,7 @@ __version__ = "0.1.0"
 
 from gymnasium.envs.registration import register, registry
 
-for _env_id, _task in (("Puba-Reach-v5", "Reach"), ("Puba-Track-v5", "Track")):
+for _env_id, _task in (("Puba-Reach-v6", "Reach"), ("Puba-Track-v6", "Track")):
     if _env_id not in registry:
         register(
             id=_env_id,

@@ -29,7 +29,7 @@ from puba_render.fit import BodyFit, fit_body
 from puba_render.photo import PhotoAnimator
 from puba_render.transfer import BoneTransfer
 
-ENV_IDS = {"reach": "Puba-Reach-v5", "track": "Puba-Track-v5"}
+ENV_IDS = {"reach": "Puba-Reach-v6", "track": "Puba-Track-v6"}
 WRISTS = (R_WRIST, L_WRIST)
 REPLAN_STEPS = 50
 SMOOTH_HALF = 5  # the paper's window of 11 frames

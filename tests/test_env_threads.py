@@ -21,13 +21,13 @@ def _blas_threads() -> list[int]:
 
 def test_default_is_half_the_cores():
     assert default_num_threads() == max(1, available_cores() // 2)
-    env = gym.make("Puba-Reach-v5")
+    env = gym.make("Puba-Reach-v6")
     assert env.unwrapped.core.num_threads == default_num_threads()
 
 
 @pytest.mark.parametrize("n", [1, 2])
 def test_blas_threads_during_the_step_and_restored_after(n, tiny_model, monkeypatch):
-    venv = gym.make_vec("Puba-Reach-v5", num_envs=16, vectorization_mode="vector_entry_point",
+    venv = gym.make_vec("Puba-Reach-v6", num_envs=16, vectorization_mode="vector_entry_point",
                         model_path=str(tiny_model), num_threads=n)
     model = venv.unwrapped.core.backend.model
     assert model.route(16) == "numpy"  # 16 envs: BLAS products
@@ -51,10 +51,10 @@ def test_overlapping_steps_restore_the_count_the_first_found():
     the other's ends, and the process's BLAS thread count must come back as it was, not as
     the second step found it."""
     from threadpoolctl import threadpool_limits
-    from puba_env.dynamics.inference import _BlasThreads
+    from puba_env.dynamics.inference import BlasThreads
     with threadpool_limits(limits=3, user_api="blas"):
         before = _blas_threads()
-        a, b = _BlasThreads(1), _BlasThreads(1)
+        a, b = BlasThreads(1), BlasThreads(1)
         a.__enter__()
         b.__enter__()  # finds 1 thread, set by a
         assert _blas_threads() == [1] * len(before)
@@ -64,10 +64,10 @@ def test_overlapping_steps_restore_the_count_the_first_found():
 
 
 def test_mujoco_threads_follow_num_threads():
-    venv = gym.make_vec("Puba-Reach-v5", num_envs=4, vectorization_mode="vector_entry_point",
+    venv = gym.make_vec("Puba-Reach-v6", num_envs=4, vectorization_mode="vector_entry_point",
                         dynamics="mujoco", num_threads=2)
     assert venv.unwrapped.core.backend.sim.nthread == 2
-    env = gym.make("Puba-Reach-v5", dynamics="mujoco", num_threads=2)
+    env = gym.make("Puba-Reach-v6", dynamics="mujoco", num_threads=2)
     assert env.unwrapped.core.backend.sim.nthread == 1  # one env: one thread is enough
 
 

@@ -19,9 +19,9 @@ def joint_model(tmp_path_factory):
     root = tmp_path_factory.mktemp("joint")
     data = make_toy_dataset(root / "data", episodes=18, length=80, seed=0)
     from puba_env.dynamics.cli import main
-    assert main(["joint-train", "--data", str(data), "--out", str(root / "m.joint.pt"),
+    assert main(["joint-train", "--data", str(data), "--out", str(root / "m.joint.npz"),
                  "--epochs", "2", "--hidden", "32"]) == 0
-    return root / "m.joint.pt"
+    return root / "m.joint.npz"
 
 
 def test_fit_learns_and_the_file_round_trips(agent):
@@ -41,16 +41,49 @@ def test_saved_model_loads_to_the_same_steps(joint_model, agent, tmp_path):
     q = torch.as_tensor(np.tile(agent.rest_qpos(), (3, 1)))
     qd, tau = torch.zeros(3, 14, dtype=torch.float64), torch.full((3, 14), 5.0,
                                                                    dtype=torch.float64)
-    again = js.load(js.save(step, tmp_path / "copy.joint.pt"), agent)
+    again = js.load(js.save(step, tmp_path / "copy.joint.npz"), agent)
     for a, b in zip(step(q, qd, tau), again(q, qd, tau)):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
-    with pytest.raises(ValueError, match="must end in .joint.pt"):
+    with pytest.raises(ValueError, match="must end in .joint.npz"):
         js.save(step, tmp_path / "copy.pt")
-    torch.save({"state_dict": {}}, tmp_path / "other.joint.pt")
+    np.savez(tmp_path / "other.joint.npz", w0=np.zeros(3))
     with pytest.raises(ValueError, match="not a joint-space model"):
-        js.load(tmp_path / "other.joint.pt")
+        js.load(tmp_path / "other.joint.npz")
     with pytest.raises(FileNotFoundError):
-        js.load(tmp_path / "none.joint.pt")
+        js.load(tmp_path / "none.joint.npz")
+
+
+@pytest.mark.parametrize("batch", [1, 7, 200])
+def test_the_compiled_step_is_the_torch_modules(joint_model, agent, batch):
+    """Small batches (one compiled loop) and large ones (BLAS products) both give the torch
+    module's next state, to float32 rounding of the MLP; the kinematics are MuJoCo's."""
+    from puba_env.dynamics.joint_inference import SMALL_BATCH, JointSpaceModel
+    assert 7 <= SMALL_BATCH < 200
+    rng = np.random.default_rng(batch)
+    q = rng.uniform(agent.lower, agent.upper, (batch, 14))
+    q[:, 3] = agent.upper[3]  # a joint at its end, where the limit features switch
+    qd = rng.normal(0, 2, (batch, 14))
+    tau = rng.uniform(-1.2, 1.2, (batch, 14)) * agent.torque_limit
+    with torch.no_grad():
+        tq, tqd = js.load(joint_model, agent)(*(torch.as_tensor(a) for a in (q, qd, tau)))
+    model = JointSpaceModel(joint_model, agent, num_threads=1)
+    q1, qd1 = q.copy(), qd.copy()
+    model.step(q1, qd1, tau)
+    np.testing.assert_allclose(qd1, tqd.numpy(), atol=1e-5, rtol=1e-5)
+    np.testing.assert_allclose(q1, tq.numpy(), atol=1e-7)
+    np.testing.assert_allclose(model.keypoints(q1), agent.keypoints(q1), atol=1e-9)
+
+
+def test_a_file_with_wrong_layers_is_refused(joint_model, tmp_path):
+    from puba_env.dynamics.joint_inference import JointSpaceModel, read_file, write_file
+    arrays, info = read_file(joint_model)
+    arrays["w0"] = arrays["w0"][:, :-1]
+    bad = write_file(tmp_path / "bad.joint.npz", arrays, info)
+    with pytest.raises(ValueError, match="do not fit"):
+        JointSpaceModel(bad)
+    del arrays["qd_std"]
+    with pytest.raises(ValueError, match="lacks the array"):
+        JointSpaceModel(write_file(tmp_path / "bad2.joint.npz", arrays, info))
 
 
 def test_the_simulators_projection_stops_joints_at_their_ends(joint_model, agent):
@@ -67,7 +100,7 @@ def test_the_simulators_projection_stops_joints_at_their_ends(joint_model, agent
 
 
 def test_env_on_a_joint_space_model_is_its_rollout(joint_model, agent):
-    env = gym.make("Puba-Track-v5", model_path=str(joint_model)).unwrapped
+    env = gym.make("Puba-Track-v6", model_path=str(joint_model)).unwrapped
     assert type(env.core.backend).__name__ == "JointSpaceBackend"
     _, info = env.reset(seed=3)
     step, fk = js.load(joint_model, agent), TorchKinematics(agent)
@@ -80,7 +113,8 @@ def test_env_on_a_joint_space_model_is_its_rollout(joint_model, agent):
         with torch.no_grad():
             q, qd = step(q, qd, torch.as_tensor(env.core.applied_torque.copy()))
             x = fk(q).numpy()[0]
-        np.testing.assert_allclose(env.core.backend.qpos[0], q.numpy()[0], atol=1e-9)
+        # The compiled MLP sums in float32 in another order than torch's.
+        np.testing.assert_allclose(env.core.backend.qpos[0], q.numpy()[0], atol=1e-6)
         np.testing.assert_allclose(info["keypoints"], np.clip(x, env.core.kp_min,
                                                               env.core.kp_max), atol=1e-3)
         if term:
@@ -89,7 +123,7 @@ def test_env_on_a_joint_space_model_is_its_rollout(joint_model, agent):
 
 
 def test_pickled_and_vector_envs_and_starts_from_keypoints(joint_model):
-    env = gym.make("Puba-Reach-v5", model_path=str(joint_model)).unwrapped
+    env = gym.make("Puba-Reach-v6", model_path=str(joint_model)).unwrapped
     env.reset(seed=2)
     a = np.full(14, 0.3, np.float32)
     for _ in range(4):
@@ -100,7 +134,7 @@ def test_pickled_and_vector_envs_and_starts_from_keypoints(joint_model):
     x = env.core.x[0].copy()
     obs, info = env.reset(options={"keypoints": x})  # lifted by 2D IK
     np.testing.assert_allclose(info["keypoints"], x, atol=1e-6)  # starts where it was told
-    venv = gym.make_vec("Puba-Reach-v5", num_envs=6, vectorization_mode="vector_entry_point",
+    venv = gym.make_vec("Puba-Reach-v6", num_envs=6, vectorization_mode="vector_entry_point",
                         model_path=str(joint_model))
     venv.reset(seed=0)
     o, r, *_ = venv.step(np.zeros((6, 14), np.float32))
@@ -109,10 +143,38 @@ def test_pickled_and_vector_envs_and_starts_from_keypoints(joint_model):
 
 def test_an_ensemble_of_joint_space_models_is_refused(joint_model, tiny_model):
     with pytest.raises(ValueError, match="2D models only"):
-        gym.make("Puba-Reach-v5", model_path=[str(tiny_model), str(joint_model)])
+        gym.make("Puba-Reach-v6", model_path=[str(tiny_model), str(joint_model)])
 
 
 def test_cli_refuses_another_suffix(tmp_path, capsys):
     from puba_env.dynamics.cli import main
     assert main(["joint-train", "--data", str(tmp_path), "--out", str(tmp_path / "m.pt")]) == 2
-    assert "must end in .joint.pt" in capsys.readouterr().err
+    assert "must end in .joint.npz" in capsys.readouterr().err
+
+
+def test_rollout_fine_tune_lowers_the_rollout_error(joint_model, tmp_path):
+    """`joint-train --init M --rollout K` fine-tunes M on K-step rollouts: its rollout
+    error on those windows falls, and the file records where it started from."""
+    from puba_env.dynamics.cli import main
+    from puba_env.dynamics.joint_inference import read_file
+    data = read_file(joint_model)[1]["data"]
+    q, qd, tau = js.rollout_windows(data, 6)
+    fk = TorchKinematics()
+
+    def error(path):
+        step = js.load(path)
+        qt, qdt, x = torch.as_tensor(q[:, 0]), torch.as_tensor(qd[:, 0]), 0.0
+        with torch.no_grad():
+            for t in range(tau.shape[1]):
+                qt, qdt = step(qt, qdt, torch.as_tensor(tau[:, t]))
+                x += (fk(qt) - fk(torch.as_tensor(q[:, t + 1]))).norm(dim=-1).mean().item()
+        return x / tau.shape[1]
+
+    out = tmp_path / "tuned.joint.npz"
+    assert main(["joint-train", "--data", data, "--init", str(joint_model), "--rollout", "6",
+                 "--epochs", "60", "--lr", "2e-3", "--out", str(out)]) == 0
+    assert error(out) < 0.85 * error(joint_model)
+    info = read_file(out)[1]
+    assert info["init"] == str(joint_model) and info["rollout"] == 6
+    with pytest.raises(ValueError, match="needs both"):
+        js.train_main(data, str(tmp_path / "x.joint.npz"), 1, rollout=4)

@@ -131,7 +131,8 @@ def _info(args: argparse.Namespace) -> int:
 
 def _joint_train(args: argparse.Namespace) -> int:
     from puba_env.dynamics.joint_space import train_main
-    train_main(args.data, args.out, args.epochs, args.hidden, args.seed, args.threads)
+    train_main(args.data, args.out, args.epochs, args.hidden, args.seed, args.threads,
+               args.init, args.rollout, args.lr, args.windows_per_epoch)
     return 0
 
 
@@ -226,14 +227,21 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--out", required=True)
     x.set_defaults(func=_export)
 
-    j = sub.add_parser("joint-train", help="fit a joint-space model (experimental; see "
-                       "puba_env.dynamics.joint_space) for envs' model_path")
+    j = sub.add_parser("joint-train", help="fit a joint-space model (the envs' default "
+                       "dynamics; see puba_env.dynamics.joint_space) for envs' model_path")
     j.add_argument("--data", required=True, help="dataset directory (puba-data generate/link)")
-    j.add_argument("--out", required=True, help="model file to write, ending in .joint.pt")
+    j.add_argument("--out", required=True, help="model file to write, ending in .joint.npz")
     j.add_argument("--epochs", type=int, default=40)
     j.add_argument("--hidden", type=int, default=256)
     j.add_argument("--seed", type=int, default=0)
     j.add_argument("--threads", type=int, default=1)
+    j.add_argument("--init", default=None, metavar="MODEL",
+                   help="fine-tune this joint-space model on rollouts (needs --rollout)")
+    j.add_argument("--rollout", type=int, default=0, metavar="K",
+                   help="with --init: the loss is over K-step rollouts from each window's start")
+    j.add_argument("--lr", type=float, default=None, help="rollout fine-tune's learning rate "
+                   "(default 2e-4)")
+    j.add_argument("--windows-per-epoch", type=int, default=200_000)
     j.set_defaults(func=_joint_train)
 
     i = sub.add_parser("info", help="print a checkpoint's config and training summary")

@@ -115,7 +115,7 @@ class NormStats:
 
 #: The name every joint-space model file ends with (`puba_env.dynamics.joint_space`): the
 #: envs pick that backend by it, without reading the file or importing torch.
-JOINT_SPACE_SUFFIX = ".joint.pt"
+JOINT_SPACE_SUFFIX = ".joint.npz"
 
 
 def is_joint_space_file(path: object) -> bool:

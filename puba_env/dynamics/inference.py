@@ -60,7 +60,7 @@ def default_num_threads() -> int:
     return max(1, available_cores() // 2)
 
 
-class _BlasThreads:
+class BlasThreads:
     """Sets numpy's BLAS thread count around the env's matrix products and restores it.
 
     Uses threadpoolctl's controllers of numpy's BLAS (the libraries shipped inside numpy,
@@ -76,18 +76,18 @@ class _BlasThreads:
     _saved: list[int] = []
 
     def __init__(self, n: int) -> None:
-        if _BlasThreads._libs is None:
+        if BlasThreads._libs is None:
             from threadpoolctl import ThreadpoolController
             libs = list(ThreadpoolController().select(user_api="blas").lib_controllers)
             numpy_dir = str(Path(np.__file__).parent)
             # Wheels keep them in numpy/.dylibs (macOS) or numpy.libs beside numpy.
             own = [lib for lib in libs if str(lib.filepath).startswith(
                 (numpy_dir + os.sep, numpy_dir + ".libs"))]
-            _BlasThreads._libs = own or libs
+            BlasThreads._libs = own or libs
         self.n = int(n)
 
-    def __enter__(self) -> "_BlasThreads":
-        cls = _BlasThreads
+    def __enter__(self) -> "BlasThreads":
+        cls = BlasThreads
         with cls._lock:
             if cls._depth == 0:
                 cls._saved = [lib.get_num_threads() for lib in self._libs]
@@ -97,7 +97,7 @@ class _BlasThreads:
         return self
 
     def __exit__(self, *exc) -> None:
-        cls = _BlasThreads
+        cls = BlasThreads
         with cls._lock:
             cls._depth -= 1
             if cls._depth == 0:
@@ -122,7 +122,7 @@ class DynamicsModel:
         #: BLAS threads of the batched matrix products (None: leave numpy's setting); the
         #: compiled kernels are single-threaded.
         self.num_threads = num_threads
-        self._blas = None if num_threads is None else _BlasThreads(num_threads)
+        self._blas = None if num_threads is None else BlasThreads(num_threads)
         self.blas_min_batch = int(blas_min_batch)
         self._torch_net = None
         self._scratch: dict[int, tuple[np.ndarray, ...]] = {}

@@ -8,10 +8,12 @@ simulator's own integration, and the simulator's own projection keeps them in th
 ranges (a joint at a limit keeps no velocity into it). Keypoints are the body's kinematics
 of the angles (`puba_env.kinematics.TorchKinematics`), so every bone is one the body can
 project. It is fitted one step at a time with the loss taken after the projection, as the
-data's next state is.
+data's next state is, then fine-tuned on rollouts of a few steps (`fit_rollout`), where the
+errors a one-step fit leaves add up. The envs' default dynamics since v6.
 
-Files are written by `save` (`*.joint.pt`); an env given such a file as `model_path` runs
-on it (`puba_env.envs.joint_backend`). Experimental: no shipped weights yet.
+Files are written by `save` (`*.joint.npz`, plain arrays read without torch by
+`puba_env.dynamics.joint_inference`, whose compiled step the envs run); an env given such a
+file as `model_path` runs on it (`puba_env.envs.joint_backend`).
 """
 
 from __future__ import annotations
@@ -25,10 +27,8 @@ from torch import nn
 from tqdm import tqdm
 
 from puba_env.agent import ProxyAgent
-from puba_env.dynamics.config import JOINT_SPACE_SUFFIX as SUFFIX
-from puba_env.dynamics.config import is_joint_space_file
-
-FORMAT = "puba-joint-space-1"
+from puba_env.dynamics.joint_inference import (AT_LIMIT_RAD, check_output_path, num_layers,
+                                               read_file, write_file)
 
 
 class JointStep(nn.Module):
@@ -54,8 +54,8 @@ class JointStep(nn.Module):
     def features(self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         mid, half = (self.lo + self.hi) / 2, (self.hi - self.lo) / 2
         # Which joints sit at an end: there the body's response changes abruptly.
-        at_lo = (q <= self.lo + 1e-4).to(q.dtype)
-        at_hi = (q >= self.hi - 1e-4).to(q.dtype)
+        at_lo = (q <= self.lo + AT_LIMIT_RAD).to(q.dtype)
+        at_hi = (q >= self.hi - AT_LIMIT_RAD).to(q.dtype)
         return torch.cat([(q - mid) / half, torch.sin(q), torch.cos(q), qd / self.qd_std,
                           torch.clamp(tau / self.limit, -1, 1), at_lo, at_hi], dim=-1)
 
@@ -118,45 +118,122 @@ def fit_dataset(data: str | Path, epochs: int, hidden: int = 256, seed: int = 0,
     return step, losses, len(tr)
 
 
+def fit_rollout(step: JointStep, q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
+                epochs: int, windows_per_epoch: int = 200_000, batch: int = 1024,
+                lr: float = 2e-4, seed: int = 0, agent: ProxyAgent | None = None,
+                progress: bool = True) -> list[float]:
+    """Fine-tune `step` in place on windows rolled out from their first state: q, qd
+    (N, K+1, D) and tau (N, K, D). The loss is each step's keypoint error (px², the body's
+    kinematics of the angles) plus its joint-velocity error in units of the data's joint
+    speeds, so that what a one-step fit leaves to accumulate is paid for where it grows.
+    Returns each epoch's mean loss."""
+    from puba_env.kinematics import TorchKinematics
+    if not (len(q) == len(qd) == len(tau)) or len(q) == 0 or q.shape[1] != tau.shape[1] + 1:
+        raise ValueError(f"need windows q, qd (N, K+1, D) and tau (N, K, D), got {q.shape}, "
+                         f"{qd.shape}, {tau.shape}")
+    fk = TorchKinematics(agent or ProxyAgent())
+    gen = torch.Generator().manual_seed(seed)
+    Q, QD, TAU = (torch.as_tensor(a, dtype=torch.float64) for a in (q, qd, tau))
+    per_epoch = min(windows_per_epoch, len(Q))
+    batch = min(batch, per_epoch)
+    n = per_epoch // batch
+    opt = torch.optim.Adam(step.net.parameters(), lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, epochs * n)
+    with torch.no_grad():  # the data's keypoints, (N, K+1, 13, 2), in chunks to bound memory
+        X = torch.cat([fk(Q[i:i + 20_000]) for i in range(0, len(Q), 20_000)])
+    step.train()
+    losses = []
+    for _ in tqdm(range(epochs), desc="joint-space rollout fit", unit="epoch",
+                  disable=not progress):
+        perm, total = torch.randperm(len(Q), generator=gen)[:n * batch], 0.0
+        for i in range(n):
+            b = perm[i * batch:(i + 1) * batch]
+            qt, qdt, loss = Q[b, 0], QD[b, 0], 0.0
+            for t in range(TAU.shape[1]):
+                qt, qdt = step(qt, qdt, TAU[b, t])
+                loss = loss + ((fk(qt) - X[b, t + 1]) ** 2).sum(-1).mean() \
+                    + (((qdt - QD[b, t + 1]) / step.qd_std) ** 2).mean()
+            loss = loss / TAU.shape[1]
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            total += loss.item()
+        losses.append(total / n)
+    step.eval()
+    return losses
+
+
+def _linears(step: JointStep) -> list[nn.Linear]:
+    return [m for m in step.net if isinstance(m, nn.Linear)]
+
+
 def save(step: JointStep, path: str | Path, info: dict | None = None) -> Path:
-    """Write the model to `path` (which must end in `SUFFIX`) through a temporary file."""
-    path = Path(path)
-    if not is_joint_space_file(path):
-        raise ValueError(f"a joint-space model file must end in {SUFFIX} (envs pick the "
-                         f"backend by it), got {path}")
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save({"format": FORMAT, "hidden": step.hidden, "state_dict": step.state_dict(),
-                "info": dict(info or {})}, tmp)
-    tmp.replace(path)
-    return path
+    """Write the model to `path` (which must end in `.joint.npz`) through a temporary file."""
+    arrays = {"qd_std": step.qd_std.numpy(), "dqd_std": step.dqd_std.numpy()}
+    for i, lin in enumerate(_linears(step)):
+        arrays[f"w{i}"] = lin.weight.detach().numpy().astype(np.float32)
+        arrays[f"b{i}"] = lin.bias.detach().numpy().astype(np.float32)
+    return write_file(path, arrays, dict(info or {}, hidden=step.hidden))
 
 
 def load(path: str | Path, agent: ProxyAgent | None = None) -> JointStep:
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"joint-space model {path} does not exist")
-    payload = torch.load(path, weights_only=True)
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise ValueError(f"{path} is not a joint-space model file ({FORMAT})")
+    arrays, _ = read_file(path)
     agent = agent or ProxyAgent()
     D = agent.num_dofs
-    step = JointStep(agent, np.ones(D), np.ones(D), int(payload["hidden"]))
-    step.load_state_dict(payload["state_dict"])  # its normalisation comes with it
+    if num_layers(arrays) != 4 or "w0" not in arrays or "qd_std" not in arrays:
+        raise ValueError(f"{path}: not the layers of a JointStep (four linear layers)")
+    step = JointStep(agent, arrays["qd_std"], arrays["dqd_std"], int(arrays["w0"].shape[0]))
+    if arrays["w0"].shape != (step.hidden, 7 * D):
+        raise ValueError(f"{path}: first layer {arrays['w0'].shape}, expected "
+                         f"{(step.hidden, 7 * D)} for {D} DoFs")
+    with torch.no_grad():
+        for i, lin in enumerate(_linears(step)):
+            lin.weight.copy_(torch.as_tensor(arrays[f"w{i}"]))
+            lin.bias.copy_(torch.as_tensor(arrays[f"b{i}"]))
     return step.eval()
 
 
+def rollout_windows(data: str | Path, length: int, seed: int = 0, limit: int | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """q, qd (N, length+1, D) and tau (N, length, D) of the train split's windows, every
+    `length // 2` steps (at most `limit` of them, drawn at random)."""
+    from puba_env.dataset import load_dataset
+    ds = load_dataset(data)
+    starts = ds.window_starts(length, "train", stride=max(1, length // 2))
+    if limit is not None and len(starts) > limit:
+        starts = np.sort(np.random.default_rng(seed).choice(starts, limit, replace=False))
+    idx = starts[:, None] + np.arange(length + 1)
+    q, qd = (ds[k][idx].astype(np.float64) for k in ("qpos", "qvel"))
+    return q, qd, ds["action"][idx[:, :-1]].astype(np.float64)
+
+
 def train_main(data: str, out: str, epochs: int, hidden: int = 256, seed: int = 0,
-               threads: int = 1) -> Path:
-    """What `puba-dynamics joint-train` runs."""
-    if not is_joint_space_file(out):  # before minutes of fitting, not after
-        raise ValueError(f"a joint-space model file must end in {SUFFIX} (envs pick the "
-                         f"backend by it), got {out}")
+               threads: int = 1, init: str | None = None, rollout: int = 0,
+               lr: float | None = None, windows_per_epoch: int = 200_000) -> Path:
+    """What `puba-dynamics joint-train` runs: a one-step fit from scratch, or with `init`
+    and `rollout` K a fine-tune of that model on K-step rollouts (`fit_rollout`)."""
+    check_output_path(out)  # before minutes of fitting, not after
+    if (init is None) != (rollout <= 0):
+        raise ValueError("a rollout fine-tune needs both --init (the model to start from) and "
+                         "--rollout K > 0 steps")
     torch.set_num_threads(threads)
     t0 = time.time()
-    step, losses, n = fit_dataset(data, epochs, hidden, seed)
+    info = {"data": str(data), "epochs": epochs, "seed": seed}
+    if init is None:
+        step, losses, n = fit_dataset(data, epochs, hidden, seed)
+    else:
+        step = load(init)
+        q, qd, tau = rollout_windows(data, rollout, seed)
+        n = len(q)
+        losses = fit_rollout(step, q, qd, tau, epochs, windows_per_epoch,
+                             lr=lr if lr is not None else 2e-4, seed=seed)
+        previous = read_file(init)[1]
+        info.update(init=str(init), rollout=rollout, lr=lr, windows_per_epoch=windows_per_epoch,
+                    first_fit=previous)
     minutes = (time.time() - t0) / 60
-    path = save(step, out, {"data": str(data), "epochs": epochs, "transitions": n,
-                            "losses": losses, "minutes": minutes, "seed": seed})
-    print(f"trained on {n} transitions, {epochs} epochs in {minutes:.1f} min; loss "
+    path = save(step, out, dict(info, transitions=n, losses=losses, minutes=minutes))
+    what = f"{rollout}-step windows" if init else "transitions"
+    print(f"trained on {n} {what}, {epochs} epochs in {minutes:.1f} min; loss "
           f"{losses[0]:.4f} -> {losses[-1]:.4f}\njoint-space model -> {path}")
     return path

@@ -9,11 +9,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from puba_env.agent import FPS, ProxyAgent
+
+if TYPE_CHECKING:
+    from puba_env.bones import BoneProjection
 
 
 class Backend(Protocol):
@@ -59,6 +62,20 @@ def lift_start(ik, x0: np.ndarray, dx0: np.ndarray) -> tuple[np.ndarray, np.ndar
     return qpos0[inverse], qvel0[inverse]
 
 
+def bone_projection(bone_limits: bool, keypoint_range: tuple[np.ndarray, np.ndarray] | None
+                    ) -> tuple["BoneProjection | None", np.ndarray]:
+    """The learned backends' projection onto the bone lengths the body can project (None
+    without `bone_limits`) and its counts (all zeros without), per bone and in the last
+    entry per env-step with any bone shortened. The envs clip keypoints into
+    `keypoint_range` after the step; projecting inside it keeps that clipping from
+    lengthening a bone again."""
+    from puba_env.bones import BONES, BoneProjection, load_bone_limits
+    if not bone_limits:
+        return None, np.zeros(len(BONES) + 1, dtype=np.int64)
+    project = BoneProjection(load_bone_limits(), *(keypoint_range or (None, None)))
+    return project, project.counts
+
+
 class LearnedBackend:
     """The GRU dynamics model: the hidden state is the only per-env memory.
 
@@ -82,19 +99,13 @@ class LearnedBackend:
     def __init__(self, model_path: str | Path | None = None, num_threads: int = 1,
                  bone_limits: bool = True,
                  keypoint_range: tuple[np.ndarray, np.ndarray] | None = None) -> None:
-        from puba_env.bones import BONES, BoneProjection, load_bone_limits
         from puba_env.dynamics.inference import DynamicsModel
         self.model = DynamicsModel.load(model_path, num_threads=num_threads)
         self.reads_pose = self.model.reads_pose
         self.h: np.ndarray | None = None
         self._dx: np.ndarray | None = None
         self._ik = None  # made on the first start given only as keypoints
-        # The envs clip keypoints into keypoint_range after the step; projecting inside it
-        # keeps that clipping from lengthening a bone again.
-        self._project = BoneProjection(load_bone_limits(), *(keypoint_range or (None, None))) \
-            if bone_limits else None
-        self.bone_counts = self._project.counts if bone_limits else \
-            np.zeros(len(BONES) + 1, dtype=np.int64)
+        self._project, self.bone_counts = bone_projection(bone_limits, keypoint_range)
 
     def allocate(self, num_envs: int) -> None:
         m = self.model
@@ -187,8 +198,8 @@ def make_backend(dynamics: str,
                  num_threads: int = 1, bone_limits: bool = True,
                  keypoint_range: tuple[np.ndarray, np.ndarray] | None = None) -> Backend:
     """The backend by name; `model_path`: one model file, or a list of several for an
-    ensemble (`puba_env.envs.ensemble`); a joint-space model (`*.joint.pt`,
-    `puba_env.envs.joint_backend`) runs the joints' learned dynamics; `num_threads`: BLAS
+    ensemble (`puba_env.envs.ensemble`); a joint-space model (`*.joint.npz`,
+    `puba_env.envs.joint_backend`; None: the shipped one) runs the joints' learned dynamics; `num_threads`: BLAS
     threads of the learned model's batched products, or MuJoCo's simulation threads;
     `bone_limits` and `keypoint_range`: see `LearnedBackend`."""
     if dynamics == "learned":
@@ -196,13 +207,15 @@ def make_backend(dynamics: str,
         if isinstance(model_path, (list, tuple)):
             if any(is_joint_space_file(p) for p in model_path):
                 raise ValueError("an ensemble takes 2D models only, not joint-space models "
-                                 "(*.joint.pt)")
+                                 "(*.joint.npz)")
             from puba_env.envs.ensemble import EnsembleBackend
             return EnsembleBackend(model_path, num_threads, bone_limits=bone_limits,
                                    keypoint_range=keypoint_range)
-        if is_joint_space_file(model_path):
+        if model_path is None or is_joint_space_file(model_path):
+            from puba_env.dynamics.joint_inference import default_path
             from puba_env.envs.joint_backend import JointSpaceBackend
-            return JointSpaceBackend(model_path)
+            return JointSpaceBackend(model_path or default_path(), num_threads,
+                                     bone_limits=bone_limits, keypoint_range=keypoint_range)
         return LearnedBackend(model_path, num_threads, bone_limits=bone_limits,
                               keypoint_range=keypoint_range)
     if dynamics == "mujoco":

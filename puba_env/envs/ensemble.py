@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from puba_env.envs.backends import LearnedBackend
+from puba_env.envs.backends import LearnedBackend, bone_projection
 
 
 class EnsembleBackend:
@@ -31,7 +31,6 @@ class EnsembleBackend:
     def __init__(self, model_paths: Sequence[str | Path], num_threads: int = 1,
                  bone_limits: bool = True,
                  keypoint_range: tuple[np.ndarray, np.ndarray] | None = None) -> None:
-        from puba_env.bones import BONES, BoneProjection, load_bone_limits
         if len(model_paths) < 2:
             raise ValueError(f"an ensemble needs at least two model files, got "
                              f"{len(model_paths)}")
@@ -46,10 +45,7 @@ class EnsembleBackend:
         self.num_members = len(self.members)
         self.reads_pose = any(m.reads_pose for m in self.members)
         self.member = np.zeros(0, dtype=np.int64)
-        self._project = BoneProjection(load_bone_limits(), *(keypoint_range or (None, None))) \
-            if bone_limits else None
-        self.bone_counts = self._project.counts if bone_limits else \
-            np.zeros(len(BONES) + 1, dtype=np.int64)
+        self._project, self.bone_counts = bone_projection(bone_limits, keypoint_range)
 
     def allocate(self, num_envs: int) -> None:
         for m in self.members:

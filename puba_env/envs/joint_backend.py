@@ -7,8 +7,12 @@ MuJoCo backend lifts it. The keypoints are the body's kinematics of the angles, 
 start's offset from them (zero for the pool's starts, the fit's miss for keypoints the body
 cannot take exactly), so the keypoints given at reset are where the episode starts.
 
-The step runs in torch on the process's torch threads (`torch.set_num_threads`): the envs'
-`num_threads` does not apply, nor does `bone_limits` (its bones are the body's).
+The step is `puba_env.dynamics.joint_inference.JointSpaceModel`'s, compiled and torch-free;
+the envs' `num_threads` sets the BLAS threads of large batches' products, as for the 2D
+model. Its bones are the body's, but a start's offset is a fixed displacement of each
+keypoint, which lengthens a bone as the body turns: with `bone_limits` the keypoints of
+envs started with an offset are projected onto the bone lengths the body can project, as
+the 2D model's are (`bone_counts` counts where that acted; never for the pool's starts).
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from puba_env.agent import ProxyAgent
-from puba_env.envs.backends import lift_start
+from puba_env.envs.backends import bone_projection, lift_start
 
 
 class JointSpaceBackend:
@@ -26,28 +30,22 @@ class JointSpaceBackend:
     reads_pose = True
     num_members = 1
 
-    def __init__(self, model_path: str | Path) -> None:
-        import torch
+    #: An offset below this (px) is the kinematics' rounding, not a start off the body.
+    OFFSET_TOL_PX = 1e-6
 
-        from puba_env.bones import BONES
-        from puba_env.dynamics.joint_space import load
-        from puba_env.kinematics import TorchKinematics
-        self._torch = torch
+    def __init__(self, model_path: str | Path, num_threads: int = 1, bone_limits: bool = True,
+                 keypoint_range: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        from puba_env.dynamics.joint_inference import JointSpaceModel
         self.agent = ProxyAgent()
-        self.model = load(model_path, self.agent)
-        self.fk = TorchKinematics(self.agent)
+        self.model = JointSpaceModel(model_path, self.agent, num_threads=num_threads)
         self._ik = None
-        # Its bones are the body's: nothing to project (kept for the envs' bone report).
-        self.bone_counts = np.zeros(len(BONES) + 1, dtype=np.int64)
+        self._project, self.bone_counts = bone_projection(bone_limits, keypoint_range)
 
     def allocate(self, num_envs: int) -> None:
         self.qpos = np.tile(self.agent.rest_qpos(), (num_envs, 1))
         self.qvel = np.zeros_like(self.qpos)
-        self.offset = np.zeros((num_envs,) + self.agent.keypoints(self.qpos[:1]).shape[1:])
-
-    def _keypoints(self, qpos: np.ndarray) -> np.ndarray:
-        with self._torch.no_grad():
-            return self.fk(self._torch.as_tensor(qpos, dtype=self._torch.float64)).numpy()
+        self.offset = np.zeros((num_envs, self.model.fk.num_keypoints, 2))
+        self.offset_set = np.zeros(num_envs, dtype=bool)
 
     def reset(self, idx, x0, dx0, qpos0, qvel0):
         x0 = np.asarray(x0, dtype=np.float64)
@@ -59,16 +57,20 @@ class JointSpaceBackend:
         self.qpos[idx] = self.agent.clip_qpos(qpos0)
         self.qvel[idx] = qvel0
         if len(idx):
-            self.offset[idx] = x0 - self._keypoints(self.qpos[idx])
+            self.offset[idx] = x0 - self.model.keypoints(self.qpos[idx])
+            self.offset_set[idx] = np.abs(self.offset[idx]).max(axis=(1, 2)) > \
+                self.OFFSET_TOL_PX
         return x0
 
     def step(self, x, torque):
-        torch = self._torch
-        with torch.no_grad():
-            q, qd = self.model(torch.as_tensor(self.qpos), torch.as_tensor(self.qvel),
-                               torch.as_tensor(np.asarray(torque, dtype=np.float64)))
-            self.qpos[...], self.qvel[...] = q.numpy(), qd.numpy()
-            return self.fk(q).numpy() + self.offset
+        self.model.step(self.qpos, self.qvel, torque)
+        x_new = self.model.keypoints(self.qpos)
+        x_new += self.offset
+        if self._project is not None and self.offset_set.any():
+            rows = np.flatnonzero(self.offset_set)
+            x_new[rows] = self._project(x_new[rows])
+        return x_new
 
     def state_buffers(self) -> dict[str, np.ndarray]:
-        return {"qpos": self.qpos, "qvel": self.qvel, "offset": self.offset}
+        return {"qpos": self.qpos, "qvel": self.qvel, "offset": self.offset,
+                "offset_set": self.offset_set}

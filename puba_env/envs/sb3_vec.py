@@ -21,13 +21,13 @@ _INFO_KEYS = ("task_error_px", "is_success", "reward_task", "reward_upright", "r
 
 
 class PubaSB3VecEnv(VecEnv):
-    """`PubaSB3VecEnv("Puba-Reach-v5", num_envs=64, seed=0, **env_kwargs)`."""
+    """`PubaSB3VecEnv("Puba-Reach-v6", num_envs=64, seed=0, **env_kwargs)`."""
 
-    def __init__(self, env_id: str = "Puba-Reach-v5", num_envs: int = 16, seed: int | None = None,
+    def __init__(self, env_id: str = "Puba-Reach-v6", num_envs: int = 16, seed: int | None = None,
                  max_episode_steps: int = 50, **env_kwargs: Any) -> None:
         """`max_episode_steps` is also the horizon (a different `horizon` is refused);
         `env_kwargs` are the single env's arguments, except `goal_obs` and `render_mode`."""
-        tasks = {"Puba-Reach-v5": "reach", "Puba-Track-v5": "track"}
+        tasks = {"Puba-Reach-v6": "reach", "Puba-Track-v6": "track"}
         env_id = str(env_id).split(":")[-1]
         if env_id not in tasks:
             raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(tasks)}")

@@ -1,4 +1,4 @@
-"""`Puba-Reach-v5` and `Puba-Track-v5`: the Gymnasium environments (one env each).
+"""`Puba-Reach-v6` and `Puba-Track-v6`: the Gymnasium environments (one env each).
 
 The classes here are thin: all state and arithmetic live in `puba_env.envs.core.PubaCore`
 with B = 1, which the native vector env and the SB3 adapter share.
@@ -26,9 +26,13 @@ _COMMON_DOC = """
     "Physically Plausible Animation of Human Upper Body from a Single Image", WACV 2023). The
     state is 13 keypoints of the Human3.6M upper body in a canonical {width}x{height} image and
     their offsets from the previous step; the action is a torque on each of the 14 hinges of a
-    MuJoCo proxy upper body (pelvis fixed). A learned GRU dynamics model (default) or the
+    MuJoCo proxy upper body (pelvis fixed). A learned dynamics model (default) or the
     proxy's own MuJoCo physics (`dynamics="mujoco"`) turns torques into the next keypoints,
-    at 50 steps per second.
+    at 50 steps per second. The default learned model is a joint-space model: it learns how
+    the body's joint velocities change under torque, and the keypoints are the body's
+    kinematics of its joint angles through the canonical camera, so every bone is one the body
+    can project. The paper's 2D GRU over keypoints ships too (`model_path=
+    puba_env.dynamics.default_weights_path()`, v5's model).
 
     ## Action space
 
@@ -114,8 +118,8 @@ _COMMON_DOC = """
 
     | argument | default | meaning |
     |---|---|---|
-    | `dynamics` | "learned" | "learned" (GRU) or "mujoco" (ground-truth physics) |
-    | `model_path` | None | dynamics checkpoint (`.pt`, read from its torch-free `.npz` mirror while that is current) or such a mirror; None: the shipped model; a list of several: an ensemble, each episode on one of them, drawn at reset from the env's seed (`env.unwrapped.core.backend.member`); a joint-space model (`*.joint.pt`, `puba-dynamics joint-train`, experimental): the joints' learned dynamics, keypoints by the body's kinematics |
+    | `dynamics` | "learned" | "learned" (a learned model, `model_path`) or "mujoco" (ground-truth physics) |
+    | `model_path` | None | None: the shipped joint-space model; another joint-space model (`*.joint.npz`, `puba-dynamics joint-train`); a 2D GRU checkpoint (`.pt`, read from its torch-free `.npz` mirror while that is current) or such a mirror (`puba_env.dynamics.default_weights_path()`: the shipped one); a list of several 2D models: an ensemble, each episode on one of them, drawn at reset from the env's seed (`env.unwrapped.core.backend.member`) |
     | `pool_path` | None | start-pose pool file; None: the shipped pool |
     | `pool_split` | "train" | "train" or "test" part of the pool |
     | `w_task`, `w_upright`, `w_ctrl`, `w_alive` | 0.005, 0.01, 0.02, 1.0 | reward weights (a living step's reward stays positive) |
@@ -128,12 +132,20 @@ _COMMON_DOC = """
     | `render_mode` | None | "rgb_array": the canonical image with skeleton, targets, pushes |
     | `horizon` | 50 | steps the episode is laid out for: Track's user trajectories have `horizon` or `horizon + 1` points. Targets and pushes are defined past it too (a trajectory runs back along itself), so `gym.make(..., max_episode_steps=N)` works without it; vector envs take it from `max_episode_steps` |
     | `num_threads` | half the cores | BLAS threads of the learned model's batched step (from 6 envs on) or MuJoCo's simulation threads; the compiled step code is single-threaded |
-    | `bone_limits` | True | learned model: project its keypoints so that no 2D bone is longer than the body can project (`puba_env/data/bone_limits.json`, measured on the proxy body by `puba-data bones`); False gives the raw model |
+    | `bone_limits` | True | 2D GRU models: project their keypoints so that no 2D bone is longer than the body can project (`puba_env/data/bone_limits.json`, measured on the proxy body by `puba-data bones`); False gives the raw model |
 
     ## Version history
 
+    * v6: the default dynamics model is a joint-space model (`puba_env/data/dynamics_joint.joint.npz`,
+      `puba-dynamics joint-train`): the body's joint angles and velocities are its state, a
+      start given as keypoints alone is lifted to them by 2D inverse kinematics as on
+      MuJoCo, and its bones are the body's. Driven by policies, random and bang-bang torques
+      and pushes it stays within a few pixels of MuJoCo where v5's GRU parted by 5-14 px, and
+      PPO trained on it from scratch scores on MuJoCo as on the model (see the README, "v6:
+      the joint-space model"). Spaces, rewards, start poses and policies are v5's; scores are
+      not comparable, so older ids raise `DeprecatedEnv`.
     * v5, later: `model_path` may list several model files, an ensemble (each episode on one
-      of them, drawn from the reset seed), or name a joint-space model (`*.joint.pt`). One 2D
+      of them, drawn from the reset seed), or name a joint-space model (`*.joint.npz`). One 2D
       model file behaves as before, seed for seed.
     * v5: the dynamics model fitted to the shipped policies' closed loops on MuJoCo
       (`puba-closed-loop`, on v4's data refitted with studio-like pushes that are let go),
@@ -189,7 +201,7 @@ class PubaEnv(gym.Env):
         if goal_obs and not issubclass(cls, _GoalEnvMixin):
             if cls.task_name != "reach":
                 # A goal that moves every step cannot be relabelled by HER.
-                raise ValueError("goal_obs=True is for Puba-Reach-v5; Track's goal changes "
+                raise ValueError("goal_obs=True is for Puba-Reach-v6; Track's goal changes "
                                  "every step")
             cls = _goal_variant(cls)
         return super().__new__(cls)
@@ -395,19 +407,19 @@ def _set_backend_state(backend, state: dict) -> None:
 
 
 class PubaReachEnv(PubaEnv):
-    __doc__ = ("Puba-Reach-v5: move both wrists to two target points of the image.\n"
+    __doc__ = ("Puba-Reach-v6: move both wrists to two target points of the image.\n"
                + _COMMON_DOC.format(width=256, height=256, obs_dim=56, goal_rows=_REACH_GOAL))
     task_name = "reach"
 
 
 class PubaTrackEnv(PubaEnv):
-    __doc__ = ("Puba-Track-v5: follow one target point per step with each wrist.\n"
+    __doc__ = ("Puba-Track-v6: follow one target point per step with each wrist.\n"
                + _COMMON_DOC.format(width=256, height=256, obs_dim=56 + 4 * PREVIEW,
                                     goal_rows=_TRACK_GOAL.format(preview=PREVIEW)))
     task_name = "track"
 
 
 class PubaReachGoalEnv(_GoalEnvMixin, PubaReachEnv):
-    """`Puba-Reach-v5` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
+    """`Puba-Reach-v6` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
 
 
