@@ -1,6 +1,6 @@
 """Could a model whose state is the body's joints be right where the 2D GRU is not?
 
-    python benchmarks/joint_space_probe.py --data runs/white/data --load M.joint.pt [--model G]
+    python benchmarks/joint_space_probe.py --data runs/white/data [--load M.joint.npz] [--model G]
 
 Rolls a joint-space model (`puba_env.dynamics.joint_space`, made by `puba-dynamics
 joint-train`) out from the 3D start of every test window of each data source, and prints its
@@ -26,25 +26,10 @@ from puba_env.dataset import load_dataset
 from puba_env.dynamics.checkpoint import load_checkpoint
 from puba_env.dynamics.evaluate import EvalWindows, errors, predict, setup_windows
 from puba_env.dynamics.inference import default_weights_path
-from puba_env.dynamics.joint_space import JointStep, load
-from puba_env.kinematics import TorchKinematics
+from puba_env.dynamics.joint_inference import JointSpaceModel, default_path
 from puba_env.simulation import Simulator
 
 SOURCES = ("mocap", "noise", "passive", "reach", "ou", "bangbang", "push", "rest", "white")
-
-
-@torch.no_grad()
-def rollout(step: JointStep, fk: TorchKinematics, w: EvalWindows) -> np.ndarray:
-    """Keypoints (N, T, 13, 2) px from the windows' 3D starts: FK of the joint state plus the
-    start's offset from FK (the data's keypoints are MuJoCo's, so that offset is ~0)."""
-    q, qd = torch.as_tensor(w.qpos0), torch.as_tensor(w.qvel0)
-    offset = torch.as_tensor(w.x0) - fk(q)
-    tau = torch.as_tensor(w.torque, dtype=torch.float64)
-    out = []
-    for t in range(tau.shape[1]):
-        q, qd = step(q, qd, tau[:, t])
-        out.append(fk(q) + offset)
-    return torch.stack(out, dim=1).numpy()
 
 
 def perturbed_physics(agent: ProxyAgent, w: EvalWindows, rad: float, seed: int = 0
@@ -66,7 +51,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="dataset folder (puba-data generate / link)")
     ap.add_argument("--model", default=None, help="2D GRU checkpoint (default: shipped)")
-    ap.add_argument("--load", required=True, help="the joint-space model (*.joint.npz)")
+    ap.add_argument("--load", default=None, help="the joint-space model (*.joint.npz; default: "
+                    "the shipped one)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0, help="of the start noise")
     ap.add_argument("--start-noise", type=float, default=0.01, metavar="RAD",
@@ -75,9 +61,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     agent = ProxyAgent()
     ds = load_dataset(args.data)
-    step = load(args.load, agent)
+    step = JointSpaceModel(args.load or default_path(), agent)
     gru = load_checkpoint(args.model or default_weights_path()).model
-    fk = TorchKinematics(agent)
     print(f"\n50-step mean keypoint L2 (px), test windows every 50 steps, {args.data}\n")
     print(f"| source | windows | 2D GRU | joint-space model | MuJoCo, start {args.start_noise:g} "
           f"rad off |\n|---|---|---|---|---|")
@@ -86,7 +71,7 @@ def main() -> None:
         if len(w.x0) == 0:
             continue
         g = errors(predict(gru, w), w.x)["mean_l2"]
-        j = errors(rollout(step, fk, w), w.x)["mean_l2"]
+        j = errors(predict(step, w), w.x)["mean_l2"]
         m = errors(perturbed_physics(agent, w, args.start_noise, args.seed), w.x)["mean_l2"]
         print(f"| {s} | {len(w.x0)} | {g:.2f} | {j:.2f} | {m:.2f} |")
 

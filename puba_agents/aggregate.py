@@ -169,18 +169,22 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
                policy_steps: int | dict[str, int] = 1_000_000,
                report_episodes: int = 200, seed: int = 0, dyn_epochs: int = 200,
                focus_share: float = 0.4, rest_share: float = 0.0, release_share: float = 0.0,
+               joint_epochs: int = 4, joint_rollout: int = 10,
                log: Callable[[str], None] = _log) -> list[dict[str, Any]]:
     """Run (or resume) `rounds` rounds; returns the per-round reports.
 
     `policy_steps`: PPO steps added per round, for both policies or per env id; with 0 a
     policy is kept as it is (the round then refits only the model to it). `rest_share`: the
     share of the collected episodes on physics that start at rest, `release_share` the share
-    that are pushes let go (`collect`).
+    that are pushes let go (`collect`). A joint-space `model` (`*.joint.npz`) is fine-tuned
+    each round for `joint_epochs` on `joint_rollout`-step rollouts (`puba-dynamics
+    joint-train --init`) at `dyn_lr`, instead of the 2D model's training for `dyn_minutes`.
     """
     from puba_agents.gap import format_report, gap_report
     from puba_env.agent import ProxyAgent
     from puba_env.datagen.pipeline import episodes_to_arrays
     from puba_env.dataset import write_npz_atomic
+    from puba_env.dynamics.config import is_joint_space_file
     from puba_env.dynamics.train import TrainConfig, kept_settings, train
     data, out = Path(data), Path(out)
     cur_pol = {e: Path(p) for e, p in policies.items()}
@@ -241,7 +245,19 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
         round_data = _write_round_data(data, round_dirs, rdir / "data")
         # 3. dynamics
         dyn_dir = rdir / "dyn"
-        if _done(rdir / "dyn.done.json") is None:
+        if is_joint_space_file(cur_model):
+            # A joint-space model is fine-tuned on rollouts of the round's data.
+            joint_out = rdir / "dyn.joint.npz"
+            if _done(rdir / "dyn.done.json") is None:
+                from puba_env.dynamics.joint_space import train_main
+                t1 = time.time()
+                train_main(str(round_data), str(joint_out), joint_epochs, seed=seed + k,
+                           threads=2, init=str(cur_model), rollout=joint_rollout, lr=dyn_lr,
+                           focus_sources=("policy", "rest"), focus_share=focus_share)
+                _mark(rdir / "dyn.done.json", {"epochs": joint_epochs,
+                                                "train_seconds": time.time() - t1})
+            cur_model = joint_out
+        elif _done(rdir / "dyn.done.json") is None:
             from puba_env.dynamics.checkpoint import load_checkpoint
             # A model that reads the 3D start (or its holding torque) keeps doing so.
             summary = train(TrainConfig(data=str(round_data), out=str(dyn_dir), init=str(cur_model),
@@ -258,7 +274,8 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
             _mark(rdir / "dyn.done.json", {k2: summary[k2] for k2 in
                                             ("stop_reason", "epochs", "best_val",
                                              "train_seconds")})
-        cur_model = dyn_dir / "best.pt"
+        if not is_joint_space_file(cur_model):
+            cur_model = dyn_dir / "best.pt"
         # 4. policies, one process each (a policy given no steps is kept as it is)
         trained = [e for e in ENVS if steps[e] > 0]
         if _done(rdir / "policies.done.json") is None:
@@ -333,7 +350,13 @@ def main(argv: list[str] | None = None) -> int:
                     help="episodes collected per policy per round")
     ap.add_argument("--noise", type=float, default=0.15, help="exploration noise (action units)")
     ap.add_argument("--dyn-minutes", type=float, default=10.0)
-    ap.add_argument("--dyn-lr", type=float, default=5e-4)
+    ap.add_argument("--dyn-lr", type=float, default=5e-4,
+                    help="learning rate of the model's fine-tuning (2e-4 suits joint-space "
+                         "models)")
+    ap.add_argument("--joint-epochs", type=int, default=4,
+                    help="joint-space model (*.joint.npz): rollout fine-tune epochs per round")
+    ap.add_argument("--joint-rollout", type=int, default=10,
+                    help="joint-space model: steps of each rollout of its fine-tune")
     ap.add_argument("--focus-share", type=float, default=0.4,
                     help="share of each dynamics epoch drawn from the policy rollouts")
     ap.add_argument("--policy-steps", type=float, default=1_000_000,
@@ -354,8 +377,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report-episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    for name in ("rounds", "episodes", "report_episodes"):
-        if getattr(args, name) < (0 if name == "rounds" else 2):
+    for name in ("rounds", "episodes", "report_episodes", "joint_epochs", "joint_rollout"):
+        if getattr(args, name) < {"rounds": 0, "joint_epochs": 1, "joint_rollout": 1}.get(name, 2):
             print(f"puba-aggregate: error: --{name.replace('_', '-')} is too small: "
                   f"{getattr(args, name)}", file=sys.stderr)
             return 2
@@ -385,7 +408,8 @@ def main(argv: list[str] | None = None) -> int:
                    policy_steps=dict(zip(ENVS, (int(args.reach_steps), int(args.track_steps)))),
                    focus_share=args.focus_share, rest_share=args.rest_share,
                    release_share=args.release_share, report_episodes=args.report_episodes,
-                   seed=args.seed)
+                   seed=args.seed, joint_epochs=args.joint_epochs,
+                   joint_rollout=args.joint_rollout)
     except (FileNotFoundError, ValueError) as exc:
         print(f"puba-aggregate: error: {exc}", file=sys.stderr)
         return 2

@@ -26,6 +26,18 @@ def tiny_model(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def tiny_joint_model(tmp_path_factory):
+    """A small joint-space model fitted for a few seconds on a toy dataset."""
+    from puba_env.dynamics.cli import main
+    from puba_env.dynamics.toydata import make_toy_dataset
+    root = tmp_path_factory.mktemp("joint")
+    data = make_toy_dataset(root / "data", episodes=18, length=80, seed=0)
+    assert main(["joint-train", "--data", str(data), "--out", str(root / "m.joint.npz"),
+                 "--epochs", "2", "--hidden", "32"]) == 0
+    return root / "m.joint.npz"
+
+
+@pytest.fixture(scope="session")
 def toy_flat_model(tmp_path_factory):
     """(root, train settings, checkpoint) of a 2D GRU trained one epoch on a small toy
     dataset in root/data; tests of models that gain inputs train them from it into root."""

@@ -157,3 +157,30 @@ def test_a_refit_keeps_a_hold_models_inputs_and_still_windows(tmp_path, tiny_mod
     assert refit.config.hold_input
     assert refit.payload["train"]["hold_share"] == 0.2
     assert refit.payload["train"]["hold_weight"] == 3.0
+
+
+def test_a_round_on_a_joint_space_model_fine_tunes_it_on_rollouts(tmp_path, tiny_joint_model,
+                                                                   tiny_policies):
+    from puba_agents.aggregate import main
+    from puba_env.datagen.pipeline import GenerateConfig, generate
+    from puba_env.dynamics.joint_inference import read_file
+    data = tmp_path / "data"
+    generate(data, GenerateConfig(frames=1000, frames_per_shard=1000, seed=1), progress=False,
+             log=lambda s: None)
+    args = ["--data", str(data), "--out", str(tmp_path / "agg"), "--rounds", "1",
+            "--model", str(tiny_joint_model), "--reach", str(tiny_policies["Puba-Reach-v6"]),
+            "--track", str(tiny_policies["Puba-Track-v6"]), "--episodes", "6",
+            "--policy-steps", "0", "--report-episodes", "3", "--joint-epochs", "1",
+            "--joint-rollout", "4", "--dyn-lr", "2e-4"]
+    assert main(args) == 0
+    r1 = tmp_path / "agg" / "round_1"
+    tuned = r1 / "dyn.joint.npz"
+    info = read_file(tuned)[1]
+    assert info["init"] == str(tiny_joint_model) and info["rollout"] == 4
+    assert info["focus_sources"] == ["policy", "rest"]
+    rep = json.loads((r1 / "report.done.json").read_text())
+    assert rep["model"] == str(tuned)
+    assert all(np.isfinite(v) and v > 0 for v in rep["heldout"].values())
+    stamp = tuned.stat().st_mtime_ns
+    assert main(args) == 0  # a rerun finds the round done
+    assert tuned.stat().st_mtime_ns == stamp

@@ -13,15 +13,8 @@ from puba_env.kinematics import TorchKinematics
 
 
 @pytest.fixture(scope="module")
-def joint_model(tmp_path_factory):
-    """A small joint-space model fitted for a few seconds on a toy dataset."""
-    from puba_env.dynamics.toydata import make_toy_dataset
-    root = tmp_path_factory.mktemp("joint")
-    data = make_toy_dataset(root / "data", episodes=18, length=80, seed=0)
-    from puba_env.dynamics.cli import main
-    assert main(["joint-train", "--data", str(data), "--out", str(root / "m.joint.npz"),
-                 "--epochs", "2", "--hidden", "32"]) == 0
-    return root / "m.joint.npz"
+def joint_model(tiny_joint_model):
+    return tiny_joint_model
 
 
 def test_fit_learns_and_the_file_round_trips(agent):

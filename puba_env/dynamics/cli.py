@@ -91,6 +91,8 @@ def _eval(args: argparse.Namespace) -> int:
         models["no augmentation"] = args.ablation_nodata
     if args.ablation_mlp:
         models["single-step mlp"] = args.ablation_mlp
+    if args.joint_model:
+        models["joint-space"] = args.joint_model
     report = evaluate(models, args.data, args.out, steps=args.steps, stride=args.stride,
                       split=args.split, synthetic_sources=tuple(args.synthetic_sources),
                       threads=args.threads)
@@ -212,6 +214,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", default=None, help="directory for ablation.csv/.json/.png")
     e.add_argument("--ablation-nodata", default=None, help="no-augmentation checkpoint")
     e.add_argument("--ablation-mlp", default=None, help="single-step MLP checkpoint")
+    e.add_argument("--joint-model", default=None,
+                   help="a joint-space model (*.joint.npz, e.g. the envs' default "
+                        "puba_env/data/dynamics_joint.joint.npz) as one more row")
     e.add_argument("--steps", type=int, default=50)
     e.add_argument("--stride", type=int, default=50)
     e.add_argument("--split", default="test", choices=SPLITS + ("all",),

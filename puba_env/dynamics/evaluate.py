@@ -31,6 +31,8 @@ import torch
 from puba_env.agent import ProxyAgent
 from puba_env.dataset import SPLITS, Dataset, load_dataset, write_json_atomic
 from puba_env.dynamics.checkpoint import load_checkpoint
+from puba_env.dynamics.config import is_joint_space_file
+from puba_env.dynamics.joint_inference import JointSpaceModel
 from puba_env.dynamics.model import DynamicsNet
 from puba_env.simulation import Simulator
 from puba_env.skeleton import FIXED_KEYPOINTS
@@ -99,8 +101,16 @@ def setup_windows(ds: Dataset, setup: str, steps: int = 50, stride: int = 50,
 
 
 @torch.no_grad()
-def predict(model: DynamicsNet, w: EvalWindows, batch: int = 1024) -> np.ndarray:
-    """Model rollouts (N, T, K, 2) px for the windows' start states and torques."""
+def predict(model: "DynamicsNet | JointSpaceModel", w: EvalWindows, batch: int = 1024
+            ) -> np.ndarray:
+    """Model rollouts (N, T, K, 2) px for the windows' start states and torques. A
+    joint-space model starts from the windows' 3D states, its keypoints moved by the start's
+    offset from the body's (~0: the data's keypoints are the body's), as the envs start it."""
+    if isinstance(model, JointSpaceModel):
+        if len(w.x0) == 0:
+            return np.zeros_like(w.x)
+        offset = w.x0 - model.keypoints(np.asarray(w.qpos0, dtype=np.float64))
+        return model.rollout(w.qpos0, w.qvel0, w.torque) + offset[:, None]
     model.eval()
     outs = []
     for i in range(0, len(w.x0), batch):
@@ -132,11 +142,19 @@ def errors(pred: np.ndarray, truth: np.ndarray) -> dict[str, Any]:
     }
 
 
+def load_model(path: str | Path) -> "DynamicsNet | JointSpaceModel":
+    """A 2D model's torch module from its checkpoint, or a joint-space model (`*.joint.npz`)."""
+    if is_joint_space_file(path):
+        return JointSpaceModel(path)
+    return load_checkpoint(path).model
+
+
 def evaluate(models: dict[str, DynamicsNet | str | Path], data: str | Path,
              out: str | Path | None = None, steps: int = 50, stride: int = 50,
              split: str = "test", synthetic_sources: tuple[str, ...] = ("noise",),
              threads: int | None = 2, log=print) -> dict[str, Any]:
-    """Evaluate named models (modules or checkpoint paths) on the three setups.
+    """Evaluate named models (modules or checkpoint paths, joint-space models too) on the
+    three setups.
 
     Returns the report dict; with `out` also writes ablation.csv / .json / .png there.
     """
@@ -149,7 +167,7 @@ def evaluate(models: dict[str, DynamicsNet | str | Path], data: str | Path,
     sources: dict[str, str] = {}
     for name, m in models.items():
         if isinstance(m, (str, Path)):
-            nets[name] = load_checkpoint(m).model
+            nets[name] = load_model(m)
             sources[name] = str(m)
         else:
             nets[name] = m

@@ -332,3 +332,18 @@ class JointSpaceModel:
 
     def keypoints(self, q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         return self.fk(q, out)
+
+    def rollout(self, qpos0: np.ndarray, qvel0: np.ndarray, torque: np.ndarray,
+                batch: int = 4096) -> np.ndarray:
+        """Keypoints (N, T, 13, 2) px of rollouts from (N, nq) starts under torques
+        (N, T, nq) N·m (the body's kinematics of the angles, no offset)."""
+        torque = np.asarray(torque, dtype=np.float64)
+        N, T = torque.shape[:2]
+        out = np.empty((N, T, self.fk.num_keypoints, 2))
+        for i in range(0, N, batch):
+            q = np.array(qpos0[i:i + batch], dtype=np.float64)
+            qd = np.array(qvel0[i:i + batch], dtype=np.float64)
+            for t in range(T):
+                self.step(q, qd, torque[i:i + batch, t])
+                out[i:i + batch, t] = self.keypoints(q)
+        return out

@@ -194,15 +194,26 @@ def load(path: str | Path, agent: ProxyAgent | None = None) -> JointStep:
     return step.eval()
 
 
-def rollout_windows(data: str | Path, length: int, seed: int = 0, limit: int | None = None
+def rollout_windows(data: str | Path, length: int, seed: int = 0, limit: int | None = None,
+                    focus_sources: tuple[str, ...] = (), focus_share: float = 0.0
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """q, qd (N, length+1, D) and tau (N, length, D) of the train split's windows, every
-    `length // 2` steps (at most `limit` of them, drawn at random)."""
+    `length // 2` steps (at most `limit` of them, drawn at random). Windows of
+    `focus_sources` are repeated until they make up `focus_share` of them (policy rollouts,
+    few beside the base data, are where the model must be right)."""
     from puba_env.dataset import load_dataset
     ds = load_dataset(data)
-    starts = ds.window_starts(length, "train", stride=max(1, length // 2))
+    stride = max(1, length // 2)
+    starts = ds.window_starts(length, "train", stride=stride)
+    rng = np.random.default_rng(seed)
+    if focus_sources and focus_share > 0:
+        focus = ds.window_starts(length, "train", tuple(focus_sources), stride)
+        if len(focus):
+            extra = int((focus_share * len(starts) - len(focus)) / (1 - focus_share))
+            if extra > 0:
+                starts = np.concatenate([starts, rng.choice(focus, extra)])
     if limit is not None and len(starts) > limit:
-        starts = np.sort(np.random.default_rng(seed).choice(starts, limit, replace=False))
+        starts = np.sort(rng.choice(starts, limit, replace=False))
     idx = starts[:, None] + np.arange(length + 1)
     q, qd = (ds[k][idx].astype(np.float64) for k in ("qpos", "qvel"))
     return q, qd, ds["action"][idx[:, :-1]].astype(np.float64)
@@ -210,7 +221,8 @@ def rollout_windows(data: str | Path, length: int, seed: int = 0, limit: int | N
 
 def train_main(data: str, out: str, epochs: int, hidden: int = 256, seed: int = 0,
                threads: int = 1, init: str | None = None, rollout: int = 0,
-               lr: float | None = None, windows_per_epoch: int = 200_000) -> Path:
+               lr: float | None = None, windows_per_epoch: int = 200_000,
+               focus_sources: tuple[str, ...] = (), focus_share: float = 0.0) -> Path:
     """What `puba-dynamics joint-train` runs: a one-step fit from scratch, or with `init`
     and `rollout` K a fine-tune of that model on K-step rollouts (`fit_rollout`)."""
     check_output_path(out)  # before minutes of fitting, not after
@@ -224,12 +236,14 @@ def train_main(data: str, out: str, epochs: int, hidden: int = 256, seed: int = 
         step, losses, n = fit_dataset(data, epochs, hidden, seed)
     else:
         step = load(init)
-        q, qd, tau = rollout_windows(data, rollout, seed)
+        q, qd, tau = rollout_windows(data, rollout, seed, focus_sources=focus_sources,
+                                     focus_share=focus_share)
         n = len(q)
         losses = fit_rollout(step, q, qd, tau, epochs, windows_per_epoch,
                              lr=lr if lr is not None else 2e-4, seed=seed)
         previous = read_file(init)[1]
         info.update(init=str(init), rollout=rollout, lr=lr, windows_per_epoch=windows_per_epoch,
+                    focus_sources=list(focus_sources), focus_share=focus_share,
                     first_fit=previous)
     minutes = (time.time() - t0) / 60
     path = save(step, out, dict(info, transitions=n, losses=losses, minutes=minutes))
