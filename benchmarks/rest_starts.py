@@ -18,6 +18,10 @@ Every figure is printed beside MuJoCo physics from the same fitted start:
 - **holding torque**: the same 40 poses under the exact torque that holds each still
   (inverse dynamics of the pose, open loop, no policy, one 250-step episode): the median
   wrist drift after 1 and 5 s. Physics keeps them still, so any drift is the model's;
+- **reach from a photo**: the shipped Reach policy from the fitted body of each photo above
+  at rest, towards the targets of 100 test episodes, one
+  50-step episode each: success (the env's `is_success` at the last step) on each backend and
+  the mean keypoint distance between the two closed loops;
 - **studio idle**: the studio's built-in person left alone (the Reach policy re-planned every
   50 steps): the larger wrist drift after 1, 2, 3 and 5 s (canonical px).
 
@@ -69,6 +73,30 @@ def let_go(fit: BodyFit, kw: dict, steps: int = 50) -> np.ndarray:
         _, _, _, _, info = env.step(np.zeros(14, np.float32))
         xs.append(info["keypoints"])
     return np.array(xs)
+
+
+def reach_from(fit: BodyFit, policy, kw: dict, episodes: int = 100
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The Reach policy's closed loops from `fit`'s start at rest towards the targets of
+    test episodes 0..: keypoints (episodes, 51, 13, 2) and success (episodes,)."""
+    env = gym.make(ENV, pool_split="test", **kw)
+    xs, success = [], []
+    for seed in range(episodes):
+        env.reset(seed=seed)
+        targets = env.unwrapped.core.targets[0].reshape(-1, 2, 2)[0].copy()
+        obs, info = env.reset(seed=seed, options={"keypoints": fit.canonical, "qpos": fit.qpos,
+                                                  "targets": targets})
+        run = [info["keypoints"]]
+        for _ in range(50):
+            action, _ = policy.predict(obs, deterministic=True)
+            obs, _, terminated, truncated, info = env.step(action)
+            run.append(info["keypoints"])
+            if terminated or truncated:
+                break
+        run += [run[-1]] * (51 - len(run))  # a fall ends the episode where the body lay
+        xs.append(run)
+        success.append(bool(info["is_success"]) and not terminated)
+    return np.array(xs), np.array(success)
 
 
 def rest_start(env, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -205,6 +233,13 @@ def main() -> None:
     print(f"the same {len(ht)} poses under their exact holding torque, open loop: median drift "
           f"after 1 / 5 s learned {np.median(ht[:, 0]):.1f} / {np.median(ht[:, -1]):.1f} px, "
           f"MuJoCo {np.median(htp[:, 0]):.1f} / {np.median(htp[:, -1]):.1f} px")
+    fits = photo_fits()
+    print("\n| reach from a photo (100 test targets) | success, learned / MuJoCo | closed loops "
+          "apart, mean keypoint distance |\n|---|---|---|")
+    for name, fit in fits.items():
+        (xl, sl), (xm, sm) = reach_from(fit, policy, learned), reach_from(fit, policy, mujoco)
+        print(f"| {name} | {sl.mean():.1%} / {sm.mean():.1%} | "
+              f"{np.linalg.norm(xl - xm, axis=-1).mean():.2f} px |")
     idle = studio_idle(policy, args.model_path)
     print("studio, the demo person left alone, wrist drift at 1 / 2 / 3 / 5 s: "
           + "; ".join(f"{d} " + " / ".join(f"{v:.1f}" for v in idle[d]) + " px"
