@@ -133,8 +133,15 @@ def _info(args: argparse.Namespace) -> int:
 
 def _joint_train(args: argparse.Namespace) -> int:
     from puba_env.dynamics.joint_space import train_main
+    if args.focus_sources and not args.rollout:
+        raise SystemExit("--focus-sources weights the windows of a rollout fine-tune: give "
+                         "--init and --rollout")
+    if not 0.0 <= args.focus_share < 1.0:
+        raise SystemExit(f"--focus-share must lie in [0, 1), got {args.focus_share}")
     train_main(args.data, args.out, args.epochs, args.hidden, args.seed, args.threads,
-               args.init, args.rollout, args.lr, args.windows_per_epoch)
+               args.init, args.rollout, args.lr, args.windows_per_epoch,
+               focus_sources=tuple(args.focus_sources or ()),
+               focus_share=args.focus_share if args.focus_sources else 0.0)
     return 0
 
 
@@ -247,6 +254,10 @@ def build_parser() -> argparse.ArgumentParser:
     j.add_argument("--lr", type=float, default=None, help="rollout fine-tune's learning rate "
                    "(default 2e-4)")
     j.add_argument("--windows-per-epoch", type=int, default=200_000)
+    j.add_argument("--focus-sources", nargs="+", choices=SOURCES, default=None,
+                   help="with --rollout: draw --focus-share of every epoch's windows from "
+                        "these sources")
+    j.add_argument("--focus-share", type=float, default=0.3)
     j.set_defaults(func=_joint_train)
 
     i = sub.add_parser("info", help="print a checkpoint's config and training summary")

@@ -137,13 +137,16 @@ _COMMON_DOC = """
     ## Version history
 
     * v6: the default dynamics model is a joint-space model (`puba_env/data/dynamics_joint.joint.npz`,
-      `puba-dynamics joint-train`): the body's joint angles and velocities are its state, a
-      start given as keypoints alone is lifted to them by 2D inverse kinematics as on
-      MuJoCo, and its bones are the body's. Driven by policies, random and bang-bang torques
-      and pushes it stays within a few pixels of MuJoCo where v5's GRU parted by 5-14 px, and
-      PPO trained on it from scratch scores on MuJoCo as on the model (see the README, "v6:
-      the joint-space model"). Spaces, rewards, start poses and policies are v5's; scores are
-      not comparable, so older ids raise `DeprecatedEnv`.
+      `puba-dynamics joint-train`, then five `puba-aggregate` rounds on the shipped
+      policies' closed loops on MuJoCo): the body's joint angles and velocities are its
+      state, a start given as keypoints alone is lifted to them by 2D inverse kinematics as
+      on MuJoCo, and its bones are the body's. On the 200 test episodes of
+      `benchmarks/model_gap.py` the shipped policies' closed loops replayed on MuJoCo part by
+      at most 1.03 px (v5: 3.26), smooth random torques (sigma 0.6) by 1.72 px (v5: 4.88),
+      no raw bone passes 1.1x its maximum (v5: up to 1.36 % of steps), and Track tracks to
+      5.13 px on the model against 5.18 on MuJoCo (see the README, "The joint-space model").
+      Spaces, rewards, start poses and policies are v5's; scores are not comparable, so
+      older ids raise `DeprecatedEnv`.
     * v5, later: `model_path` may list several model files, an ensemble (each episode on one
       of them, drawn from the reset seed), or name a joint-space model (`*.joint.npz`). One 2D
       model file behaves as before, seed for seed.
