@@ -171,3 +171,23 @@ def test_rollout_fine_tune_lowers_the_rollout_error(joint_model, tmp_path):
     assert info["init"] == str(joint_model) and info["rollout"] == 6
     with pytest.raises(ValueError, match="needs both"):
         js.train_main(data, str(tmp_path / "x.joint.npz"), 1, rollout=4)
+
+
+def test_cli_weights_sources_only_of_a_rollout_fine_tune(joint_model, tmp_path, capsys):
+    """`--focus-sources` draws a share of a rollout fine-tune's windows from those sources;
+    without a fine-tune, or with a share that leaves nothing else, it is refused."""
+    from puba_env.dynamics.cli import main
+    from puba_env.dynamics.joint_inference import read_file
+    data = read_file(joint_model)[1]["data"]
+    out = str(tmp_path / "f.joint.npz")
+    assert main(["joint-train", "--data", data, "--out", out, "--focus-sources", "mocap"]) == 2
+    assert "--focus-sources weights the windows of a rollout fine-tune" in capsys.readouterr().err
+    base = ["joint-train", "--data", data, "--init", str(joint_model), "--rollout", "4",
+            "--epochs", "1", "--out", out, "--focus-sources", "mocap"]
+    assert main(base + ["--focus-share", "1.0"]) == 2
+    assert "--focus-share must lie in [0, 1)" in capsys.readouterr().err
+    assert main(base + ["--focus-share", "0.5"]) == 0
+    assert read_file(out)[1]["init"] == str(joint_model)
+    all_windows = js.rollout_windows(data, 4)[0]
+    focused = js.rollout_windows(data, 4, focus_sources=("mocap",), focus_share=0.5)[0]
+    assert len(focused) > len(all_windows)  # the mocap windows repeated up to half

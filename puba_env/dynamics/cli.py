@@ -134,10 +134,10 @@ def _info(args: argparse.Namespace) -> int:
 def _joint_train(args: argparse.Namespace) -> int:
     from puba_env.dynamics.joint_space import train_main
     if args.focus_sources and not args.rollout:
-        raise SystemExit("--focus-sources weights the windows of a rollout fine-tune: give "
+        raise ValueError("--focus-sources weights the windows of a rollout fine-tune: give "
                          "--init and --rollout")
     if not 0.0 <= args.focus_share < 1.0:
-        raise SystemExit(f"--focus-share must lie in [0, 1), got {args.focus_share}")
+        raise ValueError(f"--focus-share must lie in [0, 1), got {args.focus_share}")
     train_main(args.data, args.out, args.epochs, args.hidden, args.seed, args.threads,
                args.init, args.rollout, args.lr, args.windows_per_epoch,
                focus_sources=tuple(args.focus_sources or ()),
