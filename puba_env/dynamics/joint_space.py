@@ -71,6 +71,14 @@ class JointStep(nn.Module):
         return q, qd
 
 
+def _descend(opt: torch.optim.Optimizer, sched, loss: torch.Tensor) -> float:
+    """One optimiser and learning-rate step on `loss`; its value."""
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    sched.step()
+    return loss.item()
+
 def fit(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, next_qd: np.ndarray, epochs: int,
         hidden: int = 256, batch: int = 4096, lr: float = 2e-3, seed: int = 0,
         agent: ProxyAgent | None = None, progress: bool = True
@@ -95,12 +103,7 @@ def fit(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, next_qd: np.ndarray, epo
         for i in range(n):
             b = perm[i * batch:(i + 1) * batch]
             _, qd1 = step(Q[b], QD[b], TAU[b])
-            loss = (((qd1 - NXT[b]) / step.dqd_std) ** 2).mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            sched.step()
-            total += loss.item()
+            total += _descend(opt, sched, (((qd1 - NXT[b]) / step.dqd_std) ** 2).mean())
         losses.append(total / n)
     return step.eval(), losses
 
@@ -153,12 +156,7 @@ def fit_rollout(step: JointStep, q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
                 qt, qdt = step(qt, qdt, TAU[b, t])
                 loss = loss + ((fk(qt) - X[b, t + 1]) ** 2).sum(-1).mean() \
                     + (((qdt - QD[b, t + 1]) / step.qd_std) ** 2).mean()
-            loss = loss / TAU.shape[1]
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            sched.step()
-            total += loss.item()
+            total += _descend(opt, sched, loss / TAU.shape[1])
         losses.append(total / n)
     step.eval()
     return losses
