@@ -197,11 +197,12 @@ def make_backend(dynamics: str,
                  model_path: str | Path | Sequence[str | Path] | None = None,
                  num_threads: int = 1, bone_limits: bool = True,
                  keypoint_range: tuple[np.ndarray, np.ndarray] | None = None) -> Backend:
-    """The backend by name; `model_path`: one model file, or a list of several for an
-    ensemble (`puba_env.envs.ensemble`); a joint-space model (`*.joint.npz`,
-    `puba_env.envs.joint_backend`; None: the shipped one) runs the joints' learned dynamics; `num_threads`: BLAS
-    threads of the learned model's batched products, or MuJoCo's simulation threads;
-    `bone_limits` and `keypoint_range`: see `LearnedBackend`."""
+    """The backend by name; `model_path`: one model file, or a list of several 2D models
+    for an ensemble (`puba_env.envs.ensemble`); a joint-space model (`*.joint.npz`,
+    `puba_env.envs.joint_backend`; None: the shipped one) runs the joints' learned
+    dynamics, a 2D checkpoint the GRU over keypoints; `num_threads`: BLAS threads of the
+    learned model's batched products, or MuJoCo's simulation threads; `bone_limits` and
+    `keypoint_range`: see `LearnedBackend`."""
     if dynamics == "learned":
         from puba_env.dynamics.config import is_joint_space_file
         if isinstance(model_path, (list, tuple)):

@@ -132,19 +132,20 @@ _COMMON_DOC = """
     | `render_mode` | None | "rgb_array": the canonical image with skeleton, targets, pushes |
     | `horizon` | 50 | steps the episode is laid out for: Track's user trajectories have `horizon` or `horizon + 1` points. Targets and pushes are defined past it too (a trajectory runs back along itself), so `gym.make(..., max_episode_steps=N)` works without it; vector envs take it from `max_episode_steps` |
     | `num_threads` | half the cores | BLAS threads of the learned model's batched step (from 6 envs on) or MuJoCo's simulation threads; the compiled step code is single-threaded |
-    | `bone_limits` | True | 2D GRU models: project their keypoints so that no 2D bone is longer than the body can project (`puba_env/data/bone_limits.json`, measured on the proxy body by `puba-data bones`); False gives the raw model |
+    | `bone_limits` | True | project a 2D model's keypoints so that no 2D bone is longer than the body can project (`puba_env/data/bone_limits.json`, measured on the proxy body by `puba-data bones`), and a joint-space model's on starts given as keypoints the body cannot take exactly (carried along as an offset); False gives the raw model |
 
     ## Version history
 
-    * v6: the default dynamics model is a joint-space model (`puba_env/data/dynamics_joint.joint.npz`,
-      `puba-dynamics joint-train`, then five `puba-aggregate` rounds on the shipped
-      policies' closed loops on MuJoCo): the body's joint angles and velocities are its
+    * v6: the default dynamics model is a joint-space model
+      (`puba_env/data/dynamics_joint.joint.npz`: `puba-dynamics joint-train`, five
+      `puba-aggregate` rounds on the shipped policies' closed loops on MuJoCo, then 25- and
+      50-step rollouts): the body's joint angles and velocities are its
       state, a start given as keypoints alone is lifted to them by 2D inverse kinematics as
       on MuJoCo, and its bones are the body's. On the 200 test episodes of
       `benchmarks/model_gap.py` the shipped policies' closed loops replayed on MuJoCo part by
-      at most 1.03 px (v5: 3.26), smooth random torques (sigma 0.6) by 1.72 px (v5: 4.88),
+      at most 0.95 px (v5: 3.26), smooth random torques (sigma 0.6) by 1.74 px (v5: 4.88),
       no raw bone passes 1.1x its maximum (v5: up to 1.36 % of steps), and Track tracks to
-      5.13 px on the model against 5.18 on MuJoCo (see the README, "The joint-space model").
+      5.12 px on the model against 5.18 on MuJoCo (see the README, "The joint-space model").
       Spaces, rewards, start poses and policies are v5's; scores are not comparable, so
       older ids raise `DeprecatedEnv`.
     * v5, later: `model_path` may list several model files, an ensemble (each episode on one
