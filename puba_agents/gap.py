@@ -35,11 +35,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from puba_env import ENV_TASKS  # re-exported: the agents' tools import it from here
 from puba_env.bones import bone_lengths, load_bone_limits
 from puba_env.envs.core import PAPER_PUSH
 from puba_env.skeleton import KEYPOINT_INDEX
 
-ENV_TASKS = {"Puba-Reach-v6": "reach", "Puba-Track-v6": "track"}
 BONE_FACTOR = 1.1
 
 

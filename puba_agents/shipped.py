@@ -11,8 +11,7 @@ from importlib import resources
 from pathlib import Path
 
 from puba_agents.policy import POLICY_SUFFIX, STATS_SUFFIX, NormalizedPolicy
-
-_NAMES = {"Puba-Reach-v6": "reach", "Puba-Track-v6": "track"}
+from puba_env import ENV_TASKS as _NAMES  # the shipped files are named by task
 
 
 def pretrained_dir() -> Path:

@@ -21,7 +21,7 @@ from typing import Any, Iterator, Sequence
 import gymnasium as gym
 import numpy as np
 
-import puba_env  # noqa: F401  (registers the envs)
+from puba_env import ENV_IDS  # importing puba_env registers the envs
 from puba_env.envs.core import Push
 from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_env.skeleton import L_WRIST, NUM_KEYPOINTS, R_WRIST
@@ -29,7 +29,6 @@ from puba_render.fit import BodyFit, fit_body
 from puba_render.photo import PhotoAnimator
 from puba_render.transfer import BoneTransfer
 
-ENV_IDS = {"reach": "Puba-Reach-v6", "track": "Puba-Track-v6"}
 WRISTS = (R_WRIST, L_WRIST)
 REPLAN_STEPS = 50
 SMOOTH_HALF = 5  # the paper's window of 11 frames

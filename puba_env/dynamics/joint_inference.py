@@ -304,7 +304,9 @@ class JointSpaceModel:
         if B not in self._buffers:
             if len(self._buffers) > 4:
                 self._buffers.clear()
-            self._buffers[B] = [np.empty((B, 7 * self.agent.num_dofs))] + [
+            # The features go straight into the MLP's float32 input (rounded as a cast
+            # would), so a step allocates nothing.
+            self._buffers[B] = [np.empty((B, 7 * self.agent.num_dofs), dtype=np.float32)] + [
                 np.empty((B, w.shape[0]), dtype=np.float32) for w, _ in self.layers]
         return self._buffers[B]
 
@@ -314,7 +316,7 @@ class JointSpaceModel:
         feats, *outs = self._scratch(B)
         _features(q, qd, np.ascontiguousarray(tau, dtype=np.float64), self.lo, self.hi,
                   self.limit, self.qd_std, feats)
-        x = feats.astype(np.float32)
+        x = feats
         last = len(self.layers) - 1
         if B <= SMALL_BATCH:
             for i, ((w, b), out) in enumerate(zip(self.layers, outs)):

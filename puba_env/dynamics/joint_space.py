@@ -79,6 +79,7 @@ def _descend(opt: torch.optim.Optimizer, sched, loss: torch.Tensor) -> float:
     sched.step()
     return loss.item()
 
+
 def fit(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, next_qd: np.ndarray, epochs: int,
         hidden: int = 256, batch: int = 4096, lr: float = 2e-3, seed: int = 0,
         agent: ProxyAgent | None = None, progress: bool = True

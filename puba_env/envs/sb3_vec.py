@@ -27,7 +27,7 @@ class PubaSB3VecEnv(VecEnv):
                  max_episode_steps: int = 50, **env_kwargs: Any) -> None:
         """`max_episode_steps` is also the horizon (a different `horizon` is refused);
         `env_kwargs` are the single env's arguments, except `goal_obs` and `render_mode`."""
-        tasks = {"Puba-Reach-v6": "reach", "Puba-Track-v6": "track"}
+        from puba_env import ENV_TASKS as tasks
         env_id = str(env_id).split(":")[-1]
         if env_id not in tasks:
             raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(tasks)}")
