@@ -100,6 +100,8 @@ def test_env_on_a_joint_space_model_is_its_rollout(joint_model, agent):
     q = torch.as_tensor(env.core.backend.qpos.copy())
     qd = torch.as_tensor(env.core.backend.qvel.copy())
     np.testing.assert_allclose(fk(q).numpy()[0], info["keypoints"], atol=1e-3)  # a pool start
+    # ... is on the body (its float32 rounding is no offset the bone projection must follow)
+    assert not env.core.backend.offset_set.any()
     rng = np.random.default_rng(1)
     for t in range(20):
         _, _, term, _, info = env.step(rng.uniform(-1, 1, 14).astype(np.float32))

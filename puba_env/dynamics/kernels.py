@@ -1,4 +1,6 @@
-"""Compiled GRU arithmetic: the whole step for small batches, the gate pass for large ones.
+"""Compiled GRU arithmetic: the whole step for small batches, the gate pass for large ones;
+and the float32 tanh and exp in arithmetic that vectorises, which the joint-space MLP's SiLU
+uses too.
 
 A single env steps the model once per 20 ms of simulated time. In numpy that is some twenty
 ufunc and matmul calls on arrays of a few hundred numbers, each costing far more in dispatch
@@ -14,6 +16,12 @@ bit for bit). In float32, tanh is a rational approximation (`fast_tanh`, absolut
 4e-7, a few float32 steps near ±1), which unlike libm's tanh vectorises; float64 keeps libm's.
 The choice is made at compile time from the argument types (`tanh_of`), so the loops carry no
 branch, and the constants are float32 so that float32 arithmetic stays eight lanes wide.
+exp (`fast_exp`) is the textbook range reduction (x = n ln2 + r, ln2 split in two so that r
+keeps float32's precision) and a degree-7 Taylor polynomial on |r| <= ln2 / 2, 2^n made from
+its bits: SiLU through it is within 3.1e-7 relative (2-3 float32 steps; torch's own float32
+SiLU 1.6e-7) on [-80, 80] (libm's expf is a call
+that stops a loop from vectorising, and SiLU through tanh(x / 2) loses relative accuracy
+where x is very negative).
 """
 
 from __future__ import annotations
@@ -22,8 +30,9 @@ import math
 
 import numba
 import numpy as np
+from llvmlite import ir
 from numba.core import types
-from numba.extending import overload
+from numba.extending import intrinsic, overload
 
 from puba_env.jit import njit
 
@@ -52,6 +61,45 @@ def fast_tanh(x):
 
 
 _HALF, _ONE = _f(0.5), _f(1.0)
+
+_LOG2E, _LN2_HI, _LN2_LO = _f(1.4426950408889634), _f(0.693359375), _f(-2.12194440e-4)
+_E = tuple(_f(1.0 / math.factorial(k)) for k in range(8))
+_E0, _E1, _E2, _E3, _E4, _E5, _E6, _E7 = _E
+# e^x rounds to 0 or overflows float32 beyond these; clamped, 2^n stays a normal number.
+_EXP_LO, _EXP_HI = _f(-87.0), _f(88.0)
+
+
+@intrinsic
+def _float32_from_bits(typingctx, bits):
+    """The float32 whose bit pattern is the int32 `bits` (a no-op that vectorises)."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.FloatType())
+    return types.float32(types.int32), codegen
+
+
+@numba.njit(inline="always", fastmath=_FLAGS, error_model="numpy")
+def fast_exp(x):
+    """float32 e^x to 2 float32 steps, in arithmetic that vectorises (NaN stays NaN; below
+    -87 it is e^-87, not 0)."""
+    x = min(max(x, _EXP_LO), _EXP_HI)
+    n = np.floor(x * _LOG2E + _HALF)
+    r = x - n * _LN2_HI - n * _LN2_LO
+    p = _E0 + r * (_E1 + r * (_E2 + r * (_E3 + r * (_E4 + r * (_E5 + r * (_E6 + r * _E7))))))
+    return p * _float32_from_bits((np.int32(n) + np.int32(127)) << np.int32(23))
+
+
+@numba.njit(inline="always", fastmath=_FLAGS, error_model="numpy")
+def fast_silu(x):
+    """float32 SiLU x / (1 + e^-x) (torch's SiLU) through `fast_exp`."""
+    return x / (_ONE + fast_exp(-x))
+
+
+@njit(fastmath=_FLAGS, error_model="numpy")
+def silu_inplace(a):
+    """a = SiLU(a) element-wise, for a C-contiguous float32 array of any shape."""
+    flat = a.reshape(-1)
+    for i in range(flat.shape[0]):
+        flat[i] = fast_silu(flat[i])
 
 
 def tanh_of(x):
@@ -175,4 +223,4 @@ def tanh_scale(v, bias, scale, out):
 
 
 __all__ = ["gru_step", "gru_gates", "saturate", "tanh_scale", "fast_tanh",
-           "fast_tanh_array"]
+           "fast_tanh_array", "fast_exp", "fast_silu", "silu_inplace"]

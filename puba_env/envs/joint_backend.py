@@ -30,8 +30,10 @@ class JointSpaceBackend:
     reads_pose = True
     num_members = 1
 
-    #: An offset below this (px) is the kinematics' rounding, not a start off the body.
-    OFFSET_TOL_PX = 1e-6
+    #: An offset below this (px) is rounding, not a start off the body: the pool stores its
+    #: starts' keypoints in float32 (7e-6 px apart from their angles' kinematics), and a
+    #: displacement this small cannot lengthen a bone visibly.
+    OFFSET_TOL_PX = 1e-3
 
     def __init__(self, model_path: str | Path, num_threads: int = 1, bone_limits: bool = True,
                  keypoint_range: tuple[np.ndarray, np.ndarray] | None = None) -> None:
