@@ -179,17 +179,21 @@ def test_fast_tanh_is_float32_accurate():
 
 
 def test_fast_silu_is_float32_accurate():
-    from puba_env.dynamics.kernels import silu_inplace
+    from puba_env.dynamics.kernels import bias_silu
     x = np.concatenate([np.linspace(-80, 80, 400_002), [0.0, -0.0, 1e-30, -1e-30]])
-    out = x.astype(np.float32).reshape(-1, 2)  # any C-contiguous shape
-    silu_inplace(out)
+    out = x.astype(np.float32).reshape(-1, 2)
+    bias_silu(out, np.zeros(2, np.float32))
     xd = x.astype(np.float32).astype(np.float64)
     ref = xd / (1.0 + np.exp(-xd))
     rel = np.abs(out.reshape(-1) - ref) / np.maximum(np.abs(ref), 1e-30)
     assert rel.max() < 4e-7  # 2-3 float32 steps; torch's float32 SiLU 1.6e-7
-    far = np.array([-200.0, np.nan, np.inf, -np.inf], np.float32)
-    silu_inplace(far)
-    assert abs(far[0]) < 1e-35 and np.isnan(far[1]) and far[2] == np.inf
+    far = np.array([[-200.0, np.nan, np.inf, -np.inf]], np.float32)
+    bias_silu(far, np.zeros(4, np.float32))
+    assert abs(far[0, 0]) < 1e-35 and np.isnan(far[0, 1]) and far[0, 2] == np.inf
+    shifted = np.array([[0.5, -1.0]], np.float32)
+    bias_silu(shifted, np.array([1.5, 3.0], np.float32))  # SiLU(a + bias)
+    np.testing.assert_allclose(shifted[0], [2 / (1 + np.exp(-2)), 2 / (1 + np.exp(-2))],
+                               rtol=1e-6)
 
 
 def test_advance_in_place_agrees_across_routes(tmp_path):

@@ -25,7 +25,7 @@ import numpy as np
 
 from puba_env.agent import ProxyAgent
 from puba_env.dynamics.config import JOINT_SPACE_SUFFIX, is_joint_space_file
-from puba_env.dynamics.kernels import fast_silu, silu_inplace
+from puba_env.dynamics.kernels import bias_silu, fast_silu
 from puba_env.jit import njit
 
 FORMAT = "puba-joint-space-2"
@@ -120,11 +120,9 @@ class BodyKinematics:
         self.cam_rot = np.ascontiguousarray(cam.rotation, dtype=np.float64)
         self.nq = m.nq
         self.num_keypoints = len(agent.site_ids)
-
-    def args(self) -> tuple:
-        return (self.parent, self.body_pos, self.body_mat, self.jnt_start, self.jnt_num,
-                self.axis, self.anchor, self.qadr, self.site_body, self.site_pos, self.cam,
-                self.cam_pos, self.cam_rot)
+        self._args = (self.parent, self.body_pos, self.body_mat, self.jnt_start, self.jnt_num,
+                      self.axis, self.anchor, self.qadr, self.site_body, self.site_pos,
+                      self.cam, self.cam_pos, self.cam_rot)
 
     def __call__(self, qpos: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         q = np.ascontiguousarray(qpos, dtype=np.float64)
@@ -132,7 +130,10 @@ class BodyKinematics:
             raise ValueError(f"qpos must be (B, {self.nq}), got {q.shape}")
         if out is None:
             out = np.empty((len(q), self.num_keypoints, 2))
-        _keypoints(q, *self.args(), out)
+        elif out.shape != (len(q), self.num_keypoints, 2) or out.dtype != np.float64:
+            raise ValueError(f"out must be float64 ({len(q)}, {self.num_keypoints}, 2), got "
+                             f"{out.dtype}{out.shape}")
+        _keypoints(q, *self._args, out)
         return out
 
 
@@ -335,9 +336,10 @@ class JointSpaceModel:
             with self._blas or contextlib.nullcontext():
                 for i, ((w, b), out) in enumerate(zip(self.layers, outs)):
                     np.matmul(x, w.T, out=out)
-                    out += b
                     if i < last:
-                        silu_inplace(out)
+                        bias_silu(out, b)
+                    else:
+                        out += b
                     x = out
         _integrate(q, qd, x, self.dqd_std, self.lo, self.hi, self.dt)
 

@@ -95,11 +95,13 @@ def fast_silu(x):
 
 
 @njit(fastmath=_FLAGS, error_model="numpy")
-def silu_inplace(a):
-    """a = SiLU(a) element-wise, for a C-contiguous float32 array of any shape."""
-    flat = a.reshape(-1)
-    for i in range(flat.shape[0]):
-        flat[i] = fast_silu(flat[i])
+def bias_silu(a, bias):
+    """a = SiLU(a + bias) in place, row by row (a (B, n) float32, bias (n,)): a dense
+    layer's products from BLAS made its output in one pass."""
+    B, n = a.shape
+    for b in range(B):
+        for k in range(n):
+            a[b, k] = fast_silu(a[b, k] + bias[k])
 
 
 def tanh_of(x):
@@ -223,4 +225,4 @@ def tanh_scale(v, bias, scale, out):
 
 
 __all__ = ["gru_step", "gru_gates", "saturate", "tanh_scale", "fast_tanh",
-           "fast_tanh_array", "fast_exp", "fast_silu", "silu_inplace"]
+           "fast_tanh_array", "fast_exp", "fast_silu", "bias_silu"]

@@ -23,6 +23,20 @@ import numpy as np
 
 from puba_env.agent import ProxyAgent
 from puba_env.envs.backends import bone_projection, lift_start
+from puba_env.jit import njit
+
+
+@njit(error_model="numpy")
+def _add_offsets(x, offset, offset_set):
+    """x += offset for the envs started off the body (B, K, 2); whether there are any."""
+    found = False
+    for b in range(x.shape[0]):
+        if offset_set[b]:
+            found = True
+            for k in range(x.shape[1]):
+                x[b, k, 0] += offset[b, k, 0]
+                x[b, k, 1] += offset[b, k, 1]
+    return found
 
 
 class JointSpaceBackend:
@@ -48,6 +62,8 @@ class JointSpaceBackend:
         self.qvel = np.zeros_like(self.qpos)
         self.offset = np.zeros((num_envs, self.model.fk.num_keypoints, 2))
         self.offset_set = np.zeros(num_envs, dtype=bool)
+        # The step's keypoints; the core copies them into its own state.
+        self._x_new = np.empty((num_envs, self.model.fk.num_keypoints, 2))
 
     def reset(self, idx, x0, dx0, qpos0, qvel0):
         x0 = np.asarray(x0, dtype=np.float64)
@@ -62,13 +78,13 @@ class JointSpaceBackend:
             self.offset[idx] = x0 - self.model.keypoints(self.qpos[idx])
             self.offset_set[idx] = np.abs(self.offset[idx]).max(axis=(1, 2)) > \
                 self.OFFSET_TOL_PX
+            self.offset[idx] *= self.offset_set[idx, None, None]  # rounding is no offset
         return x0
 
     def step(self, x, torque):
         self.model.step(self.qpos, self.qvel, torque)
-        x_new = self.model.keypoints(self.qpos)
-        x_new += self.offset
-        if self._project is not None and self.offset_set.any():
+        x_new = self.model.keypoints(self.qpos, self._x_new)
+        if _add_offsets(x_new, self.offset, self.offset_set) and self._project is not None:
             rows = np.flatnonzero(self.offset_set)
             x_new[rows] = self._project(x_new[rows])
         return x_new
