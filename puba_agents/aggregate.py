@@ -18,7 +18,10 @@ experience; here the ground truth is ours, so each round
    base data, and appends a row to `OUT/rounds.md`.
 
 Each stage leaves a `*.done.json` marker in `OUT/round_K/`; a rerun of the same command skips
-finished stages and resumes an interrupted dynamics training from its last epoch.
+finished stages and resumes an interrupted dynamics training from its last epoch. `OUT/start.json`
+records where the rounds started (the model file's digest, the policies, the base data); a
+rerun from another start is refused rather than mixed into the rounds already made (later
+rounds may change their own settings, e.g. more `--rounds` or other `--policy-steps`).
 
     puba-aggregate --data datasets/coverage --out runs/agg --rounds 2 \\
         --model runs/dyn_cov/best.pt --reach runs/ppo/reach_cov --track runs/ppo/track_cov
@@ -59,6 +62,27 @@ def _mark(path: Path, info: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(info, indent=2))
     os.replace(tmp, path)
+
+
+def check_start(out: Path, model: Path, policies: dict[str, Path], data: Path) -> None:
+    """Record the rounds' start in `out/start.json`, or refuse a start other than the one
+    recorded there."""
+    from puba_agents.train import file_digest
+    start = {"model": str(model), "model_sha256_16": file_digest(model),
+             "policies": {e: str(p) for e, p in sorted(policies.items())}, "data": str(data)}
+    path = out / "start.json"
+    before = _done(path)
+    if before is None:
+        _mark(path, start)
+        return
+    changed = [k for k in ("model_sha256_16", "policies", "data") if before.get(k) != start[k]]
+    if changed:
+        raise ValueError(
+            f"{out} holds rounds started from another {', '.join(changed)} ({path}: model "
+            f"{before.get('model')} [{before.get('model_sha256_16')}], policies "
+            f"{before.get('policies')}, data {before.get('data')}); this run starts from model "
+            f"{start['model']} [{start['model_sha256_16']}], policies {start['policies']}, data "
+            f"{start['data']}. Give another --out, or the start recorded there.")
 
 
 def _policy_zip(run_dir: Path) -> Path:
@@ -195,6 +219,7 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
         if steps[e] > 0:
             _policy_zip(cur_pol[e])  # fine-tuning resumes from the run's SB3 zip
     out.mkdir(parents=True, exist_ok=True)
+    check_start(out, Path(model), cur_pol, data)
     agent = ProxyAgent()
     reports: list[dict[str, Any]] = []
     cur_model = Path(model)

@@ -75,7 +75,7 @@ def test_rest_starts_begin_still_and_half_of_reachs_hold(tiny_model):
         run("Puba-Reach-v6", ZeroTorque(), 2, model_path=tiny_model, rest_share=1.5)
 
 
-def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies):
+def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies, capsys):
     from puba_agents.aggregate import main
     from puba_env.datagen.pipeline import GenerateConfig, generate
     from puba_env.dataset import SOURCES, load_dataset
@@ -116,6 +116,14 @@ def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies):
     rep2 = json.loads((r2 / "report.done.json").read_text())
     assert rep2["policies_dirs"] == {e: str(r1 / f"ppo_{e}") for e in rep["policies"]}
     assert rep2["model"] == str(r2 / "dyn" / "best.pt")
+    # Rounds started from one model are not continued from another.
+    other = tmp_path / "other.pt"
+    other.write_bytes(tiny_model.read_bytes() + b"\0")
+    moved = list(more)
+    moved[moved.index("--model") + 1] = str(other)
+    assert main(moved) == 2
+    assert "another model_sha256_16" in capsys.readouterr().err
+    assert json.loads((tmp_path / "agg" / "start.json").read_text())["model"] == str(tiny_model)
 
 
 def test_bad_arguments_are_refused(capsys):

@@ -177,7 +177,13 @@ def save(step: JointStep, path: str | Path, info: dict | None = None) -> Path:
 
 
 def load(path: str | Path, agent: ProxyAgent | None = None) -> JointStep:
-    arrays, _ = read_file(path)
+    return from_arrays(read_file(path)[0], path, agent)
+
+
+def from_arrays(arrays: dict[str, np.ndarray], path: str | Path,
+                agent: ProxyAgent | None = None) -> JointStep:
+    """The torch module of a joint-space file's arrays (`read_file`; `path` names it in
+    errors)."""
     agent = agent or ProxyAgent()
     D = agent.num_dofs
     if num_layers(arrays) != 4 or "w0" not in arrays or "qd_std" not in arrays:
@@ -234,13 +240,13 @@ def train_main(data: str, out: str, epochs: int, hidden: int = 256, seed: int = 
     if init is None:
         step, losses, n = fit_dataset(data, epochs, hidden, seed)
     else:
-        step = load(init)
+        arrays, previous = read_file(init)
+        step = from_arrays(arrays, init)
         q, qd, tau = rollout_windows(data, rollout, seed, focus_sources=focus_sources,
                                      focus_share=focus_share)
         n = len(q)
         losses = fit_rollout(step, q, qd, tau, epochs, windows_per_epoch,
                              lr=lr if lr is not None else 2e-4, seed=seed)
-        previous = read_file(init)[1]
         info.update(init=str(init), rollout=rollout, lr=lr, windows_per_epoch=windows_per_epoch,
                     focus_sources=list(focus_sources), focus_share=focus_share,
                     first_fit=previous)
