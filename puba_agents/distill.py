@@ -320,8 +320,9 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
             omega: float | None = None, reach_plan: str = "once",
             model_path: str | Path | None = None, config: str | Path | None = None,
             net_arch: list[int] | None = None, env_overrides: dict[str, Any] | None = None,
-            rest_share: float = 0.0, members: int = 1, command: str | None = None,
-            log: Callable[[str], None] = print) -> list[dict[str, Any]]:
+            rest_share: float = 0.0, raised_share: float = 0.0, members: int = 1,
+            command: str | None = None, log: Callable[[str], None] = print
+            ) -> list[dict[str, Any]]:
     """Run (or continue) `iterations` DAgger iterations; returns each one's record.
 
     The rollouts run under the config's env arguments updated by `env_overrides` (e.g.
@@ -330,7 +331,10 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
     Iteration k acts as the teacher with probability beta_decay**k (iteration 0: the teacher
     alone, with exploration `noise`); later iterations add the noise to the mixture too.
     `rest_share` of each iteration's episodes start at rest, half of Reach's holding the
-    wrists where they are (`puba_agents.gap.run`), as the studio's idle person does.
+    wrists where they are (`puba_agents.gap.run`), as the studio's idle person does;
+    `raised_share` of Reach's reach overhead (targets from the pool's raised ones,
+    `puba_agents.gap.raised_targets`), a tenth of the pool's, which the teacher reaches
+    and its students failed.
     """
     import torch
     from puba_agents.config import load_config
@@ -385,7 +389,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
         mixer = DAggerMixer(teacher, student, beta, noise, seed=seed + 1000 * k)
         roll = run(env_id, mixer, episodes, seed=seed + 100_000 + episodes * k,
                    dynamics="mujoco", env_kwargs=rollout_kwargs, pool_split="train",
-                   rest_share=rest_share)
+                   rest_share=rest_share, raised_share=raised_share)
         alive = roll.alive[:, :-1].T.reshape(-1)  # the recorded steps are time-major
         obs = np.concatenate(mixer.obs)[alive]
         labels = np.concatenate(mixer.labels)[alive]
@@ -424,6 +428,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
                "MuJoCo physics", "command": command, "seed": seed,
                "teacher_omega": teacher.omega, "net_arch": net_arch, "members": members,
                "env_overrides": env_overrides or {}, "rest_share": rest_share,
+               "raised_share": raised_share,
                **({"reach_plan": reach_plan} if teacher.task == "reach" else {}),
                "samples": records[-1]["samples"] if records else 0,
                "seconds": float(sum(r["seconds"] + r.get("refit_seconds", 0.0)
@@ -471,6 +476,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rest-share", type=float, default=0.0,
                     help="share of each iteration's episodes that start at rest (half of "
                          "Reach's holding the wrists where they are)")
+    ap.add_argument("--raised-share", type=float, default=0.0,
+                    help="Reach: share of each iteration's episodes whose targets raise a "
+                         "wrist more than 40 px above its shoulder (overhead reaches)")
     args = ap.parse_args(argv)
     for name in ("iterations", "episodes", "epochs", "eval_episodes", "members"):
         if getattr(args, name) < 1:
@@ -478,7 +486,8 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
     for name, lo, hi in (("beta_decay", 0.0, 1.0), ("noise", 0.0, 1.0), ("lr", 1e-8, 1.0),
-                         ("omega", 1e-3, 1e3), ("rest_share", 0.0, 1.0)):
+                         ("omega", 1e-3, 1e3), ("rest_share", 0.0, 1.0),
+                         ("raised_share", 0.0, 1.0)):
         v = getattr(args, name)
         if v is None:
             continue
@@ -504,7 +513,8 @@ def main(argv: list[str] | None = None) -> int:
                 eval_episodes=args.eval_episodes, seed=args.seed, omega=args.omega,
                 reach_plan=args.reach_plan,
                 model_path=args.model_path, net_arch=net_arch, env_overrides=overrides,
-                rest_share=args.rest_share, members=args.members, command=" ".join(["puba-distill", *(argv if argv is not None
+                rest_share=args.rest_share, raised_share=args.raised_share,
+                members=args.members, command=" ".join(["puba-distill", *(argv if argv is not None
                                                     else sys.argv[1:])]))
     except (FileNotFoundError, ValueError) as exc:
         print(f"puba-distill: error: {exc}", file=sys.stderr)

@@ -41,6 +41,8 @@ from puba_env.envs.core import PAPER_PUSH
 from puba_env.skeleton import KEYPOINT_INDEX
 
 BONE_FACTOR = 1.1
+#: A Reach target this far (px) above a shoulder of the start counts as raised.
+RAISED_PX = 40.0
 
 
 @dataclass
@@ -129,22 +131,38 @@ class NoisyPolicy:
         return np.clip(a, -1, 1).astype(np.float32)
 
 
+def raised_targets(targets: np.ndarray, start: np.ndarray, px: float = RAISED_PX) -> np.ndarray:
+    """Which Reach targets (M, 2, 2) raise a wrist more than `px` above its shoulder in the
+    start pose (13, 2): the overhead reaches, a tenth of the pool's, where the 2D policies
+    fail most."""
+    shoulders = start[[KEYPOINT_INDEX["r_shoulder"], KEYPOINT_INDEX["l_shoulder"]], 1]
+    return (targets[:, :, 1] < shoulders - px).any(axis=1)
+
+
 def run(env_id: str, controller, episodes: int, seed: int = 0, dynamics: str = "learned",
         model_path=None, pushes: Sequence = (), env_kwargs: dict[str, Any] | None = None,
-        bone_limits: bool = True, pool_split: str = "test", rest_share: float = 0.0
-        ) -> Rollout:
+        bone_limits: bool = True, pool_split: str = "test", rest_share: float = 0.0,
+        raised_share: float = 0.0) -> Rollout:
     """Run `controller.act(obs, core)` on episodes seeded `seed .. seed + N - 1` (start
     poses and targets from the `pool_split` part of the pool; `env_kwargs` may add e.g.
     `random_push`).
 
     `rest_share` of the episodes (the first ones) start at rest from their start pose, as a
     photo or the studio starts a person; in every other one of those, Reach holds the wrists
-    where they are (the studio's idle person) instead of its drawn targets.
+    where they are (the studio's idle person) instead of its drawn targets. `raised_share`
+    of Reach's episodes (the last ones) draw their targets from the pool's raised ones
+    (`raised_targets`) instead, from the same start.
     """
     from puba_agents.evaluate import _all_targets
     from puba_env.envs.core import PubaCore, make_config
-    if not 0.0 <= rest_share <= 1.0:
-        raise ValueError(f"rest_share must lie in [0, 1], got {rest_share}")
+    for name, share in (("rest_share", rest_share), ("raised_share", raised_share)):
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"{name} must lie in [0, 1], got {share}")
+    if raised_share > 0 and ENV_TASKS.get(env_id) != "reach":
+        raise ValueError(f"raised_share is for Reach's targets; {env_id} has none to raise")
+    if rest_share + raised_share > 1.0:
+        raise ValueError(f"rest_share + raised_share must not exceed 1, got "
+                         f"{rest_share} + {raised_share}")
     if env_id not in ENV_TASKS:
         raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(ENV_TASKS)}")
     kw = dict(env_kwargs or {})
@@ -158,6 +176,13 @@ def run(env_id: str, controller, episodes: int, seed: int = 0, dynamics: str = "
         if ENV_TASKS[env_id] == "reach" and i % 2:
             opts["targets"] = core.x[i][[KEYPOINT_INDEX["r_wrist"], KEYPOINT_INDEX["l_wrist"]]]
         core.reset([i], seeds=[seed + i], options=opts)
+    n_raised = int(round(raised_share * episodes))
+    for i in range(episodes - n_raised, episodes):
+        pool = core.part.reach_targets
+        cand = np.flatnonzero(raised_targets(pool, core.x[i]))
+        if cand.size:  # the same start, in its motion; new targets
+            pick = np.random.default_rng([seed, i]).choice(cand)
+            core.reset([i], options={"continue": True, "targets": pool[pick]})
     T = core.config.horizon
     N = episodes
     kps = np.empty((N, T + 1) + core.x.shape[1:])

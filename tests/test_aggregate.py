@@ -75,6 +75,31 @@ def test_rest_starts_begin_still_and_half_of_reachs_hold(tiny_model):
         run("Puba-Reach-v6", ZeroTorque(), 2, model_path=tiny_model, rest_share=1.5)
 
 
+def test_raised_targets_reach_overhead_from_the_same_starts(tiny_model):
+    from puba_agents.baselines import ZeroTorque
+    from puba_agents.gap import raised_targets
+    from puba_env.skeleton import KEYPOINT_INDEX
+    kw = dict(episodes=10, seed=5, dynamics="mujoco", pool_split="train")
+    r = run("Puba-Reach-v6", ZeroTorque(), raised_share=0.5, **kw)
+    drawn = run("Puba-Reach-v6", ZeroTorque(), **kw)
+    shoulders = r.keypoints[:, 0, [KEYPOINT_INDEX["r_shoulder"], KEYPOINT_INDEX["l_shoulder"]], 1]
+    up = (r.targets[:, 0, :, 1] < shoulders - 40).any(axis=1)
+    assert up[5:].all()
+    np.testing.assert_array_equal(r.targets[:5], drawn.targets[:5])
+    # The same starts, in their motion.
+    np.testing.assert_allclose(r.qpos[:, 0], drawn.qpos[:, 0], atol=1e-9)
+    np.testing.assert_allclose(r.qvel[:, 0], drawn.qvel[:, 0], atol=1e-9)
+    pool = np.array([[[100.0, 50.0], [150.0, 120.0]], [[100.0, 120.0], [150.0, 120.0]]])
+    start = np.zeros((13, 2))
+    start[[KEYPOINT_INDEX["r_shoulder"], KEYPOINT_INDEX["l_shoulder"]], 1] = 100.0
+    assert raised_targets(pool, start).tolist() == [True, False]
+    for bad in (dict(raised_share=1.5), dict(raised_share=0.6, rest_share=0.6)):
+        with pytest.raises(ValueError, match="share"):
+            run("Puba-Reach-v6", ZeroTorque(), 2, model_path=tiny_model, **bad)
+    with pytest.raises(ValueError, match="Reach"):
+        run("Puba-Track-v6", ZeroTorque(), 2, model_path=tiny_model, raised_share=0.5)
+
+
 def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies, capsys):
     from puba_agents.aggregate import main
     from puba_env.datagen.pipeline import GenerateConfig, generate

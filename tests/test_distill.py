@@ -82,17 +82,20 @@ def test_cli_refuses_bad_arguments(capsys, tmp_path):
     assert "--net-arch" in capsys.readouterr().err
     assert main(["--env", "Puba-Reach-v6", "--out", str(tmp_path), "--rest-share", "1.5"]) == 2
     assert "--rest-share" in capsys.readouterr().err
+    assert main(["--env", "Puba-Reach-v6", "--out", str(tmp_path), "--raised-share", "-1"]) == 2
+    assert "--raised-share" in capsys.readouterr().err
 
 
 def test_cli_rollouts_take_env_arguments(tmp_path, capsys, monkeypatch):
     """--env-kwarg reaches the rollouts (on top of the config's arguments) and the summary."""
     import puba_agents.gap as gap
-    seen, shares = [], []
+    seen, shares, raised = [], [], []
     real_run = gap.run
 
     def recording_run(*args, **kwargs):
         seen.append(kwargs.get("env_kwargs"))
         shares.append(kwargs.get("rest_share", 0.0))
+        raised.append(kwargs.get("raised_share", 0.0))
         return real_run(*args, **kwargs)
 
     monkeypatch.setattr(gap, "run", recording_run)
@@ -110,6 +113,11 @@ def test_cli_rollouts_take_env_arguments(tmp_path, capsys, monkeypatch):
     assert main(common + ["--out", str(tmp_path / "rest"), "--rest-share", "0.5"]) == 0
     assert shares[0] == 0.5 and set(shares[1:]) == {0.0}
     assert json.loads((tmp_path / "rest" / "train_summary.json").read_text())["rest_share"] == 0.5
+    raised.clear()
+    assert main(common + ["--out", str(tmp_path / "raised"), "--raised-share", "0.5"]) == 0
+    assert raised[0] == 0.5 and set(raised[1:]) == {0.0}
+    summary = json.loads((tmp_path / "raised" / "train_summary.json").read_text())
+    assert summary["raised_share"] == 0.5
     capsys.readouterr()
     assert main(common + ["--out", str(tmp_path / "bad"), "--env-kwarg",
                           "random_push={bogus: 1}"]) == 2
