@@ -39,9 +39,9 @@ def demo_scenes(photo_keypoints: np.ndarray, width: int, steps: int) -> list[Sce
     arc = np.pi * np.linspace(0.0, 1.0, steps + 1)[:, None]
     track = np.stack([wr + u * np.hstack([-30 * np.sin(arc), -17.5 * (1 - np.cos(arc))]),
                       wl + u * np.hstack([30 * np.sin(arc), -17.5 * (1 - np.cos(arc))])], axis=1)
-    # The raised hand's target sits 30 px above the shoulder: 40 px up, the shipped Reach
-    # policy's hold is unstable on MuJoCo itself (starts 0.02 rad apart ended 15-50 px from
-    # it), so a demo there showed that instability and not the animation.
+    # The raised hand's target sits 30 px above the shoulder: 40 px up, the Reach policy
+    # first shipped with v6 held unstably on MuJoCo itself (starts 0.02 rad apart ended
+    # 15-50 px from it), so a demo there showed that instability and not the animation.
     reach = np.stack([pk[K["r_shoulder"]] + u * np.array([-35.0, -30.0]),
                       pk[K["thorax"]] + u * np.array([18.0, 12.0])])
     sideways = np.stack([pk[K["r_shoulder"]] + u * np.array([-50.0, 0.0]),
