@@ -18,10 +18,9 @@ The choice is made at compile time from the argument types (`tanh_of`), so the l
 branch, and the constants are float32 so that float32 arithmetic stays eight lanes wide.
 exp (`fast_exp`) is the textbook range reduction (x = n ln2 + r, ln2 split in two so that r
 keeps float32's precision) and a degree-7 Taylor polynomial on |r| <= ln2 / 2, 2^n made from
-its bits: SiLU through it is within 3.1e-7 relative (2-3 float32 steps; torch's own float32
-SiLU 1.6e-7) on [-80, 80] (libm's expf is a call
-that stops a loop from vectorising, and SiLU through tanh(x / 2) loses relative accuracy
-where x is very negative).
+its bits: SiLU through it is within 3.1e-7 relative on [-80, 80] (2-3 float32 steps; torch's
+own float32 SiLU 1.6e-7). libm's expf is a call that keeps a loop scalar, and SiLU through
+tanh(x / 2) loses relative accuracy where x is very negative.
 """
 
 from __future__ import annotations
@@ -97,7 +96,7 @@ def fast_silu(x):
 @njit(fastmath=_FLAGS, error_model="numpy")
 def bias_silu(a, bias):
     """a = SiLU(a + bias) in place, row by row (a (B, n) float32, bias (n,)): a dense
-    layer's products from BLAS made its output in one pass."""
+    layer's output from its BLAS product in one pass."""
     B, n = a.shape
     for b in range(B):
         for k in range(n):
