@@ -66,13 +66,21 @@ def _mark(path: Path, info: dict) -> None:
 
 def check_start(out: Path, model: Path, policies: dict[str, Path], data: Path) -> None:
     """Record the rounds' start in `out/start.json`, or refuse a start other than the one
-    recorded there."""
+    recorded there (paths compared resolved; for a folder made before start.json was kept,
+    the model round 0 was reported on)."""
     from puba_agents.train import file_digest
-    start = {"model": str(model), "model_sha256_16": file_digest(model),
-             "policies": {e: str(p) for e, p in sorted(policies.items())}, "data": str(data)}
+    start = {"model": str(Path(model).resolve()), "model_sha256_16": file_digest(model),
+             "policies": {e: str(Path(p).resolve()) for e, p in sorted(policies.items())},
+             "data": str(Path(data).resolve())}
     path = out / "start.json"
     before = _done(path)
     if before is None:
+        first = _done(out / "round_0" / "report.done.json")
+        if first is not None and "model" in first and \
+                Path(first["model"]).resolve() != Path(model).resolve():
+            raise ValueError(f"{out} holds rounds started from model {first['model']} (its "
+                             f"round 0 report); this run starts from {model}. Give another "
+                             f"--out, or that model.")
         _mark(path, start)
         return
     changed = [k for k in ("model_sha256_16", "policies", "data") if before.get(k) != start[k]]

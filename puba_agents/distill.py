@@ -400,7 +400,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
         student, loss = fit(k)
         scores = score(env_id, student, eval_episodes, seed=10_000, model_path=model_path)
         rec = {"iteration": k, "beta": beta, "samples": int(sum(map(len, obs_all))),
-               "loss": loss,
+               "loss": loss, "rest_share": rest_share, "raised_share": raised_share,
                "teacher_saturation": float(np.mean(np.abs(labels) >= 0.999)),
                "scores": scores, "collect_seconds": collect_s,
                "seconds": time.time() - t0}
@@ -434,8 +434,8 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
                "seconds": float(sum(r["seconds"] + r.get("refit_seconds", 0.0)
                                     for r in records)),
                "iterations": [{k: r[k] for k in ("iteration", "beta", "samples", "loss",
-                                                  "scores", "seconds", "refit",
-                                                  "refit_seconds")
+                                                  "rest_share", "raised_share", "scores",
+                                                  "seconds", "refit", "refit_seconds")
                                if k in r} for r in records]}
     write_json_atomic(out / "train_summary.json", summary)
     log(f"student: {(out / 'policy.pt').resolve()} (and model.zip for PPO fine-tuning)")

@@ -150,11 +150,15 @@ def run(env_id: str, controller, episodes: int, seed: int = 0, dynamics: str = "
     `rest_share` of the episodes (the first ones) start at rest from their start pose, as a
     photo or the studio starts a person; in every other one of those, Reach holds the wrists
     where they are (the studio's idle person) instead of its drawn targets. `raised_share`
-    of Reach's episodes (the last ones) draw their targets from the pool's raised ones
-    (`raised_targets`) instead, from the same start.
+    of Reach's episodes (the last ones, never a rest one) draw their targets from the pool's
+    raised ones (`raised_targets`) instead, from the same start in its motion; such an
+    episode's random push (`env_kwargs`) is drawn again, with the same odds, and a start
+    that no raised target suits keeps its own targets.
     """
     from puba_agents.evaluate import _all_targets
     from puba_env.envs.core import PubaCore, make_config
+    if env_id not in ENV_TASKS:
+        raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(ENV_TASKS)}")
     for name, share in (("rest_share", rest_share), ("raised_share", raised_share)):
         if not 0.0 <= share <= 1.0:
             raise ValueError(f"{name} must lie in [0, 1], got {share}")
@@ -163,20 +167,19 @@ def run(env_id: str, controller, episodes: int, seed: int = 0, dynamics: str = "
     if rest_share + raised_share > 1.0:
         raise ValueError(f"rest_share + raised_share must not exceed 1, got "
                          f"{rest_share} + {raised_share}")
-    if env_id not in ENV_TASKS:
-        raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(ENV_TASKS)}")
     kw = dict(env_kwargs or {})
     core = PubaCore(episodes, make_config(
         ENV_TASKS[env_id], dynamics=dynamics, pool_split=pool_split,
         model_path=model_path if dynamics == "learned" else None, pushes=tuple(pushes),
         bone_limits=bone_limits, **kw))
     core.reset(np.arange(episodes), seeds=[seed + i for i in range(episodes)])
-    for i in range(int(round(rest_share * episodes))):
+    n_rest = int(round(rest_share * episodes))
+    for i in range(n_rest):
         opts = {"keypoints": core.x[i].copy(), "qpos": core.q_estimate[i].copy()}
         if ENV_TASKS[env_id] == "reach" and i % 2:
             opts["targets"] = core.x[i][[KEYPOINT_INDEX["r_wrist"], KEYPOINT_INDEX["l_wrist"]]]
         core.reset([i], seeds=[seed + i], options=opts)
-    n_raised = int(round(raised_share * episodes))
+    n_raised = min(int(round(raised_share * episodes)), episodes - n_rest)
     for i in range(episodes - n_raised, episodes):
         pool = core.part.reach_targets
         cand = np.flatnonzero(raised_targets(pool, core.x[i]))

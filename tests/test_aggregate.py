@@ -148,7 +148,13 @@ def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies, capsys):
     moved[moved.index("--model") + 1] = str(other)
     assert main(moved) == 2
     assert "another model_sha256_16" in capsys.readouterr().err
-    assert json.loads((tmp_path / "agg" / "start.json").read_text())["model"] == str(tiny_model)
+    start = tmp_path / "agg" / "start.json"
+    assert json.loads(start.read_text())["model"] == str(tiny_model.resolve())
+    # A folder made before start.json was kept is checked against its round 0 report.
+    start.unlink()
+    assert main(moved) == 2
+    assert "round 0 report" in capsys.readouterr().err
+    assert main(more) == 0 and start.exists()
 
 
 def test_bad_arguments_are_refused(capsys):

@@ -25,7 +25,7 @@ import numpy as np
 
 from puba_env.agent import ProxyAgent
 from puba_env.dynamics.config import JOINT_SPACE_SUFFIX, is_joint_space_file
-from puba_env.dynamics.kernels import bias_silu, fast_silu
+from puba_env.dynamics.kernels import bias_silu, silu_row
 from puba_env.jit import njit
 
 FORMAT = "puba-joint-space-2"
@@ -253,9 +253,8 @@ def _dense(x, w, b, out, silu):
             out[e, o] = s
             o += 1
         if silu:
-            # A pass of its own, so that the SiLU runs eight lanes wide.
-            for o in range(O):
-                out[e, o] = fast_silu(out[e, o])
+            # A pass of its own (compiled without "reassoc"), eight lanes wide.
+            silu_row(out, e)
 
 
 @njit(fastmath={"nsz"})

@@ -66,6 +66,10 @@ _E = tuple(_f(1.0 / math.factorial(k)) for k in range(8))
 _E0, _E1, _E2, _E3, _E4, _E5, _E6, _E7 = _E
 # e^x rounds to 0 or overflows float32 beyond these; clamped, 2^n stays a normal number.
 _EXP_LO, _EXP_HI = _f(-87.0), _f(88.0)
+# Loops through `fast_exp` are compiled without "reassoc": it would let the compiler merge
+# the two halves of ln2 in the range reduction (about 2e-6 relative near |x| = 88), and
+# they vectorise without it (no reduction to reorder).
+_EXP_FLAGS = {"contract", "nsz", "arcp"}
 
 
 @intrinsic
@@ -76,7 +80,7 @@ def _float32_from_bits(typingctx, bits):
     return types.float32(types.int32), codegen
 
 
-@numba.njit(inline="always", fastmath=_FLAGS, error_model="numpy")
+@numba.njit(inline="always", fastmath=_EXP_FLAGS, error_model="numpy")
 def fast_exp(x):
     """float32 e^x to 2 float32 steps, in arithmetic that vectorises (NaN stays NaN; below
     -87 it is e^-87, not 0)."""
@@ -87,13 +91,21 @@ def fast_exp(x):
     return p * _float32_from_bits((np.int32(n) + np.int32(127)) << np.int32(23))
 
 
-@numba.njit(inline="always", fastmath=_FLAGS, error_model="numpy")
+@numba.njit(inline="always", fastmath=_EXP_FLAGS, error_model="numpy")
 def fast_silu(x):
-    """float32 SiLU x / (1 + e^-x) (torch's SiLU) through `fast_exp`."""
+    """float32 SiLU x / (1 + e^-x) (torch's SiLU) through `fast_exp`; inlined code takes
+    its caller's flags, so call it from loops compiled with `_EXP_FLAGS` (`silu_row`)."""
     return x / (_ONE + fast_exp(-x))
 
 
-@njit(fastmath=_FLAGS, error_model="numpy")
+@njit(fastmath=_EXP_FLAGS, error_model="numpy")
+def silu_row(a, b):
+    """a[b] = SiLU(a[b]) in place (a (B, n) float32), for kernels compiled with other flags."""
+    for k in range(a.shape[1]):
+        a[b, k] = fast_silu(a[b, k])
+
+
+@njit(fastmath=_EXP_FLAGS, error_model="numpy")
 def bias_silu(a, bias):
     """a = SiLU(a + bias) in place, row by row (a (B, n) float32, bias (n,)): a dense
     layer's output from its BLAS product in one pass."""
@@ -224,4 +236,4 @@ def tanh_scale(v, bias, scale, out):
 
 
 __all__ = ["gru_step", "gru_gates", "saturate", "tanh_scale", "fast_tanh",
-           "fast_tanh_array", "fast_exp", "fast_silu", "bias_silu"]
+           "fast_tanh_array", "fast_exp", "fast_silu", "silu_row", "bias_silu"]

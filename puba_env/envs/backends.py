@@ -33,7 +33,8 @@ class Backend(Protocol):
         """Start envs `idx`; returns their actual start keypoints (n, 13, 2)."""
 
     def step(self, x: np.ndarray, torque: np.ndarray) -> np.ndarray:
-        """Next keypoints (B, 13, 2) of all envs from keypoints x and torques (B, 14)."""
+        """Next keypoints (B, 13, 2) of all envs from keypoints x and torques (B, 14); the
+        array may be a buffer the backend reuses, valid until its next step."""
 
     def state_buffers(self) -> dict[str, np.ndarray]:
         """The per-env arrays a pickled env carries (written back in place)."""
