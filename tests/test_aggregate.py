@@ -93,6 +93,12 @@ def test_raised_targets_reach_overhead_from_the_same_starts(tiny_model):
     start = np.zeros((13, 2))
     start[[KEYPOINT_INDEX["r_shoulder"], KEYPOINT_INDEX["l_shoulder"]], 1] = 100.0
     assert raised_targets(pool, start).tolist() == [True, False]
+    # Shares that round up together leave the rest episodes at rest.
+    both = run("Puba-Reach-v6", ZeroTorque(), episodes=3, seed=5, dynamics="mujoco",
+               pool_split="train", rest_share=0.5, raised_share=0.5)
+    assert np.all(both.qvel[:2, 0] == 0) and np.abs(both.qvel[2, 0]).max() > 0
+    sh = both.keypoints[2, 0, [KEYPOINT_INDEX["r_shoulder"], KEYPOINT_INDEX["l_shoulder"]], 1]
+    assert (both.targets[2, 0, :, 1] < sh - 40).any()
     for bad in (dict(raised_share=1.5), dict(raised_share=0.6, rest_share=0.6)):
         with pytest.raises(ValueError, match="share"):
             run("Puba-Reach-v6", ZeroTorque(), 2, model_path=tiny_model, **bad)
