@@ -133,6 +133,11 @@ class BodyKinematics:
         elif out.shape != (len(q), self.num_keypoints, 2) or out.dtype != np.float64:
             raise ValueError(f"out must be float64 ({len(q)}, {self.num_keypoints}, 2), got "
                              f"{out.dtype}{out.shape}")
+        return self.into(q, out)
+
+    def into(self, q: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """`__call__` without its checks, for a step's own buffers: q C-contiguous float64
+        (B, nq), out float64 (B, 13, 2)."""
         _keypoints(q, *self._args, out)
         return out
 

@@ -78,12 +78,11 @@ class JointSpaceBackend:
             self.offset[idx] = x0 - self.model.keypoints(self.qpos[idx])
             self.offset_set[idx] = np.abs(self.offset[idx]).max(axis=(1, 2)) > \
                 self.OFFSET_TOL_PX
-            self.offset[idx] *= self.offset_set[idx, None, None]  # rounding is no offset
         return x0
 
     def step(self, x, torque):
         self.model.step(self.qpos, self.qvel, torque)
-        x_new = self.model.keypoints(self.qpos, self._x_new)
+        x_new = self.model.fk.into(self.qpos, self._x_new)  # its own buffers: no checks
         if _add_offsets(x_new, self.offset, self.offset_set) and self._project is not None:
             rows = np.flatnonzero(self.offset_set)
             x_new[rows] = self._project(x_new[rows])
