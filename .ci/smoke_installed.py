@@ -22,7 +22,7 @@ if (root / "setup.cfg").exists():
     sys.exit(f"puba_env was imported from a source tree ({root}), not from the installation")
 print("puba_env from", puba_env.__file__)
 
-for env_id in ("Puba-Reach-v6", "Puba-Track-v6"):
+for env_id in ("Puba-Reach-v0", "Puba-Track-v0"):
     env = gym.make(env_id)
     obs, info = env.reset(seed=0)
     for _ in range(60):
@@ -39,7 +39,7 @@ for env_id in ("Puba-Reach-v6", "Puba-Track-v6"):
 
 from puba_agents import pretrained  # noqa: E402  (the shipped policies load from the wheel)
 
-for env_id in ("Puba-Reach-v6", "Puba-Track-v6"):
+for env_id in ("Puba-Reach-v0", "Puba-Track-v0"):
     env = gym.make(env_id)
     action = pretrained(env_id).predict(env.reset(seed=0)[0])[0]
     assert env.action_space.contains(action)

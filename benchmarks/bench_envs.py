@@ -2,7 +2,7 @@
 
     python benchmarks/bench_envs.py [--model PATH] [--repeats 5] [--busy-core] [--num-threads N]
 
-Prints steps/s of a single `Puba-Reach-v6` against a single `Reacher-v5` (both from
+Prints steps/s of a single `Puba-Reach-v0` against a single `Reacher-v5` (both from
 `gym.make`, default wrappers), and env-steps/s of the native vector env at 1024 envs against
 `Reacher-v5` in a 64-env `SyncVectorEnv`, each as the median of several interleaved runs, and
 their ratios.
@@ -73,9 +73,9 @@ def main() -> None:
         busy = multiprocessing.Process(target=_spin, daemon=True)
         busy.start()
 
-    puba = gym.make("Puba-Reach-v6", **kw)
+    puba = gym.make("Puba-Reach-v0", **kw)
     reacher = gym.make("Reacher-v5")
-    pv = gym.make_vec("Puba-Reach-v6", num_envs=1024, vectorization_mode="vector_entry_point",
+    pv = gym.make_vec("Puba-Reach-v0", num_envs=1024, vectorization_mode="vector_entry_point",
                       **kw)
     rv = gym.make_vec("Reacher-v5", num_envs=64, vectorization_mode="sync")
     single_p, single_r, vec_p, vec_r = [], [], [], []
@@ -85,9 +85,9 @@ def main() -> None:
         vec_p.append(vector_rate(pv, args.vector_steps))
         vec_r.append(vector_rate(rv, args.vector_steps * 4))
     med = statistics.median
-    print(f"single env   Puba-Reach-v6 {med(single_p):10.0f} steps/s   Reacher-v5 "
+    print(f"single env   Puba-Reach-v0 {med(single_p):10.0f} steps/s   Reacher-v5 "
           f"{med(single_r):10.0f} steps/s   ratio {med(single_p) / med(single_r):.2f}")
-    print(f"vector env   Puba-Reach-v6 x1024 {med(vec_p):10.0f} env-steps/s   Reacher-v5 "
+    print(f"vector env   Puba-Reach-v0 x1024 {med(vec_p):10.0f} env-steps/s   Reacher-v5 "
           f"SyncVectorEnv x64 {med(vec_r):10.0f} env-steps/s   ratio "
           f"{med(vec_p) / med(vec_r):.1f}")
     if busy is not None:

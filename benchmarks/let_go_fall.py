@@ -41,7 +41,7 @@ def main() -> None:
     held = roll.keypoints[HOLD]
     restart = float(np.mean(roll.keypoints[-1][wr, 1] - held[wr, 1]))
 
-    policy = pretrained("Puba-Reach-v6")
+    policy = pretrained("Puba-Reach-v0")
     core = PubaCore(1, make_config("reach", model_path=args.model_path))
     core.reset([0], seeds=[0], options={"keypoints": start, "targets": targets})
     for _ in range(HOLD):

@@ -30,7 +30,7 @@ def main() -> None:
     from puba_agents.evaluate import load_policy
     from puba_agents.shipped import pretrained
     pols = {e: (load_policy(spec, e) if spec else pretrained(e, directory=args.policies))
-            for e, spec in (("Puba-Reach-v6", args.reach), ("Puba-Track-v6", args.track))}
+            for e, spec in (("Puba-Reach-v0", args.reach), ("Puba-Track-v0", args.track))}
     t0 = time.time()
     rep = gap_report(pols, model_path=args.model_path, episodes=args.episodes, seed=args.seed,
                      log=lambda m: None)

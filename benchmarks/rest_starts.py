@@ -47,7 +47,7 @@ from puba_render.fit import BodyFit, fit_body
 from puba_render.pose_io import parse_pose
 from puba_render.studio.session import StudioSession, demo_photo
 
-ENV = "Puba-Reach-v6"
+ENV = "Puba-Reach-v0"
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
 HOLD_STARTS = 48
 

@@ -22,7 +22,7 @@ def main() -> None:
     ap.add_argument("--model-path", default=None, help="dynamics checkpoint (default: shipped)")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    res = push_and_let_go(puba_agents.pretrained("Puba-Reach-v6"), args.model_path)
+    res = push_and_let_go(puba_agents.pretrained("Puba-Reach-v0"), args.model_path)
     print("| panel | peak while pushed | 0.5 s after | 1 s after | 2 s after | comes back |")
     print("|---|---|---|---|---|---|")
     at = [int(s * FPS) - 1 for s in (0.5, 1.0, 2.0)]  # the step ending each time

@@ -8,7 +8,7 @@ import argparse
 import gymnasium as gym
 import numpy as np
 
-import puba_env  # noqa: F401  (registers Puba-Reach-v6 and Puba-Track-v6)
+import puba_env  # noqa: F401  (registers Puba-Reach-v0 and Puba-Track-v0)
 from puba_render.video import write_video
 
 parser = argparse.ArgumentParser()
@@ -16,7 +16,7 @@ parser.add_argument("--dynamics", default="learned", choices=["learned", "mujoco
 parser.add_argument("--out", default="rollout.mp4")
 args = parser.parse_args()
 
-env = gym.make("Puba-Reach-v6", dynamics=args.dynamics, render_mode="rgb_array")
+env = gym.make("Puba-Reach-v0", dynamics=args.dynamics, render_mode="rgb_array")
 obs, info = env.reset(seed=0)
 frames = [env.render()]
 rng = np.random.default_rng(0)

@@ -1,4 +1,4 @@
-"""Record a Minari dataset of the shipped Reach policy acting in `Puba-Reach-v6`.
+"""Record a Minari dataset of the shipped Reach policy acting in `Puba-Reach-v0`.
 
     pip install "minari[hdf5,create]"   # HDF5 storage (h5py) and collection (jax)
     python examples/minari_dataset.py --episodes 100
@@ -24,8 +24,8 @@ parser.add_argument("--episodes", type=int, default=100)
 parser.add_argument("--dataset-id", default="puba/reach-expert-v0")
 args = parser.parse_args()
 
-env = minari.DataCollector(gym.make("Puba-Reach-v6"), record_infos=True)
-policy = puba_agents.pretrained("Puba-Reach-v6")
+env = minari.DataCollector(gym.make("Puba-Reach-v0"), record_infos=True)
+policy = puba_agents.pretrained("Puba-Reach-v0")
 for episode in range(args.episodes):
     obs, _ = env.reset(seed=episode)
     done = False

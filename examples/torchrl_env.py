@@ -13,7 +13,7 @@ from torchrl.envs.utils import check_env_specs
 
 import puba_env  # noqa: F401  (registers the envs)
 
-for env_id in ("Puba-Reach-v6", "Puba-Track-v6"):
+for env_id in ("Puba-Reach-v0", "Puba-Track-v0"):
     single = GymEnv(env_id).auto_register_info_dict()  # info entries become specs too
     check_env_specs(single)
     data = single.rollout(120, break_when_any_done=False)  # two episodes and a bit

@@ -6,7 +6,7 @@ the script finishes in well under a minute and does not learn yet; learning take
 thousands of steps (`--timesteps 300000`; SAC takes a gradient step per env step, so that is
 an hour or more on a small CPU).
 
-    python examples/train_sac.py [--env Puba-Reach-v6] [--timesteps 2000] [--out runs/sac_reach]
+    python examples/train_sac.py [--env Puba-Reach-v0] [--timesteps 2000] [--out runs/sac_reach]
 """
 
 import argparse
@@ -16,10 +16,10 @@ import numpy as np
 import torch
 from stable_baselines3 import SAC
 
-import puba_env  # noqa: F401  (registers Puba-Reach-v6 and Puba-Track-v6)
+import puba_env  # noqa: F401  (registers Puba-Reach-v0 and Puba-Track-v0)
 
 parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-parser.add_argument("--env", default="Puba-Reach-v6")
+parser.add_argument("--env", default="Puba-Reach-v0")
 parser.add_argument("--timesteps", type=int, default=2000)
 parser.add_argument("--out", default=None, help="where to save the model (optional)")
 parser.add_argument("--model-path", default=None, help="dynamics checkpoint (default: shipped)")

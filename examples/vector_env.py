@@ -9,7 +9,7 @@ import gymnasium as gym
 
 import puba_env  # noqa: F401
 
-envs = gym.make_vec("Puba-Track-v6", num_envs=256, vectorization_mode="vector_entry_point",
+envs = gym.make_vec("Puba-Track-v0", num_envs=256, vectorization_mode="vector_entry_point",
                     random_push={"prob": 0.5, "magnitude": [50, 150]})
 obs, info = envs.reset(seed=0)
 t0 = time.perf_counter()

@@ -30,7 +30,7 @@ keep the env's training conditions, random pushes included.
 Each iteration leaves `iter_K.npz` (observations, labels) and `iter_K.done.json` (scores)
 in OUT; a rerun continues after the last finished iteration.
 
-    puba-distill --env Puba-Track-v6 --out runs/distill/track --iterations 5 --episodes 512
+    puba-distill --env Puba-Track-v0 --out runs/distill/track --iterations 5 --episodes 512
 """
 
 from __future__ import annotations

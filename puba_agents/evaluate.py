@@ -18,8 +18,8 @@ the push ends until the pushed error is back within 1.2x the same episode's unpu
 L2 error over the unpushed run from the push's start on. An episode that ends (falls) keeps its last pose, so its
 remaining steps count against it. Results go to JSON and a markdown table.
 
-    puba-eval --env Puba-Track-v6 --push waist --episodes 500 --out runs/eval
-    puba-eval --env Puba-Reach-v6 --dynamics mujoco --video runs/eval/videos
+    puba-eval --env Puba-Track-v0 --push waist --episodes 500 --out runs/eval
+    puba-eval --env Puba-Reach-v0 --dynamics mujoco --video runs/eval/videos
 """
 
 from __future__ import annotations
@@ -159,7 +159,7 @@ def _warn_raw(p: Path) -> None:
                   f"normalisation", stacklevel=3)
 
 
-def evaluate(env_id: str = "Puba-Track-v6", policy: Any = "pretrained",
+def evaluate(env_id: str = "Puba-Track-v0", policy: Any = "pretrained",
              dynamics: str = "learned", model_path=None, push: str | None = "waist",
              episodes: int = 500, seed: int = 0, methods: Sequence[str] = METHODS,
              video_dir: str | Path | None = None, videos: int = 2,
@@ -317,7 +317,7 @@ def markdown_table(res: dict[str, Any]) -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="puba-eval", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env", default="Puba-Track-v6")
+    p.add_argument("--env", default="Puba-Track-v0")
     p.add_argument("--policy", default="pretrained",
                    help="'pretrained', a policy.pt, a run folder or (with --trust-pickle) an "
                         "SB3 model zip")

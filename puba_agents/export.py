@@ -3,7 +3,7 @@
 `puba-train --export DIR` calls `export_policy` on the model it has just trained. An existing
 Stable-Baselines3 run (a model zip and its VecNormalize pickle) is converted with
 
-    puba-export-policy runs/ppo/reach96 --env Puba-Reach-v6 --out puba_agents/pretrained --trust-pickle
+    puba-export-policy runs/ppo/reach96 --env Puba-Reach-v0 --out puba_agents/pretrained --trust-pickle
 
 which unpickles the run's files once (hence `--trust-pickle`: only for runs you made or
 trust) and writes `<name>_policy.pt` and `<name>_obs_stats.npz`, which load without running
@@ -91,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("src", help="an SB3 run folder (model.zip + vecnormalize.pkl) or model zip")
-    p.add_argument("--env", required=True, help="Puba-Reach-v6 or Puba-Track-v6")
+    p.add_argument("--env", required=True, help="Puba-Reach-v0 or Puba-Track-v0")
     p.add_argument("--out", required=True, metavar="DIR", help="destination folder")
     p.add_argument("--vecnormalize", default=None, help="VecNormalize pickle (default: found "
                    "beside the zip)")

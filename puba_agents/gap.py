@@ -227,7 +227,7 @@ class Pushed:
 
 
 def release_probe(policy, episodes: int, seed: int = 0, model_path=None,
-                  env_id: str = "Puba-Reach-v6") -> dict[str, Any]:
+                  env_id: str = "Puba-Reach-v0") -> dict[str, Any]:
     """The studio's push, held and let go, on both backends (see the module docstring):
     thorax distance (px) from its start 50 steps after the release and at the end, and the
     mean keypoint distance between the two closed loops."""
@@ -257,7 +257,7 @@ def hold_probe(policy, episodes: int, seed: int = 0, model_path=None, steps: int
     from puba_agents.baselines import PolicyController
     out = {}
     for dyn in ("learned", "mujoco"):
-        r = run("Puba-Reach-v6", PolicyController(policy), 2 * episodes, seed=seed,
+        r = run("Puba-Reach-v0", PolicyController(policy), 2 * episodes, seed=seed,
                 dynamics=dyn, model_path=model_path, env_kwargs={"horizon": steps},
                 rest_share=1.0)
         held = r.keypoints[1::2]  # every other rest start holds its wrists where they are
@@ -340,7 +340,7 @@ def gap_report(policies: dict[str, Any], model_path=None, episodes: int = 200, s
         rec["limit_press_mujoco"] = limit_press_rate(runs["mujoco"], **press)
         out["policies"][env_id] = rec
         log(f"{env_id}: {rec}")
-    env_id = "Puba-Track-v6"
+    env_id = "Puba-Track-v0"
     for name, make in (("zero", lambda: ZeroTorque()), ("ou0.2", lambda: OUTorque(0.2, seed)),
                        ("ou0.6", lambda: OUTorque(0.6, seed)),
                        ("bangbang", lambda: BangBang(seed)),
@@ -363,8 +363,8 @@ def gap_report(policies: dict[str, Any], model_path=None, episodes: int = 200, s
                             "thorax_max": float(d.max(1).mean())}
     out["push"]["ratio_t30"] = out["push"]["learned"]["thorax_t30"] / max(
         out["push"]["mujoco"]["thorax_t30"], 1e-9)
-    if "Puba-Reach-v6" in policies:
-        reach = policies["Puba-Reach-v6"]
+    if "Puba-Reach-v0" in policies:
+        reach = policies["Puba-Reach-v0"]
         out["release"] = release_probe(reach, episodes, seed, model_path)
         out["hold"] = hold_probe(reach, max(1, episodes // 2), seed, model_path)
         log(f"studio probes: {out['release']} {out['hold']}")
@@ -376,7 +376,7 @@ def format_report(r: dict[str, Any]) -> str:
     lines = [f"{r['episodes']} test episodes per probe, seeds {r['seed']}..", "",
              "| policy probe | learned model | MuJoCo physics |", "|---|---|---|"]
     for env_id, rec in r["policies"].items():
-        if env_id == "Puba-Reach-v6":
+        if env_id == "Puba-Reach-v0":
             lines.append(f"| Reach success | {100 * rec['learned']['success']:.1f} % | "
                          f"{100 * rec['mujoco']['success']:.1f} % |")
         lines.append(f"| {env_id.split('-')[1]} mean wrist error | "

@@ -1,6 +1,6 @@
 """The policies shipped inside the package (SB3 MLP policies), loaded by env id.
 
-`pretrained("Puba-Reach-v6")` is what the renderer, the examples and `puba-eval --policy
+`pretrained("Puba-Reach-v0")` is what the renderer, the examples and `puba-eval --policy
 pretrained` use; it returns a `NormalizedPolicy`, which takes raw env observations. The files
 are PUBA's pickle-free policy format (`puba_agents.policy`), so loading them runs no code.
 """
@@ -33,7 +33,7 @@ def file_names(env_id: str) -> tuple[str, str]:
 
 
 def pretrained(env_id: str, directory: str | Path | None = None) -> NormalizedPolicy:
-    """The shipped policy for `env_id` ("Puba-Reach-v6" or "Puba-Track-v6").
+    """The shipped policy for `env_id` ("Puba-Reach-v0" or "Puba-Track-v0").
 
     Both were taught on MuJoCo physics by a 3D controller (`puba-distill`) and are scored on
     the shipped learned dynamics model and on MuJoCo in the README; `predict(obs,

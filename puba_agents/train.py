@@ -11,9 +11,9 @@ the model's errors; on the body it may have done better earlier. `--eval-dynamic
 runs the evaluations on MuJoCo physics instead, so that `eval/` holds the curve on the body
 and `best/` the checkpoint of the lowest wrist error there.
 
-    puba-train --env Puba-Reach-v6 --out runs/ppo_reach
-    puba-train --env Puba-Track-v6 --timesteps 3000000 --seed 1 --out runs/ppo_track
-    puba-train --env Puba-Reach-v6 --resume runs/ppo_reach/checkpoints/rl_model_500000_steps.zip --trust-pickle
+    puba-train --env Puba-Reach-v0 --out runs/ppo_reach
+    puba-train --env Puba-Track-v0 --timesteps 3000000 --seed 1 --out runs/ppo_track
+    puba-train --env Puba-Reach-v0 --resume runs/ppo_reach/checkpoints/rl_model_500000_steps.zip --trust-pickle
 """
 
 from __future__ import annotations
@@ -271,7 +271,7 @@ def _write_run_config(out: Path, spec: TrainSpec, env_kwargs: dict[str, Any],
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="puba-train", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env", default="Puba-Reach-v6", help="Puba-Reach-v6 or Puba-Track-v6")
+    p.add_argument("--env", default="Puba-Reach-v0", help="Puba-Reach-v0 or Puba-Track-v0")
     p.add_argument("--config", default=None, help="RL-Zoo3 style YAML (default: shipped ppo.yml)")
     p.add_argument("--timesteps", type=float, default=None, help="total env steps")
     p.add_argument("--seed", type=int, default=0)

@@ -5,7 +5,7 @@ __version__ = "0.1.0"
 from gymnasium.envs.registration import register, registry
 
 #: The registered env ids and their tasks: the one place a version bump changes them.
-ENV_TASKS: dict[str, str] = {"Puba-Reach-v6": "reach", "Puba-Track-v6": "track"}
+ENV_TASKS: dict[str, str] = {"Puba-Reach-v0": "reach", "Puba-Track-v0": "track"}
 #: The same, task to env id.
 ENV_IDS: dict[str, str] = {task: env_id for env_id, task in ENV_TASKS.items()}
 

@@ -20,7 +20,7 @@ from puba_env.skeleton import KEYPOINT_INDEX, KEYPOINT_NAMES
 def _core(env: gym.Env):
     core = getattr(env.unwrapped, "core", None)
     if core is None or core.num_envs != 1:
-        raise TypeError("PUBA wrappers need a single PUBA env (Puba-Reach-v6 / Puba-Track-v6)")
+        raise TypeError("PUBA wrappers need a single PUBA env (Puba-Reach-v0 / Puba-Track-v0)")
     return core
 
 

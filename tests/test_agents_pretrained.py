@@ -11,7 +11,7 @@ import pytest
 import puba_agents
 from puba_agents.shipped import file_names, pretrained_dir
 
-IDS = ("Puba-Reach-v6", "Puba-Track-v6")
+IDS = ("Puba-Reach-v0", "Puba-Track-v0")
 
 
 @pytest.mark.parametrize("env_id", IDS)
@@ -34,7 +34,7 @@ def test_shipped_policies_load_without_unpickling_code():
         "seen = []\n"
         "sys.addaudithook(lambda ev, args: seen.append(args) if ev == 'pickle.find_class' "
         "else None)\n"
-        "for e in ('Puba-Reach-v6', 'Puba-Track-v6'):\n"
+        "for e in ('Puba-Reach-v0', 'Puba-Track-v0'):\n"
         "    puba_agents.pretrained(e)\n"
         "print(len(seen), seen[:3])\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -85,8 +85,8 @@ def test_gym_env_with_pretrained_policy():
     import gymnasium as gym
 
     import puba_env  # noqa: F401
-    env = gym.make("Puba-Reach-v6", pool_split="test")
-    pol = puba_agents.pretrained("Puba-Reach-v6")
+    env = gym.make("Puba-Reach-v0", pool_split="test")
+    pol = puba_agents.pretrained("Puba-Reach-v0")
     obs, info = env.reset(seed=7)
     first = info["task_error_px"]
     for _ in range(50):
@@ -121,9 +121,9 @@ def test_crafted_pickle_beside_a_policy_is_not_run(tmp_path):
     (tmp_path / "reach_vecnormalize.pkl").write_bytes(pickle.dumps(Evil()))
     for spec in (tmp_path, tmp_path / "model.zip"):
         with pytest.raises(UntrustedFileError, match="--trust-pickle"):
-            load_policy(str(spec), "Puba-Reach-v6")  # puba-eval --policy
+            load_policy(str(spec), "Puba-Reach-v0")  # puba-eval --policy
         with pytest.raises(UntrustedFileError, match="--trust-pickle"):
             animate_policy("reach", spec)  # puba-animate --policy
     with pytest.raises(FileNotFoundError, match="reach_policy.pt"):
-        puba_agents.pretrained("Puba-Reach-v6", directory=tmp_path)
+        puba_agents.pretrained("Puba-Reach-v0", directory=tmp_path)
     assert not marker.exists()

@@ -24,15 +24,15 @@ def tiny_run(tiny_model, tmp_path_factory):
     from puba_agents.train import train
     root = tmp_path_factory.mktemp("ppo")
     cfg = root / "tiny.yml"
-    cfg.write_text(yaml.safe_dump({"Puba-Reach-v6": TINY}))
-    res = train("Puba-Reach-v6", config=cfg, seed=3, out=root / "run",
+    cfg.write_text(yaml.safe_dump({"Puba-Reach-v0": TINY}))
+    res = train("Puba-Reach-v0", config=cfg, seed=3, out=root / "run",
                 model_path=tiny_model, eval_freq=512, eval_episodes=8, checkpoint_freq=512,
                 progress=True)
     return res, cfg
 
 
 def test_shipped_config_parses():
-    for env_id in ("Puba-Reach-v6", "Puba-Track-v6"):
+    for env_id in ("Puba-Reach-v0", "Puba-Track-v0"):
         spec = load_config(None, env_id)
         assert spec.policy == "MlpPolicy" and spec.n_envs >= 32
         assert "net_arch" in spec.policy_kwargs and spec.norm_kwargs is not None
@@ -40,22 +40,22 @@ def test_shipped_config_parses():
         tune = load_config(default_config_path().with_name("ppo_finetune.yml"), env_id)
         assert tune.ppo_kwargs["learning_rate"](1.0) < spec.ppo_kwargs["learning_rate"](1.0)
         assert "random_push" in tune.env_kwargs
-    track = load_config(default_config_path(), "puba_env:Puba-Track-v6")
+    track = load_config(default_config_path(), "puba_env:Puba-Track-v0")
     assert "waist_lateral" in track.env_kwargs["random_push"]["joints"]
 
 
 def test_config_errors(tmp_path):
     bad = tmp_path / "bad.yml"
-    bad.write_text(yaml.safe_dump({"Puba-Reach-v6": {"n_steps": 8, "nsteps": 8}}))
+    bad.write_text(yaml.safe_dump({"Puba-Reach-v0": {"n_steps": 8, "nsteps": 8}}))
     with pytest.raises(ValueError, match="unknown keys"):
-        load_config(bad, "Puba-Reach-v6")
+        load_config(bad, "Puba-Reach-v0")
     with pytest.raises(ValueError, match="no section"):
-        load_config(bad, "Puba-Track-v6")
-    bad.write_text(yaml.safe_dump({"Puba-Reach-v6": {"policy_kwargs": "__import__('os')"}}))
+        load_config(bad, "Puba-Track-v0")
+    bad.write_text(yaml.safe_dump({"Puba-Reach-v0": {"policy_kwargs": "__import__('os')"}}))
     with pytest.raises(ValueError, match="policy_kwargs"):
-        load_config(bad, "Puba-Reach-v6")
-    spec = load_config(tmp_path / "x.yml" if False else default_config_path(), "Puba-Reach-v6")
-    assert spec.env_id == "Puba-Reach-v6"
+        load_config(bad, "Puba-Reach-v0")
+    spec = load_config(tmp_path / "x.yml" if False else default_config_path(), "Puba-Reach-v0")
+    assert spec.env_id == "Puba-Reach-v0"
 
 
 def test_training_saves_model_stats_logs_and_curves(tiny_run):
@@ -132,8 +132,8 @@ def test_resume_continues_model_and_normalisation(tiny_run, tiny_model):
     out = res.out.parent / "resumed"
     # A resumed segment trains at the learning rate of the config it is given (fine-tuning).
     slow = res.out.parent / "slow.yml"
-    slow.write_text(yaml.safe_dump({"Puba-Reach-v6": {**TINY, "learning_rate": 1.0e-5}}))
-    rc = main(["--env", "Puba-Reach-v6", "--config", str(slow), "--timesteps", "1536",
+    slow.write_text(yaml.safe_dump({"Puba-Reach-v0": {**TINY, "learning_rate": 1.0e-5}}))
+    rc = main(["--env", "Puba-Reach-v0", "--config", str(slow), "--timesteps", "1536",
                "--resume", str(ckpt), "--trust-pickle", "--out", str(out),
                "--model-path", str(tiny_model),
                "--eval-freq", "512", "--eval-episodes", "8", "--no-progress"])
@@ -175,11 +175,11 @@ def test_normalized_policy_equals_manual(tiny_run):
 def test_evaluation_cli_reports(tiny_run, tiny_model, tmp_path):
     from puba_agents.evaluate import main
     res, _ = tiny_run
-    rc = main(["--env", "Puba-Reach-v6", "--policy", str(res.out), "--model-path",
+    rc = main(["--env", "Puba-Reach-v0", "--policy", str(res.out), "--model-path",
                str(tiny_model), "--push", "waist", "--episodes", "3", "--out", str(tmp_path),
                "--video", str(tmp_path / "videos"), "--videos", "1"])
     assert rc == 0
-    data = json.loads((tmp_path / "eval_Puba-Reach-v6_learned_push.json").read_text())
+    data = json.loads((tmp_path / "eval_Puba-Reach-v0_learned_push.json").read_text())
     assert set(data["results"]) == {"ppo", "sim3d", "zero", "random"}
     for method, by in data["results"].items():
         assert set(by) == {"none", "waist"}
@@ -189,7 +189,7 @@ def test_evaluation_cli_reports(tiny_run, tiny_model, tmp_path):
             assert r["l1"] >= r["l2"] - 1e-9  # |du| + |dv| >= sqrt(du² + dv²)
         assert 0.0 <= by["waist"]["recovered_frac"] <= 1.0
         assert math.isfinite(by["waist"]["push_peak_extra_l2"])
-    md = (tmp_path / "eval_Puba-Reach-v6_learned_push.md").read_text()
+    md = (tmp_path / "eval_Puba-Reach-v0_learned_push.md").read_text()
     assert "3D simulation" in md and "L2 w/ waist push" in md
     assert len(list((tmp_path / "videos").glob("*.mp4"))) + \
         len(list((tmp_path / "videos").glob("*.webm"))) == 8
@@ -214,9 +214,9 @@ def test_baselines_on_physics():
     from puba_agents.baselines import RandomTorque, Sim3DBaseline, ZeroTorque
     from puba_agents.evaluate import Episodes, _all_targets, _core, episode_metrics, run_controller
     n = 3
-    zero, _ = run_controller("Puba-Reach-v6", ZeroTorque(), n, seed=5, dynamics="mujoco")
-    rand, _ = run_controller("Puba-Reach-v6", RandomTorque(0), n, seed=5, dynamics="mujoco")
-    core = _core("Puba-Reach-v6", n, "mujoco", None, (), None)
+    zero, _ = run_controller("Puba-Reach-v0", ZeroTorque(), n, seed=5, dynamics="mujoco")
+    rand, _ = run_controller("Puba-Reach-v0", RandomTorque(0), n, seed=5, dynamics="mujoco")
+    core = _core("Puba-Reach-v0", n, "mujoco", None, (), None)
     core.reset(np.arange(n), seeds=[5 + i for i in range(n)])
     tg = _all_targets(core)
     base = Sim3DBaseline()
@@ -231,7 +231,7 @@ def test_baselines_on_physics():
 
 def test_reuse_merges_only_matching_results():
     from puba_agents.evaluate import merge_results
-    base = {"env_id": "Puba-Track-v6", "episodes": 5, "seed": 0, "push": None,
+    base = {"env_id": "Puba-Track-v0", "episodes": 5, "seed": 0, "push": None,
             "success_threshold_px": 10.0, "dynamics": "learned"}
     now = {**base, "dynamics": "mujoco", "results": {"ppo": {"none": {}}}, "seconds": {}}
     earlier = {**base, "results": {"sim3d": {"none": {"l2": 1}}, "zero": {"none": {}}},
@@ -246,10 +246,10 @@ def test_cli_reuse_is_checked_first_and_not_rerun(tiny_model, tmp_path, capsys):
     """--reuse is refused before any episode runs, and the methods it holds are not run."""
     import json
     from puba_agents.evaluate import main
-    base = ["--env", "Puba-Track-v6", "--episodes", "3", "--push", "none",
+    base = ["--env", "Puba-Track-v0", "--episodes", "3", "--push", "none",
             "--model-path", str(tiny_model)]
     assert main(base + ["--methods", "zero", "--out", str(tmp_path / "a")]) == 0
-    first = json.loads((tmp_path / "a" / "eval_Puba-Track-v6_learned.json").read_text())
+    first = json.loads((tmp_path / "a" / "eval_Puba-Track-v0_learned.json").read_text())
     earlier = {**first, "results": {"sim3d": {"none": {**first["results"]["zero"]["none"],
                                                         "l2": 123.0}}}}
     (tmp_path / "earlier.json").write_text(json.dumps(earlier))
@@ -258,10 +258,10 @@ def test_cli_reuse_is_checked_first_and_not_rerun(tiny_model, tmp_path, capsys):
                         "--out", str(tmp_path / "b")]) == 0
     printed = capsys.readouterr().out
     assert "sim3d:" not in printed  # not simulated again
-    merged = json.loads((tmp_path / "b" / "eval_Puba-Track-v6_learned.json").read_text())
+    merged = json.loads((tmp_path / "b" / "eval_Puba-Track-v0_learned.json").read_text())
     assert merged["results"]["sim3d"]["none"]["l2"] == 123.0
     assert merged["results"]["zero"] == first["results"]["zero"]
-    (tmp_path / "other.json").write_text(json.dumps({**earlier, "env_id": "Puba-Track-v2"}))
+    (tmp_path / "other.json").write_text(json.dumps({**earlier, "env_id": "Puba-Reach-v0"}))
     assert main(base + ["--methods", "zero", "--reuse", str(tmp_path / "other.json"),
                         "--out", str(tmp_path / "c")]) == 2
     captured = capsys.readouterr()
@@ -273,7 +273,7 @@ def test_resume_refuses_pickles_without_trust(tiny_run, tiny_model, capsys):
     from puba_agents.train import main
     res, cfg = tiny_run
     ckpt = res.out / "checkpoints" / "rl_model_512_steps.zip"
-    rc = main(["--env", "Puba-Reach-v6", "--config", str(cfg), "--resume", str(ckpt),
+    rc = main(["--env", "Puba-Reach-v0", "--config", str(cfg), "--resume", str(ckpt),
                "--model-path", str(tiny_model), "--no-progress"])
     assert rc == 2 and "--trust-pickle" in capsys.readouterr().err
 
@@ -284,7 +284,7 @@ def test_run_folder_safe_policy_equals_sb3(tiny_run):
     from puba_agents.evaluate import load_policy
     from puba_agents.policy import NormalizedPolicy, UntrustedFileError
     res, _ = tiny_run
-    safe = load_policy(str(res.out), "Puba-Reach-v6")
+    safe = load_policy(str(res.out), "Puba-Reach-v0")
     assert safe.path.name == "policy.pt"
     sb3 = NormalizedPolicy.load(res.model_path, res.vecnormalize_path, trust=True)
     obs = np.random.default_rng(3).normal(size=(16, 56)).astype(np.float32)
@@ -297,7 +297,7 @@ def test_run_folder_safe_policy_equals_sb3(tiny_run):
     torch.manual_seed(0)
     np.testing.assert_array_equal(a, sb3.predict(obs, deterministic=False)[0])
     with pytest.raises(UntrustedFileError, match="trust"):
-        load_policy(str(res.model_path), "Puba-Reach-v6")
+        load_policy(str(res.model_path), "Puba-Reach-v0")
     with pytest.raises(UntrustedFileError, match="puba-export-policy"):
         NormalizedPolicy.load(res.model_path, res.vecnormalize_path)
 
@@ -309,16 +309,16 @@ def test_convert_sb3_run_to_safe_format(tiny_run, tmp_path, capsys):
     from puba_agents.policy import NormalizedPolicy
     res, _ = tiny_run
     dest = tmp_path / "pretrained"
-    assert main([str(res.out), "--env", "Puba-Reach-v6", "--out", str(dest)]) == 2
+    assert main([str(res.out), "--env", "Puba-Reach-v0", "--out", str(dest)]) == 2
     assert "--trust-pickle" in capsys.readouterr().err and not dest.exists()
-    assert main([str(res.out), "--env", "Puba-Reach-v6", "--out", str(dest),
+    assert main([str(res.out), "--env", "Puba-Reach-v0", "--out", str(dest),
                  "--trust-pickle"]) == 0
     assert {p.name for p in dest.iterdir()} == {
         "reach_policy.pt", "reach_policy.npz", "reach_obs_stats.npz", "reach_learning_curves.png",
         "info.json"}
     info = json.loads((dest / "info.json").read_text())
-    assert info["Puba-Reach-v6"]["timesteps"] == res.timesteps
-    pol = puba_agents.pretrained("Puba-Reach-v6", directory=dest)
+    assert info["Puba-Reach-v0"]["timesteps"] == res.timesteps
+    pol = puba_agents.pretrained("Puba-Reach-v0", directory=dest)
     sb3 = NormalizedPolicy.load(res.model_path, res.vecnormalize_path, trust=True)
     obs = np.random.default_rng(4).normal(size=(8, 56)).astype(np.float32)
     np.testing.assert_allclose(pol.predict(obs)[0], sb3.predict(obs)[0], atol=1e-6)
@@ -329,9 +329,9 @@ def test_convert_sb3_run_to_safe_format(tiny_run, tmp_path, capsys):
         assert np.array_equal(z["mean"], sb3.obs_mean)
     # Another policy exported over it without curves or summary leaves none of the old ones.
     from puba_agents.export import export_policy
-    export_policy(pol, "Puba-Reach-v6", dest)
+    export_policy(pol, "Puba-Reach-v0", dest)
     assert not (dest / "reach_learning_curves.png").exists()
-    assert json.loads((dest / "info.json").read_text())["Puba-Reach-v6"] == {}
+    assert json.loads((dest / "info.json").read_text())["Puba-Reach-v0"] == {}
 
 
 def test_train_export_writes_the_safe_format(tiny_model, tmp_path):
@@ -339,16 +339,16 @@ def test_train_export_writes_the_safe_format(tiny_model, tmp_path):
     import puba_agents
     from puba_agents.train import main
     cfg = tmp_path / "tiny.yml"
-    cfg.write_text(yaml.safe_dump({"Puba-Reach-v6": {**TINY, "n_timesteps": 512}}))
+    cfg.write_text(yaml.safe_dump({"Puba-Reach-v0": {**TINY, "n_timesteps": 512}}))
     dest = tmp_path / "pretrained"
-    assert main(["--env", "Puba-Reach-v6", "--config", str(cfg), "--out", str(tmp_path / "run"),
+    assert main(["--env", "Puba-Reach-v0", "--config", str(cfg), "--out", str(tmp_path / "run"),
                  "--model-path", str(tiny_model), "--eval-freq", "512", "--eval-episodes", "4",
                  "--export", str(dest), "--no-progress"]) == 0
     assert {"reach_policy.pt", "reach_obs_stats.npz", "info.json"} <= {
         p.name for p in dest.iterdir()}
     assert not list(dest.glob("*.zip")) and not list(dest.glob("*.pkl"))
-    assert json.loads((dest / "info.json").read_text())["Puba-Reach-v6"]["timesteps"] >= 512
-    pol = puba_agents.pretrained("Puba-Reach-v6", directory=dest)
+    assert json.loads((dest / "info.json").read_text())["Puba-Reach-v0"]["timesteps"] >= 512
+    pol = puba_agents.pretrained("Puba-Reach-v0", directory=dest)
     assert pol.predict(np.zeros(56, np.float32))[0].shape == (14,)
 
 
@@ -366,8 +366,8 @@ def test_eval_dynamics_mujoco_picks_best_on_physics(tiny_model, tmp_path, monkey
 
     monkeypatch.setattr(tr, "make_venv", spy)
     cfg = tmp_path / "tiny.yml"
-    cfg.write_text(yaml.safe_dump({"Puba-Reach-v6": {**TINY, "n_timesteps": 512}}))
-    args = ["--env", "Puba-Reach-v6", "--config", str(cfg), "--model-path", str(tiny_model),
+    cfg.write_text(yaml.safe_dump({"Puba-Reach-v0": {**TINY, "n_timesteps": 512}}))
+    args = ["--env", "Puba-Reach-v0", "--config", str(cfg), "--model-path", str(tiny_model),
             "--eval-freq", "512", "--eval-episodes", "4", "--no-progress"]
     assert tr.main(args + ["--out", str(tmp_path / "run"), "--eval-dynamics", "mujoco"]) == 0
     (train_kw, train_backend), (eval_kw, eval_backend) = built
@@ -390,7 +390,7 @@ def test_value_warmup_trains_the_critic_only_on_frozen_statistics(tiny_run, tiny
     res, cfg = tiny_run
     ckpt = res.out / "checkpoints" / "rl_model_512_steps.zip"
     out = res.out.parent / "warm"
-    argv = ["--env", "Puba-Reach-v6", "--config", str(cfg), "--resume", str(ckpt),
+    argv = ["--env", "Puba-Reach-v0", "--config", str(cfg), "--resume", str(ckpt),
             "--trust-pickle", "--model-path", str(tiny_model), "--eval-freq", "512",
             "--eval-episodes", "8", "--no-progress"]
     # Three updates after the checkpoint: the first within the warm-up, the last at learning
@@ -409,7 +409,7 @@ def test_value_warmup_trains_the_critic_only_on_frozen_statistics(tiny_run, tiny
     final = PPO.load(out / "model.zip", device="cpu").policy.state_dict()
     assert any(not torch.equal(final[k], after[k]) for k in actor)
     assert main(argv + ["--out", str(out / "bad"), "--value-warmup", "-1"]) == 2
-    assert main(["--env", "Puba-Reach-v6", "--config", str(cfg), "--freeze-obs-stats",
+    assert main(["--env", "Puba-Reach-v0", "--config", str(cfg), "--freeze-obs-stats",
                  "--out", str(out / "bad")]) == 2  # nothing to keep without --resume
     assert not (out / "bad").exists()
     # The observation statistics stayed those of the checkpoint.

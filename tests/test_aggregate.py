@@ -13,7 +13,7 @@ def tiny_policies(tmp_path_factory, tiny_model):
     from puba_agents.train import train
     root = tmp_path_factory.mktemp("pol")
     out = {}
-    for env_id in ("Puba-Reach-v6", "Puba-Track-v6"):
+    for env_id in ("Puba-Reach-v0", "Puba-Track-v0"):
         res = train(env_id, timesteps=1024, n_envs=16, model_path=tiny_model,
                     out=root / env_id, eval_freq=10**9, eval_episodes=4, progress=False,
                     env_overrides={"random_push": None})
@@ -22,17 +22,17 @@ def tiny_policies(tmp_path_factory, tiny_model):
 
 
 def test_replay_on_the_same_backend_is_exact(tiny_model):
-    closed = run("Puba-Track-v6", OUTorque(0.6, 1), 6, seed=3, model_path=tiny_model)
-    again = run("Puba-Track-v6", Replay(closed.actions), 6, seed=3, model_path=tiny_model)
+    closed = run("Puba-Track-v0", OUTorque(0.6, 1), 6, seed=3, model_path=tiny_model)
+    again = run("Puba-Track-v0", Replay(closed.actions), 6, seed=3, model_path=tiny_model)
     assert mean_distance(closed, again) == 0.0
-    mj = run("Puba-Track-v6", Replay(closed.actions), 6, seed=3, dynamics="mujoco")
+    mj = run("Puba-Track-v0", Replay(closed.actions), 6, seed=3, dynamics="mujoco")
     np.testing.assert_allclose(mj.keypoints[:, 0], closed.keypoints[:, 0], atol=1e-4)  # same start
     assert mean_distance(closed, mj) > 0.0
 
 
 def test_mujoco_rollouts_record_states_that_replay(agent):
     from puba_env.simulation import Simulator
-    r = run("Puba-Reach-v6", BangBang(2), 4, dynamics="mujoco", pool_split="train")
+    r = run("Puba-Reach-v0", BangBang(2), 4, dynamics="mujoco", pool_split="train")
     nq, _ = Simulator(agent).step(r.qpos[:, :-1].reshape(-1, 14), r.qvel[:, :-1].reshape(-1, 14),
                                   r.torque.reshape(-1, 14))
     np.testing.assert_allclose(nq, r.qpos[:, 1:].reshape(-1, 14), atol=1e-9)
@@ -44,8 +44,8 @@ def test_pushes_let_go_are_collected_with_the_torques_that_moved_the_body(agent,
     import puba_agents
     from puba_agents.aggregate import collect
     from puba_env.simulation import Simulator
-    policy = puba_agents.pretrained("Puba-Reach-v6")
-    eps = collect("Puba-Reach-v6", policy, tiny_model, 8, seed=1, noise=0.1,
+    policy = puba_agents.pretrained("Puba-Reach-v0")
+    eps = collect("Puba-Reach-v0", policy, tiny_model, 8, seed=1, noise=0.1,
                   release_share=0.5)
     long = [e for e in eps if e.qpos.shape[0] == 151]
     assert len(eps) == 8 and len(long) == 4
@@ -61,7 +61,7 @@ def test_pushes_let_go_are_collected_with_the_torques_that_moved_the_body(agent,
 
 def test_rest_starts_begin_still_and_half_of_reachs_hold(tiny_model):
     from puba_agents.baselines import ZeroTorque
-    r = run("Puba-Reach-v6", ZeroTorque(), 6, seed=3, dynamics="mujoco", pool_split="train",
+    r = run("Puba-Reach-v0", ZeroTorque(), 6, seed=3, dynamics="mujoco", pool_split="train",
             rest_share=0.5)
     moving = np.abs(r.qvel[:, 0]).max(axis=1)
     assert np.all(moving[:3] == 0) and np.all(moving[3:] > 0)
@@ -69,10 +69,10 @@ def test_rest_starts_begin_still_and_half_of_reachs_hold(tiny_model):
     held = np.abs(wrists - r.targets[:, 0]).max(axis=(1, 2))
     assert held[1] == 0 and held[0] > 1 and held[2] > 1
     # A rest start is the same pose as the drawn start, only still.
-    drawn = run("Puba-Reach-v6", ZeroTorque(), 6, seed=3, dynamics="mujoco", pool_split="train")
+    drawn = run("Puba-Reach-v0", ZeroTorque(), 6, seed=3, dynamics="mujoco", pool_split="train")
     np.testing.assert_allclose(r.qpos[:, 0], drawn.qpos[:, 0], atol=1e-9)
     with pytest.raises(ValueError, match="rest_share"):
-        run("Puba-Reach-v6", ZeroTorque(), 2, model_path=tiny_model, rest_share=1.5)
+        run("Puba-Reach-v0", ZeroTorque(), 2, model_path=tiny_model, rest_share=1.5)
 
 
 def test_raised_targets_reach_overhead_from_the_same_starts(tiny_model):
@@ -80,8 +80,8 @@ def test_raised_targets_reach_overhead_from_the_same_starts(tiny_model):
     from puba_agents.gap import raised_targets
     from puba_env.skeleton import KEYPOINT_INDEX
     kw = dict(episodes=10, seed=5, dynamics="mujoco", pool_split="train")
-    r = run("Puba-Reach-v6", ZeroTorque(), raised_share=0.5, **kw)
-    drawn = run("Puba-Reach-v6", ZeroTorque(), **kw)
+    r = run("Puba-Reach-v0", ZeroTorque(), raised_share=0.5, **kw)
+    drawn = run("Puba-Reach-v0", ZeroTorque(), **kw)
     shoulders = r.keypoints[:, 0, [KEYPOINT_INDEX["r_shoulder"], KEYPOINT_INDEX["l_shoulder"]], 1]
     up = (r.targets[:, 0, :, 1] < shoulders - 40).any(axis=1)
     assert up[5:].all()
@@ -94,16 +94,16 @@ def test_raised_targets_reach_overhead_from_the_same_starts(tiny_model):
     start[[KEYPOINT_INDEX["r_shoulder"], KEYPOINT_INDEX["l_shoulder"]], 1] = 100.0
     assert raised_targets(pool, start).tolist() == [True, False]
     # Shares that round up together leave the rest episodes at rest.
-    both = run("Puba-Reach-v6", ZeroTorque(), episodes=3, seed=5, dynamics="mujoco",
+    both = run("Puba-Reach-v0", ZeroTorque(), episodes=3, seed=5, dynamics="mujoco",
                pool_split="train", rest_share=0.5, raised_share=0.5)
     assert np.all(both.qvel[:2, 0] == 0) and np.abs(both.qvel[2, 0]).max() > 0
     sh = both.keypoints[2, 0, [KEYPOINT_INDEX["r_shoulder"], KEYPOINT_INDEX["l_shoulder"]], 1]
     assert (both.targets[2, 0, :, 1] < sh - 40).any()
     for bad in (dict(raised_share=1.5), dict(raised_share=0.6, rest_share=0.6)):
         with pytest.raises(ValueError, match="share"):
-            run("Puba-Reach-v6", ZeroTorque(), 2, model_path=tiny_model, **bad)
+            run("Puba-Reach-v0", ZeroTorque(), 2, model_path=tiny_model, **bad)
     with pytest.raises(ValueError, match="Reach"):
-        run("Puba-Track-v6", ZeroTorque(), 2, model_path=tiny_model, raised_share=0.5)
+        run("Puba-Track-v0", ZeroTorque(), 2, model_path=tiny_model, raised_share=0.5)
 
 
 def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies, capsys):
@@ -114,8 +114,8 @@ def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies, capsys):
     generate(data, GenerateConfig(frames=1000, frames_per_shard=1000, seed=1), progress=False,
              log=lambda s: None)
     args = ["--data", str(data), "--out", str(tmp_path / "agg"), "--rounds", "1",
-            "--model", str(tiny_model), "--reach", str(tiny_policies["Puba-Reach-v6"]),
-            "--track", str(tiny_policies["Puba-Track-v6"]), "--episodes", "6",
+            "--model", str(tiny_model), "--reach", str(tiny_policies["Puba-Reach-v0"]),
+            "--track", str(tiny_policies["Puba-Track-v0"]), "--episodes", "6",
             "--dyn-minutes", "0.02", "--policy-steps", "512", "--report-episodes", "3",
             "--rest-share", "0.5"]
     assert main(args) == 0
@@ -127,7 +127,7 @@ def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies, capsys):
     assert pol.sum() == 2 * 6 * 51
     assert (~pol).sum() == len(load_dataset(data))
     rep = json.loads((r1 / "report.done.json").read_text())
-    assert set(rep["policies"]) == {"Puba-Reach-v6", "Puba-Track-v6"}
+    assert set(rep["policies"]) == {"Puba-Reach-v0", "Puba-Track-v0"}
     # Held-out errors of the round's model on the base data, per setup that has test windows.
     assert set(rep["heldout"]) <= {"synthetic", "mocap", "idle"}
     assert all(np.isfinite(v) and v > 0 for v in rep["heldout"].values())
@@ -194,8 +194,8 @@ def test_a_refit_keeps_a_hold_models_inputs_and_still_windows(tmp_path, tiny_mod
     generate(data, GenerateConfig(frames=1000, frames_per_shard=1000, seed=1), progress=False,
              log=lambda s: None)
     assert main(["--data", str(data), "--out", str(tmp_path / "agg"), "--rounds", "1",
-                 "--model", str(hold), "--reach", str(tiny_policies["Puba-Reach-v6"]),
-                 "--track", str(tiny_policies["Puba-Track-v6"]), "--episodes", "4",
+                 "--model", str(hold), "--reach", str(tiny_policies["Puba-Reach-v0"]),
+                 "--track", str(tiny_policies["Puba-Track-v0"]), "--episodes", "4",
                  "--dyn-minutes", "0.02", "--policy-steps", "0",
                  "--report-episodes", "2"]) == 0
     refit = load_checkpoint(tmp_path / "agg" / "round_1" / "dyn" / "best.pt")
@@ -213,8 +213,8 @@ def test_a_round_on_a_joint_space_model_fine_tunes_it_on_rollouts(tmp_path, tiny
     generate(data, GenerateConfig(frames=1000, frames_per_shard=1000, seed=1), progress=False,
              log=lambda s: None)
     args = ["--data", str(data), "--out", str(tmp_path / "agg"), "--rounds", "1",
-            "--model", str(tiny_joint_model), "--reach", str(tiny_policies["Puba-Reach-v6"]),
-            "--track", str(tiny_policies["Puba-Track-v6"]), "--episodes", "6",
+            "--model", str(tiny_joint_model), "--reach", str(tiny_policies["Puba-Reach-v0"]),
+            "--track", str(tiny_policies["Puba-Track-v0"]), "--episodes", "6",
             "--policy-steps", "0", "--report-episodes", "3", "--joint-epochs", "1",
             "--joint-rollout", "4", "--dyn-lr", "2e-4"]
     assert main(args) == 0

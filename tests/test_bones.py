@@ -82,9 +82,9 @@ def test_bad_limits_file_is_refused(tmp_path):
 def test_learned_env_never_grows_bones_past_the_limits(tiny_model):
     from puba_agents.gap import BangBang, run, bone_violation_rate
     limits = load_bone_limits()
-    on = run("Puba-Track-v6", BangBang(0), 16, model_path=tiny_model)
+    on = run("Puba-Track-v0", BangBang(0), 16, model_path=tiny_model)
     assert np.all(bone_lengths(on.keypoints[:, 1:]) <= limits + 1e-6)
-    off = run("Puba-Track-v6", BangBang(0), 16, model_path=tiny_model, bone_limits=False)
+    off = run("Puba-Track-v0", BangBang(0), 16, model_path=tiny_model, bone_limits=False)
     # The tiny model does stretch bones: the projection is what keeps them in.
     assert bone_violation_rate(off, limits, factor=1.0) > 0
     assert on.bone_projections > 0

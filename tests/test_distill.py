@@ -16,7 +16,7 @@ def test_teacher_reaches_on_physics(plan):
     teacher = Teacher("reach", reach_plan=plan)
     # (the per-step teacher solves an IK every step: fewer episodes keep the test short)
     n = 8 if plan == "once" else 4
-    scores = _task_scores(run("Puba-Reach-v6", teacher, n, seed=10_000, dynamics="mujoco"))
+    scores = _task_scores(run("Puba-Reach-v0", teacher, n, seed=10_000, dynamics="mujoco"))
     teacher.close()
     # 98 % (step) and 97 % (once) of 64 test episodes, final wrist error 2 px; zero torque
     # succeeds in few.
@@ -28,7 +28,7 @@ def test_teacher_reaches_on_physics(plan):
 
 def test_teacher_tracks_on_physics():
     teacher = Teacher("track")
-    tracked = _task_scores(run("Puba-Track-v6", teacher, 3, seed=10_000, dynamics="mujoco"))
+    tracked = _task_scores(run("Puba-Track-v0", teacher, 3, seed=10_000, dynamics="mujoco"))
     teacher.close()
     # 2.1 px on 64 test episodes; zero torque is at about 29 px.
     assert tracked["wrist_l2"] < 5.0
@@ -37,13 +37,13 @@ def test_teacher_tracks_on_physics():
 def test_teacher_needs_the_joint_state():
     teacher = Teacher("track")
     with pytest.raises(ValueError, match="mujoco"):
-        run("Puba-Track-v6", teacher, 2, seed=0, dynamics="learned")
+        run("Puba-Track-v0", teacher, 2, seed=0, dynamics="learned")
     teacher.close()
 
 
 def test_dagger_student_is_a_resumable_policy(tmp_path):
     out = tmp_path / "reach"
-    recs = distill("Puba-Reach-v6", out, iterations=2, episodes=4, epochs=2, eval_episodes=2,
+    recs = distill("Puba-Reach-v0", out, iterations=2, episodes=4, epochs=2, eval_episodes=2,
                    log=lambda m: None)
     assert [r["iteration"] for r in recs] == [0, 1]
     assert recs[0]["beta"] == 1.0 and recs[1]["beta"] == 0.5
@@ -56,16 +56,16 @@ def test_dagger_student_is_a_resumable_policy(tmp_path):
     sizes = [np.load(out / f"iter_{k}.npz")["obs"].shape[0] for k in range(2)]
     assert recs[1]["samples"] == sum(sizes)
     summary = json.loads((out / "train_summary.json").read_text())
-    assert summary["env_id"] == "Puba-Reach-v6" and len(summary["iterations"]) == 2
+    assert summary["env_id"] == "Puba-Reach-v0" and len(summary["iterations"]) == 2
     for name in ("model.zip", "vecnormalize.pkl", "policy.pt", "obs_stats.npz"):
         assert (out / name).exists(), name
     assert not list(out.glob(".*tmp*"))
-    pol = load_policy(str(out), "Puba-Reach-v6")
+    pol = load_policy(str(out), "Puba-Reach-v0")
     a, _ = pol.predict(obs[:3])
     assert a.shape == (3, 14) and np.all(np.isfinite(a))
     # A rerun with more iterations keeps the finished ones and goes on from their student.
     before = (out / "iter_0.npz").stat().st_mtime_ns
-    recs2 = distill("Puba-Reach-v6", out, iterations=3, episodes=4, epochs=1,
+    recs2 = distill("Puba-Reach-v0", out, iterations=3, episodes=4, epochs=1,
                     eval_episodes=2, log=lambda m: None)
     assert (out / "iter_0.npz").stat().st_mtime_ns == before
     assert recs2[:2] == [json.loads((out / f"iter_{k}.done.json").read_text())
@@ -74,15 +74,15 @@ def test_dagger_student_is_a_resumable_policy(tmp_path):
 
 
 def test_cli_refuses_bad_arguments(capsys, tmp_path):
-    assert main(["--env", "Puba-Track-v6", "--out", str(tmp_path), "--iterations", "0"]) == 2
+    assert main(["--env", "Puba-Track-v0", "--out", str(tmp_path), "--iterations", "0"]) == 2
     assert "--iterations" in capsys.readouterr().err
-    assert main(["--env", "Puba-Track-v6", "--out", str(tmp_path), "--noise", "nan"]) == 2
+    assert main(["--env", "Puba-Track-v0", "--out", str(tmp_path), "--noise", "nan"]) == 2
     assert "--noise" in capsys.readouterr().err
-    assert main(["--env", "Puba-Reach-v6", "--out", str(tmp_path), "--net-arch", "256,x"]) == 2
+    assert main(["--env", "Puba-Reach-v0", "--out", str(tmp_path), "--net-arch", "256,x"]) == 2
     assert "--net-arch" in capsys.readouterr().err
-    assert main(["--env", "Puba-Reach-v6", "--out", str(tmp_path), "--rest-share", "1.5"]) == 2
+    assert main(["--env", "Puba-Reach-v0", "--out", str(tmp_path), "--rest-share", "1.5"]) == 2
     assert "--rest-share" in capsys.readouterr().err
-    assert main(["--env", "Puba-Reach-v6", "--out", str(tmp_path), "--raised-share", "-1"]) == 2
+    assert main(["--env", "Puba-Reach-v0", "--out", str(tmp_path), "--raised-share", "-1"]) == 2
     assert "--raised-share" in capsys.readouterr().err
 
 
@@ -99,7 +99,7 @@ def test_cli_rollouts_take_env_arguments(tmp_path, capsys, monkeypatch):
         return real_run(*args, **kwargs)
 
     monkeypatch.setattr(gap, "run", recording_run)
-    common = ["--env", "Puba-Reach-v6", "--iterations", "1", "--episodes", "2", "--epochs", "1",
+    common = ["--env", "Puba-Reach-v0", "--iterations", "1", "--episodes", "2", "--epochs", "1",
               "--eval-episodes", "2"]
     push = ("random_push={prob: 1.0, magnitude: [300, 300], duration: [10, 10], "
             "start: [5, 5], joints: [waist_lateral]}")
@@ -130,7 +130,7 @@ def test_members_side_by_side_are_one_policy_that_acts_as_their_mean():
     import torch
     from puba_agents.distill import Members, fit_student, new_student
     from puba_agents.policy import NormalizedPolicy
-    model, venv = new_student("Puba-Reach-v6", None, [16, 16], members=3)
+    model, venv = new_student("Puba-Reach-v0", None, [16, 16], members=3)
     policy = model.policy
     assert [m.out_features for m in policy.mlp_extractor.policy_net
             if isinstance(m, torch.nn.Linear)] == [48, 48]
@@ -160,17 +160,17 @@ def test_labels_copied_from_another_run_are_refitted(tmp_path):
     --members) gets a student fitted to all of them, and a policy that loads."""
     import shutil
     src, dst = tmp_path / "src", tmp_path / "dst"
-    distill("Puba-Reach-v6", src, iterations=1, episodes=3, epochs=1, eval_episodes=2,
+    distill("Puba-Reach-v0", src, iterations=1, episodes=3, epochs=1, eval_episodes=2,
             log=lambda m: None)
     dst.mkdir()
     for f in src.glob("iter_*"):
         shutil.copy(f, dst / f.name)
     logs: list[str] = []
-    recs = distill("Puba-Reach-v6", dst, iterations=1, episodes=3, epochs=1, eval_episodes=2,
+    recs = distill("Puba-Reach-v0", dst, iterations=1, episodes=3, epochs=1, eval_episodes=2,
                    members=2, log=logs.append)
     assert any("refitted" in m for m in logs) and recs[0]["refit"]
     assert json.loads((dst / "train_summary.json").read_text())["members"] == 2
-    pol = load_policy(str(dst), "Puba-Reach-v6")
+    pol = load_policy(str(dst), "Puba-Reach-v0")
     with np.load(dst / "iter_0.npz") as z:
         assert pol.predict(z["obs"][:2])[0].shape == (2, 14)
-    assert main(["--env", "Puba-Reach-v6", "--out", str(tmp_path / "x"), "--members", "0"]) == 2
+    assert main(["--env", "Puba-Reach-v0", "--out", str(tmp_path / "x"), "--members", "0"]) == 2

@@ -81,7 +81,7 @@ def test_trained_hold_model_routes_agree_and_envs_feed_it(hold_model, agent):
         np.testing.assert_allclose(m.rollout(x0, dx0, a, q, qd)[0], ref.numpy(), atol=1e-8)
         with pytest.raises(ValueError, match="holds the start pose"):
             m.initial_hidden(x0, dx0)
-    env = gym.make("Puba-Reach-v6", model_path=str(path))
+    env = gym.make("Puba-Reach-v0", model_path=str(path))
     core = env.unwrapped.core
     assert core.backend.reads_pose
     env.reset(seed=0)  # a pool start: its own pose
@@ -200,7 +200,7 @@ def test_a_hold_model_trained_with_pose_dropout_starts_from_keypoints_alone(hold
         assert m.reads_pose and not m.needs_pose
         np.testing.assert_allclose(m.rollout(x0, dx0, a, qn, qd)[0], ref, atol=1e-8)
         np.testing.assert_allclose(m.rollout(x0, dx0, a)[0], ref2d, atol=1e-8)
-    env = gym.make("Puba-Reach-v6", model_path=str(path))
+    env = gym.make("Puba-Reach-v0", model_path=str(path))
     core = env.unwrapped.core
     env.reset(seed=1, options={"keypoints": env.reset(seed=0)[1]["keypoints"]})
     assert core.backend._ik is None  # keypoints only: nothing lifted, no holding torque

@@ -105,7 +105,7 @@ def test_trained_pose_model_routes_agree_and_demand_the_pose(pose_model):
 
 def test_envs_give_a_pose_model_the_start_pool_or_lifted_pose(pose_model):
     import puba_env  # noqa: F401
-    env = gym.make("Puba-Reach-v6", model_path=str(pose_model))
+    env = gym.make("Puba-Reach-v0", model_path=str(pose_model))
     core = env.unwrapped.core
     backend = core.backend
     env.reset(seed=0)
@@ -183,7 +183,7 @@ def test_pose_dropout_training_and_numpy_routes(pose_model, tmp_path):
         np.testing.assert_allclose(m.rollout(x0, dx0, a, q, qd)[0], ref.numpy(), atol=1e-8)
         np.testing.assert_allclose(m.rollout(x0, dx0, a)[0], ref2d.numpy(), atol=1e-8)
     # The envs start it from keypoints alone: the 2D start, no IK guess.
-    env = gym.make("Puba-Reach-v6", model_path=str(path))
+    env = gym.make("Puba-Reach-v0", model_path=str(path))
     core = env.unwrapped.core
     env.reset(seed=0)
     x = core.x[:1].copy()

@@ -26,7 +26,7 @@ def kw(tiny_model):
 ])
 def test_constructor_argument_is_checked(arg, value, kw):
     with pytest.raises(BAD, match=arg):
-        gym.make("Puba-Reach-v6", **kw, **{arg: value})
+        gym.make("Puba-Reach-v0", **kw, **{arg: value})
 
 
 @pytest.mark.parametrize("spec, match", [
@@ -37,7 +37,7 @@ def test_constructor_argument_is_checked(arg, value, kw):
 ])
 def test_random_push_is_checked(spec, match, kw):
     with pytest.raises(BAD, match=match):
-        gym.make("Puba-Track-v6", **kw, random_push=spec)
+        gym.make("Puba-Track-v0", **kw, random_push=spec)
 
 
 @pytest.mark.parametrize("pushes, match", [
@@ -53,11 +53,11 @@ def test_random_push_is_checked(spec, match, kw):
 ])
 def test_pushes_are_checked(pushes, match, kw):
     with pytest.raises(BAD, match=match):
-        gym.make("Puba-Reach-v6", **kw, pushes=pushes)
+        gym.make("Puba-Reach-v0", **kw, pushes=pushes)
 
 
 def test_reset_options_are_checked(kw):
-    env = gym.make("Puba-Reach-v6", **kw)
+    env = gym.make("Puba-Reach-v0", **kw)
     _, info = env.reset(seed=0)
     kp = info["keypoints"].astype(np.float64)
     cases = [
@@ -95,11 +95,11 @@ def test_reset_options_are_checked(kw):
         env.reset(options={"keypoints": kp, "targets": [[1e6, 0.0], [0.0, 0.0]]})
     np.testing.assert_array_equal(env.unwrapped.core.x, before)
     with pytest.raises(BAD, match="has not been reset yet"):
-        gym.make("Puba-Reach-v6", **kw).reset(options={"continue": True})
+        gym.make("Puba-Reach-v0", **kw).reset(options={"continue": True})
 
 
 def test_track_targets_are_checked(kw):
-    env = gym.make("Puba-Track-v6", **kw)
+    env = gym.make("Puba-Track-v0", **kw)
     _, info = env.reset(seed=0)
     path = np.repeat(info["targets"][None].astype(np.float64), 51, axis=0)
     env.reset(options={"targets": path})
@@ -111,7 +111,7 @@ def test_track_targets_are_checked(kw):
 
 
 def test_vector_reset_mask_and_seeds_are_checked(kw):
-    venv = gym.make_vec("Puba-Reach-v6", num_envs=6, vectorization_mode="vector_entry_point",
+    venv = gym.make_vec("Puba-Reach-v0", num_envs=6, vectorization_mode="vector_entry_point",
                         **kw)
     venv.reset(seed=0)
     with pytest.raises(TypeError, match="reset_mask"):
@@ -131,7 +131,7 @@ def test_vector_reset_mask_and_seeds_are_checked(kw):
 
 
 def test_sb3_step_before_reset_is_refused(kw):
-    venv = PubaSB3VecEnv("Puba-Reach-v6", num_envs=2, **kw)
+    venv = PubaSB3VecEnv("Puba-Reach-v0", num_envs=2, **kw)
     with pytest.raises(RuntimeError, match="reset"):
         venv.step(np.zeros((2, 14), np.float32))
     venv.reset()
@@ -142,11 +142,11 @@ def test_sb3_step_before_reset_is_refused(kw):
 def test_horizon_and_max_episode_steps_must_agree(make, kw):
     with pytest.raises(ValueError, match="horizon=60 differs from max_episode_steps=120"):
         if make == "vector":
-            gym.make_vec("Puba-Track-v6", num_envs=2, vectorization_mode="vector_entry_point",
+            gym.make_vec("Puba-Track-v0", num_envs=2, vectorization_mode="vector_entry_point",
                          max_episode_steps=120, horizon=60, **kw)
         else:
-            PubaSB3VecEnv("Puba-Track-v6", num_envs=2, max_episode_steps=120, horizon=60, **kw)
-    venv = PubaSB3VecEnv("Puba-Track-v6", num_envs=2, max_episode_steps=120, **kw)
+            PubaSB3VecEnv("Puba-Track-v0", num_envs=2, max_episode_steps=120, horizon=60, **kw)
+    venv = PubaSB3VecEnv("Puba-Track-v0", num_envs=2, max_episode_steps=120, **kw)
     assert venv.core.config.horizon == 120
 
 
@@ -155,8 +155,8 @@ def test_long_episodes_keep_moving_targets_and_ending_pushes(kw):
     ends after step 50 ends, and a vector env of the same length sees the same targets."""
     push = {"joint": "waist_lateral", "torque": -2.0, "start": 45, "end": 60}
     args = dict(pushes=[push], fall_threshold_px=250.0, **kw)  # the toy model must not fall
-    env = gym.make("Puba-Track-v6", max_episode_steps=120, **args)
-    venv = gym.make_vec("Puba-Track-v6", num_envs=1, vectorization_mode="vector_entry_point",
+    env = gym.make("Puba-Track-v0", max_episode_steps=120, **args)
+    venv = gym.make_vec("Puba-Track-v0", num_envs=1, vectorization_mode="vector_entry_point",
                         max_episode_steps=120, **args)
     _, info = env.reset(seed=3)
     venv.reset(seed=3)
@@ -179,7 +179,7 @@ def test_long_episodes_keep_moving_targets_and_ending_pushes(kw):
     assert active.min() == 45 and active.max() == 59  # steps 45 .. 59, then it ends
 
 
-@pytest.mark.parametrize("env_id", ["Puba-Reach-v6", "Puba-Track-v6"])
+@pytest.mark.parametrize("env_id", ["Puba-Reach-v0", "Puba-Track-v0"])
 @pytest.mark.parametrize("dynamics", ["learned", "mujoco"])
 def test_observations_stay_inside_finite_bounds(env_id, dynamics, kw):
     """Bang-bang torques, pushes and start poses at the image edge: every observation is
@@ -216,7 +216,7 @@ def test_autoreset_modes(kw):
     """same_step resets in the step that ends an episode and hands over its last observation;
     disabled leaves resets to the caller; NEXT_STEP stays the default."""
     from gymnasium.vector import AutoresetMode
-    make = lambda mode: gym.make_vec("Puba-Reach-v6", num_envs=3, max_episode_steps=5,  # noqa
+    make = lambda mode: gym.make_vec("Puba-Reach-v0", num_envs=3, max_episode_steps=5,  # noqa
                                      vectorization_mode="vector_entry_point",
                                      autoreset_mode=mode, **kw)
     assert make("next_step").autoreset_mode == AutoresetMode.NEXT_STEP
@@ -243,7 +243,7 @@ def test_autoreset_modes(kw):
 
 
 def test_single_env_info_values_are_numpy(kw):
-    env = gym.make("Puba-Reach-v6", **kw)
+    env = gym.make("Puba-Reach-v0", **kw)
     _, info = env.reset(seed=0)
     _, _, _, _, info2 = env.step(np.zeros(14, np.float32))
     for i in (info, info2):
@@ -256,7 +256,7 @@ def test_a_start_in_motion_moves_on(dynamics, tiny_model):
     """reset(options={"keypoints", "offsets"}) starts a body that is moving: on MuJoCo the
     first zero-torque step goes on by about the given offsets; at rest it barely moves."""
     kw = {"model_path": str(tiny_model)} if dynamics == "learned" else {}
-    env = gym.make("Puba-Reach-v6", dynamics=dynamics, **kw)
+    env = gym.make("Puba-Reach-v0", dynamics=dynamics, **kw)
     part = env.unwrapped.core.part
     speed = np.abs(part.dx).max(axis=(1, 2))
     k = int(np.argsort(speed)[int(0.95 * len(speed))])  # a brisk state of the pool
@@ -278,7 +278,7 @@ def test_a_start_in_motion_moves_on(dynamics, tiny_model):
 def test_a_start_given_as_a_3d_pose(dynamics):
     """reset(options={"qpos", "qvel"}) starts from that body pose: the keypoints are its
     projection, and joint velocities set the start's offsets."""
-    env = gym.make("Puba-Reach-v6", dynamics=dynamics)
+    env = gym.make("Puba-Reach-v0", dynamics=dynamics)
     agent = env.unwrapped.core.agent
     q = agent.rest_qpos().copy()
     q[agent.dof_index("r_shoulder_flex")] = 0.8
@@ -297,8 +297,8 @@ def test_a_start_given_as_a_3d_pose(dynamics):
 def test_a_reset_from_body_state_goes_on_as_if_uninterrupted():
     """On MuJoCo, `body_state` handed back to reset continues the motion exactly (what the
     animator's re-plans do)."""
-    a = gym.make("Puba-Reach-v6", dynamics="mujoco", passive=True)
-    b = gym.make("Puba-Reach-v6", dynamics="mujoco", passive=True)
+    a = gym.make("Puba-Reach-v0", dynamics="mujoco", passive=True)
+    b = gym.make("Puba-Reach-v0", dynamics="mujoco", passive=True)
     a.reset(seed=3)
     b.reset(seed=3)
     zero = np.zeros(14, np.float32)
@@ -323,9 +323,9 @@ def test_episodes_chained_by_continue_are_one_motion(dynamics):
     state, MuJoCo's bodies): four chained 25-step episodes of a policy are its one 100-step
     episode, step for step, while the targets and the step count start anew."""
     import puba_agents
-    policy = puba_agents.pretrained("Puba-Reach-v6")
-    long = gym.make("Puba-Reach-v6", dynamics=dynamics, horizon=100, max_episode_steps=100)
-    short = gym.make("Puba-Reach-v6", dynamics=dynamics, horizon=25, max_episode_steps=25)
+    policy = puba_agents.pretrained("Puba-Reach-v0")
+    long = gym.make("Puba-Reach-v0", dynamics=dynamics, horizon=100, max_episode_steps=100)
+    short = gym.make("Puba-Reach-v0", dynamics=dynamics, horizon=25, max_episode_steps=25)
     obs_l, _ = long.reset(seed=5)
     obs_s, info = short.reset(seed=5)
     targets = info["targets"].astype(np.float64)
@@ -348,7 +348,7 @@ def test_mujoco_says_when_the_body_cannot_take_the_start_keypoints():
     """MuJoCo's body starts from the nearest pose it can take; keypoints it cannot take (here
     the whole body 10 px off its fixed pelvis) are not met silently."""
     import warnings
-    env = gym.make("Puba-Reach-v6", dynamics="mujoco")
+    env = gym.make("Puba-Reach-v0", dynamics="mujoco")
     _, info = env.reset(seed=0)
     kp = info["keypoints"].astype(np.float64)
     with warnings.catch_warnings():

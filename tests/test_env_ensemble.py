@@ -19,7 +19,7 @@ def two_models(tiny_model):
 
 
 def _vec(model_path, n=8):
-    return gym.make_vec("Puba-Reach-v6", num_envs=n, vectorization_mode="vector_entry_point",
+    return gym.make_vec("Puba-Reach-v0", num_envs=n, vectorization_mode="vector_entry_point",
                         model_path=model_path)
 
 
@@ -46,8 +46,8 @@ def test_each_env_moves_as_its_own_model_would(two_models):
 
 
 def test_seeds_give_the_same_episodes_as_one_model_and_draw_every_member(two_models):
-    one = gym.make("Puba-Reach-v6")
-    ens = gym.make("Puba-Reach-v6", model_path=two_models)
+    one = gym.make("Puba-Reach-v0")
+    ens = gym.make("Puba-Reach-v0", model_path=two_models)
     members = []
     for seed in range(30):
         o1, i1 = one.reset(seed=seed)
@@ -62,7 +62,7 @@ def test_seeds_give_the_same_episodes_as_one_model_and_draw_every_member(two_mod
 
 
 def test_continue_keeps_the_model_of_the_motion(two_models):
-    env = gym.make("Puba-Reach-v6", model_path=two_models).unwrapped
+    env = gym.make("Puba-Reach-v0", model_path=two_models).unwrapped
     drawn = set()
     env.reset(seed=0)
     for _ in range(20):
@@ -76,7 +76,7 @@ def test_continue_keeps_the_model_of_the_motion(two_models):
 
 
 def test_pickled_ensemble_env_goes_on_alike(two_models):
-    env = gym.make("Puba-Reach-v6", model_path=two_models).unwrapped
+    env = gym.make("Puba-Reach-v0", model_path=two_models).unwrapped
     env.reset(seed=4)
     a = np.full(14, 0.4, np.float32)
     for _ in range(7):
@@ -110,39 +110,39 @@ def test_bone_projection_and_counts_cover_every_member(two_models):
 ])
 def test_bad_model_lists_are_refused(bad, err):
     with pytest.raises((TypeError, ValueError), match=err):
-        gym.make("Puba-Reach-v6", model_path=bad)
+        gym.make("Puba-Reach-v0", model_path=bad)
 
 
 def test_one_file_in_a_list_is_that_model(tiny_model):
-    env = gym.make("Puba-Reach-v6", model_path=[str(tiny_model)]).unwrapped
+    env = gym.make("Puba-Reach-v0", model_path=[str(tiny_model)]).unwrapped
     assert type(env.core.backend).__name__ == "LearnedBackend"
 
 
 def test_a_missing_member_file_is_named(two_models, tmp_path):
     from puba_env.dynamics.integrity import CheckpointError
     with pytest.raises(CheckpointError, match="nope.pt does not exist"):
-        gym.make("Puba-Reach-v6", model_path=[two_models[0], str(tmp_path / "nope.pt")])
+        gym.make("Puba-Reach-v0", model_path=[two_models[0], str(tmp_path / "nope.pt")])
 
 
 def test_mujoco_refuses_an_ensemble(two_models):
     with pytest.raises(ValueError, match="model_path is for dynamics='learned'"):
-        gym.make("Puba-Reach-v6", dynamics="mujoco", model_path=two_models)
+        gym.make("Puba-Reach-v0", dynamics="mujoco", model_path=two_models)
 
 
 def test_puba_train_on_an_ensemble_records_every_member(two_models, tmp_path):
     from puba_agents.train import main
     from tests.test_agents_train_eval import TINY
     cfg = tmp_path / "tiny.yml"
-    cfg.write_text(yaml.safe_dump({"Puba-Reach-v6": {**TINY, "n_timesteps": 512}}))
+    cfg.write_text(yaml.safe_dump({"Puba-Reach-v0": {**TINY, "n_timesteps": 512}}))
     out = tmp_path / "run"
-    assert main(["--env", "Puba-Reach-v6", "--config", str(cfg), "--out", str(out),
+    assert main(["--env", "Puba-Reach-v0", "--config", str(cfg), "--out", str(out),
                  "--model-path", *two_models, "--eval-freq", "512", "--eval-episodes", "4",
                  "--no-progress"]) == 0
     summary = json.loads((out / "train_summary.json").read_text())
     assert summary["env_kwargs"]["model_path"] == two_models
     digests = summary["dynamics_sha256_16"]
     assert len(digests) == 2 and all(len(d) == 16 for d in digests) and digests[0] != digests[1]
-    assert yaml.safe_load((out / "config.yml").read_text())["Puba-Reach-v6"]["env_kwargs"][
+    assert yaml.safe_load((out / "config.yml").read_text())["Puba-Reach-v0"]["env_kwargs"][
         "model_path"] == two_models
 
 
@@ -150,9 +150,9 @@ def test_evaluation_episodes_run_on_the_member_their_seed_draws(two_models):
     """model_gap and puba-eval run seeded episodes through the core: on an ensemble each
     episode is the one-model episode of the member its seed drew."""
     from puba_agents.gap import BangBang, run
-    ens = run("Puba-Track-v6", BangBang(3), 12, seed=40, model_path=two_models)
-    singles = [run("Puba-Track-v6", BangBang(3), 12, seed=40, model_path=p) for p in two_models]
-    env = gym.make("Puba-Track-v6", model_path=two_models)
+    ens = run("Puba-Track-v0", BangBang(3), 12, seed=40, model_path=two_models)
+    singles = [run("Puba-Track-v0", BangBang(3), 12, seed=40, model_path=p) for p in two_models]
+    env = gym.make("Puba-Track-v0", model_path=two_models)
     members = [int((env.reset(seed=40 + i), env.unwrapped.core.backend.member[0])[1])
                for i in range(12)]
     assert set(members) == {0, 1}
@@ -162,20 +162,20 @@ def test_evaluation_episodes_run_on_the_member_their_seed_draws(two_models):
 
 def test_puba_eval_takes_several_model_files(two_models, tmp_path):
     from puba_agents.evaluate import main
-    assert main(["--env", "Puba-Reach-v6", "--policy", "pretrained", "--model-path",
+    assert main(["--env", "Puba-Reach-v0", "--policy", "pretrained", "--model-path",
                  *two_models, "--methods", "zero", "--episodes", "4", "--out",
                  str(tmp_path)]) == 0
-    data = json.loads((tmp_path / "eval_Puba-Reach-v6_learned.json").read_text())
+    data = json.loads((tmp_path / "eval_Puba-Reach-v0_learned.json").read_text())
     assert np.isfinite(data["results"]["zero"]["none"]["l2"])
 
 
 def test_a_single_env_steps_exactly_as_its_member(two_models):
     """One env is always all on one model: it advances that model in place, bit for bit."""
-    ens = gym.make("Puba-Reach-v6", model_path=two_models)
+    ens = gym.make("Puba-Reach-v0", model_path=two_models)
     for seed in range(6):
         ens.reset(seed=seed)
         k = int(ens.unwrapped.core.backend.member[0])
-        one = gym.make("Puba-Reach-v6", model_path=two_models[k])
+        one = gym.make("Puba-Reach-v0", model_path=two_models[k])
         one.reset(seed=seed)
         rng = np.random.default_rng(seed)
         for _ in range(10):

@@ -21,13 +21,13 @@ def _blas_threads() -> list[int]:
 
 def test_default_is_half_the_cores():
     assert default_num_threads() == max(1, available_cores() // 2)
-    env = gym.make("Puba-Reach-v6")
+    env = gym.make("Puba-Reach-v0")
     assert env.unwrapped.core.num_threads == default_num_threads()
 
 
 @pytest.mark.parametrize("n", [1, 2])
 def test_blas_threads_during_the_step_and_restored_after(n, tiny_model, monkeypatch):
-    venv = gym.make_vec("Puba-Reach-v6", num_envs=16, vectorization_mode="vector_entry_point",
+    venv = gym.make_vec("Puba-Reach-v0", num_envs=16, vectorization_mode="vector_entry_point",
                         model_path=str(tiny_model), num_threads=n)
     model = venv.unwrapped.core.backend.model
     assert model.route(16) == "numpy"  # 16 envs: BLAS products
@@ -64,10 +64,10 @@ def test_overlapping_steps_restore_the_count_the_first_found():
 
 
 def test_mujoco_threads_follow_num_threads():
-    venv = gym.make_vec("Puba-Reach-v6", num_envs=4, vectorization_mode="vector_entry_point",
+    venv = gym.make_vec("Puba-Reach-v0", num_envs=4, vectorization_mode="vector_entry_point",
                         dynamics="mujoco", num_threads=2)
     assert venv.unwrapped.core.backend.sim.nthread == 2
-    env = gym.make("Puba-Reach-v6", dynamics="mujoco", num_threads=2)
+    env = gym.make("Puba-Reach-v0", dynamics="mujoco", num_threads=2)
     assert env.unwrapped.core.backend.sim.nthread == 1  # one env: one thread is enough
 
 

@@ -12,7 +12,7 @@ import puba_env  # noqa: F401  (registers the envs)
 from puba_env.envs.sb3_vec import PubaSB3VecEnv
 from puba_env.skeleton import L_WRIST, R_WRIST
 
-IDS = ("Puba-Reach-v6", "Puba-Track-v6")
+IDS = ("Puba-Reach-v0", "Puba-Track-v0")
 TERMS = ("reward_task", "reward_upright", "reward_ctrl", "reward_alive")
 
 
@@ -69,8 +69,8 @@ def test_checkers_silent_on_the_goal_variant(tiny_model):
     from stable_baselines3.common.env_checker import check_env as sb3_check
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        check_env(gym.make("Puba-Reach-v6", model_path=str(tiny_model), goal_obs=True).unwrapped)
-        sb3_check(gym.make("Puba-Reach-v6", model_path=str(tiny_model), goal_obs=True).unwrapped,
+        check_env(gym.make("Puba-Reach-v0", model_path=str(tiny_model), goal_obs=True).unwrapped)
+        sb3_check(gym.make("Puba-Reach-v0", model_path=str(tiny_model), goal_obs=True).unwrapped,
                   warn=True)
     assert [str(w.message) for w in caught] == []
 
@@ -105,8 +105,8 @@ def test_determinism_single_env(env_id, backend_kwargs):
 
 
 def test_both_backends_start_alike(tiny_model):
-    e1 = gym.make("Puba-Reach-v6", model_path=str(tiny_model))
-    e2 = gym.make("Puba-Reach-v6", dynamics="mujoco")
+    e1 = gym.make("Puba-Reach-v0", model_path=str(tiny_model))
+    e2 = gym.make("Puba-Reach-v0", dynamics="mujoco")
     o1, i1 = e1.reset(seed=5)
     o2, i2 = e2.reset(seed=5)
     np.testing.assert_allclose(i1["keypoints"], i2["keypoints"], atol=1e-3)
@@ -144,7 +144,7 @@ def test_vector_env_equals_single_envs(env_id, tiny_model):
 
 
 def test_sb3_vec_adapter(tiny_model):
-    venv = PubaSB3VecEnv("Puba-Reach-v6", num_envs=3, seed=1, model_path=str(tiny_model))
+    venv = PubaSB3VecEnv("Puba-Reach-v0", num_envs=3, seed=1, model_path=str(tiny_model))
     obs = venv.reset()
     assert obs.shape == (3, 56)
     ended = 0
@@ -158,7 +158,7 @@ def test_sb3_vec_adapter(tiny_model):
 
 
 def test_pickle_round_trip(tiny_model):
-    env = gym.make("Puba-Track-v6", model_path=str(tiny_model)).unwrapped
+    env = gym.make("Puba-Track-v0", model_path=str(tiny_model)).unwrapped
     env.reset(seed=4)
     for _ in range(5):
         env.step(np.full(14, 0.1, np.float32))
@@ -178,7 +178,7 @@ def test_pickle_round_trip(tiny_model):
 
 
 def test_bad_inputs(tiny_model):
-    env = gym.make("Puba-Reach-v6", model_path=str(tiny_model))
+    env = gym.make("Puba-Reach-v0", model_path=str(tiny_model))
     env.reset(seed=0)
     bad = np.zeros(14, np.float32)
     bad[3] = np.nan
@@ -197,17 +197,17 @@ def test_bad_inputs(tiny_model):
     with pytest.raises(ValueError, match="unknown reset options"):
         env.reset(options={"target": np.zeros((2, 2))})
     with pytest.raises(ValueError, match="unknown joint"):
-        gym.make("Puba-Reach-v6", model_path=str(tiny_model), pushes=[
+        gym.make("Puba-Reach-v0", model_path=str(tiny_model), pushes=[
             {"joint": "tail", "torque": 1.0, "start": 0, "end": 2}])
     with pytest.raises(ValueError, match="dynamics"):
-        gym.make("Puba-Reach-v6", dynamics="magic")
-    track = gym.make("Puba-Track-v6", model_path=str(tiny_model))
+        gym.make("Puba-Reach-v0", dynamics="magic")
+    track = gym.make("Puba-Track-v0", model_path=str(tiny_model))
     with pytest.raises(ValueError, match="Track"):
         track.reset(options={"targets": np.zeros((7, 2, 2))})
 
 
 def test_user_start_pose_and_targets(tiny_model, agent):
-    env = gym.make("Puba-Track-v6", model_path=str(tiny_model))
+    env = gym.make("Puba-Track-v0", model_path=str(tiny_model))
     kp = agent.keypoints(agent.rest_qpos())
     traj = kp[[R_WRIST, L_WRIST]][None] + np.linspace(0, 20, 50)[:, None, None] * [1, -1]
     obs, info = env.reset(options={"keypoints": kp, "targets": traj})
@@ -219,8 +219,8 @@ def test_user_start_pose_and_targets(tiny_model, agent):
 
 def test_push_moves_the_person_on_physics():
     kw = dict(dynamics="mujoco")
-    calm = gym.make("Puba-Reach-v6", **kw)
-    pushed = gym.make("Puba-Reach-v6", pushes=[
+    calm = gym.make("Puba-Reach-v0", **kw)
+    pushed = gym.make("Puba-Reach-v0", pushes=[
         {"joint": "waist_lateral", "torque": 150.0, "start": 5, "end": 15}], **kw)
     xs = []
     for env in (calm, pushed):
@@ -234,7 +234,7 @@ def test_push_moves_the_person_on_physics():
 
 
 def test_render(tiny_model):
-    env = gym.make("Puba-Track-v6", model_path=str(tiny_model), render_mode="rgb_array",
+    env = gym.make("Puba-Track-v0", model_path=str(tiny_model), render_mode="rgb_array",
                    pushes=[{"joint": "waist_twist", "torque": 60, "start": 0, "end": 3}])
     env.reset(seed=0)
     env.step(np.zeros(14, np.float32))
@@ -261,21 +261,21 @@ _HYP_ENV: dict = {}
 
 @pytest.fixture(autouse=True, scope="module")
 def _hyp_env(tiny_model):
-    _HYP_ENV["env"] = gym.make("Puba-Reach-v6", model_path=str(tiny_model))
+    _HYP_ENV["env"] = gym.make("Puba-Reach-v0", model_path=str(tiny_model))
     yield
     _HYP_ENV.clear()
 
 
 def test_goal_env_with_her(tiny_model, tmp_path):
     from stable_baselines3 import SAC, HerReplayBuffer
-    env = gym.make("Puba-Reach-v6", model_path=str(tiny_model), goal_obs=True)
+    env = gym.make("Puba-Reach-v0", model_path=str(tiny_model), goal_obs=True)
     obs, info = env.reset(seed=0)
     assert set(obs) == {"observation", "achieved_goal", "desired_goal"}
     assert obs["observation"].shape == (52,)  # the goal is only in desired_goal
     np.testing.assert_allclose(obs["achieved_goal"] * 128 + 128,
                                info["keypoints"][[R_WRIST, L_WRIST]].reshape(4), atol=1e-3)
     with pytest.raises(ValueError, match="Reach"):
-        gym.make("Puba-Track-v6", model_path=str(tiny_model), goal_obs=True)
+        gym.make("Puba-Track-v0", model_path=str(tiny_model), goal_obs=True)
     _, r, _, _, info = env.step(np.zeros(14, np.float32))
     obs = env.unwrapped._obs()
     again = env.unwrapped.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
@@ -299,7 +299,7 @@ def test_goal_env_with_her(tiny_model, tmp_path):
 def test_joint_angle_estimate_on_the_learned_model(tiny_model, agent):
     """Fed the keypoints of a physically simulated motion, the 2D-IK estimate fits them."""
     from puba_env.simulation import Simulator
-    env = gym.make("Puba-Reach-v6", model_path=str(tiny_model))
+    env = gym.make("Puba-Reach-v0", model_path=str(tiny_model))
     env.reset(seed=1)
     core = env.unwrapped.core
     np.testing.assert_allclose(agent.keypoints(core.joint_angles(0)), core.x[0], atol=0.05)
@@ -310,12 +310,3 @@ def test_joint_angle_estimate_on_the_learned_model(tiny_model, agent):
         core.x[0] = agent.keypoints(q)
         fit = agent.keypoints(core.joint_angles(0))
         assert np.abs(fit - core.x[0]).max() < 1.0
-
-
-def test_old_versions_are_refused_by_name():
-    """v1 to v6 changed the dynamics model (and v1 the start poses): older ids are refused,
-    naming the current one."""
-    for task in ("Reach", "Track"):
-        for old in ("v0", "v1", "v2", "v3", "v4", "v5"):
-            with pytest.raises(gym.error.DeprecatedEnv, match=f"Puba-{task}-v6"):
-                gym.make(f"Puba-{task}-{old}")

@@ -14,7 +14,7 @@ from puba_env.npz_mirror import mirror_path, read_fresh, read_mirror, write_mirr
 from puba_agents.shipped import file_names, pretrained_dir
 
 SHIPPED = [default_weights_path()] + [pretrained_dir() / file_names(e)[0]
-                                      for e in ("Puba-Reach-v6", "Puba-Track-v6")]
+                                      for e in ("Puba-Reach-v0", "Puba-Track-v0")]
 
 
 def saved(tmp_path, payload):
@@ -98,7 +98,7 @@ def test_dynamics_from_its_mirror_equals_the_checkpoint(tmp_path, agent):
 
 def test_envs_and_shipped_policies_run_without_torch():
     code = ("import sys, gymnasium as gym, puba_env; from puba_agents import pretrained\n"
-            "for e in ('Puba-Reach-v6', 'Puba-Track-v6'):\n"
+            "for e in ('Puba-Reach-v0', 'Puba-Track-v0'):\n"
             "    env = gym.make(e); obs, _ = env.reset(seed=0)\n"
             "    for _ in range(5): obs, *_ = env.step(pretrained(e).predict(obs)[0])\n"
             "assert 'torch' not in sys.modules, 'torch was imported'\n")

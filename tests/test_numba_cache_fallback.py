@@ -21,11 +21,11 @@ import warnings
 warnings.simplefilter("always")
 import gymnasium as gym, numpy as np, puba_env
 assert puba_env.__file__.startswith({root!r}), puba_env.__file__
-env = gym.make("Puba-Reach-v6")
+env = gym.make("Puba-Reach-v0")
 env.reset(seed=0)
 for _ in range(3):
     env.step(np.zeros(14, np.float32))
-venv = gym.make_vec("Puba-Reach-v6", num_envs=8, vectorization_mode="vector_entry_point")
+venv = gym.make_vec("Puba-Reach-v0", num_envs=8, vectorization_mode="vector_entry_point")
 venv.reset(seed=0)
 venv.step(np.zeros((8, 14), np.float32))
 print("stepped")

@@ -94,7 +94,7 @@ def test_the_command_prints_the_url_and_warns_off_localhost():
 @pytest.fixture(scope="module")
 def policy():
     import puba_agents
-    return puba_agents.pretrained("Puba-Reach-v6")
+    return puba_agents.pretrained("Puba-Reach-v0")
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,7 @@
 # Episodes are 50 steps (the paper's horizon), so gamma 0.98 (~50-step horizon) and rollouts
 # of 64 steps x 64 envs = 4096 samples per update. The envs run as one batched
 # PubaSB3VecEnv, so n_envs costs one model call per step, not 64 processes.
-Puba-Reach-v6:
+Puba-Reach-v0:
   n_envs: 64
   n_timesteps: 3000000
   policy: 'MlpPolicy'
@@ -27,7 +27,7 @@ Puba-Reach-v6:
 # head (median change of the nose-head distance over 50 steps 6.7 px; 2.8 px with 0.04, for a
 # wrist error of 3.20 instead of 2.89 px; measured on an earlier hidden-256 dynamics model,
 # 2.3 px on the shipped one).
-Puba-Track-v6:
+Puba-Track-v0:
   n_envs: 64
   n_timesteps: 4000000
   policy: 'MlpPolicy'

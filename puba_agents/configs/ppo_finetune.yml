@@ -5,7 +5,7 @@
 # success on MuJoCo from 64.5 %). The learning rate is a third of the training config's, the
 # start being good already. Reach trains with the same random waist pushes as Track, so that
 # the person it animates recovers from a push.
-Puba-Reach-v6:
+Puba-Reach-v0:
   batch_size: 1024
   clip_range: 0.2
   ent_coef: 0.0
@@ -38,7 +38,7 @@ Puba-Reach-v6:
   policy: MlpPolicy
   policy_kwargs: dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), log_std_init=-1.0)
 
-Puba-Track-v6:
+Puba-Track-v0:
   batch_size: 1024
   clip_range: 0.2
   ent_coef: 0.0

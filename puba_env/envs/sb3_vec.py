@@ -21,9 +21,9 @@ _INFO_KEYS = ("task_error_px", "is_success", "reward_task", "reward_upright", "r
 
 
 class PubaSB3VecEnv(VecEnv):
-    """`PubaSB3VecEnv("Puba-Reach-v6", num_envs=64, seed=0, **env_kwargs)`."""
+    """`PubaSB3VecEnv("Puba-Reach-v0", num_envs=64, seed=0, **env_kwargs)`."""
 
-    def __init__(self, env_id: str = "Puba-Reach-v6", num_envs: int = 16, seed: int | None = None,
+    def __init__(self, env_id: str = "Puba-Reach-v0", num_envs: int = 16, seed: int | None = None,
                  max_episode_steps: int = 50, **env_kwargs: Any) -> None:
         """`max_episode_steps` is also the horizon (a different `horizon` is refused);
         `env_kwargs` are the single env's arguments, except `goal_obs` and `render_mode`."""

@@ -1,4 +1,4 @@
-"""`Puba-Reach-v6` and `Puba-Track-v6`: the Gymnasium environments (one env each).
+"""`Puba-Reach-v0` and `Puba-Track-v0`: the Gymnasium environments (one env each).
 
 The classes here are thin: all state and arithmetic live in `puba_env.envs.core.PubaCore`
 with B = 1, which the native vector env and the SB3 adapter share.
@@ -32,7 +32,7 @@ _COMMON_DOC = """
     the body's joint velocities change under torque, and the keypoints are the body's
     kinematics of its joint angles through the canonical camera, so every bone is one the body
     can project. The paper's 2D GRU over keypoints ships too (`model_path=
-    puba_env.dynamics.default_weights_path()`, v5's model).
+    puba_env.dynamics.default_weights_path()`).
 
     ## Action space
 
@@ -136,58 +136,9 @@ _COMMON_DOC = """
 
     ## Version history
 
-    * v6: the default dynamics model is a joint-space model
-      (`puba_env/data/dynamics_joint.joint.npz`: `puba-dynamics joint-train`, five
-      `puba-aggregate` rounds on the shipped policies' closed loops on MuJoCo, then 25- and
-      50-step rollouts): the body's joint angles and velocities are its
-      state, a start given as keypoints alone is lifted to them by 2D inverse kinematics as
-      on MuJoCo, and its bones are the body's. On the 200 test episodes of
-      `benchmarks/model_gap.py` the shipped policies' closed loops replayed on MuJoCo part by
-      at most 0.95 px (v5: 3.26), smooth random torques (sigma 0.6) by 1.74 px (v5: 4.88),
-      no raw bone passes 1.1x its maximum (v5: up to 1.36 % of steps), and Track tracks to
-      5.12 px on the model against 5.18 on MuJoCo (see the README, "The joint-space model").
-      Spaces, rewards, start poses and policies are v5's; scores are not comparable, so
-      older ids raise `DeprecatedEnv`.
-    * v5, later: `model_path` may list several model files, an ensemble (each episode on one
-      of them, drawn from the reset seed), or name a joint-space model (`*.joint.npz`). One 2D
-      model file behaves as before, seed for seed.
-    * v5: the dynamics model fitted to the shipped policies' closed loops on MuJoCo
-      (`puba-closed-loop`, on v4's data refitted with studio-like pushes that are let go),
-      with the data's mocap-like windows weighted up at the end. Same size and cost as v4's.
-      The shipped policies now score on the model nearly as on the body (Reach 83.5 % against
-      MuJoCo's 85.0 %; v4 73.0 %), Track tracks to 6.40 px (v4 8.05), and a person pushed
-      and let go comes back. Spaces, rewards, start poses and policies are v4's; scores are
-      not comparable, so older ids raise `DeprecatedEnv`.
-    * v4, later: reset option `continue`.
-    * v4: a dynamics model whose torque embedding also reads the torque that holds the start
-      pose still (MuJoCo's inverse dynamics of the pool's pose, or of reset option `qpos`;
-      a start given as keypoints alone reads none), fine-tuned from v3's on starts at rest
-      and windows held still by that torque. Held by it a pose drifts 2.3 px in a second
-      instead of 6.0, Reach succeeds on the model in 73 % of the test episodes instead of
-      63.5 % (see the README). Spaces, rewards, start poses and policies are v3's; scores are
-      not comparable, so older ids raise `DeprecatedEnv`.
-    * v3: a wider dynamics model (GRU hidden 128 and torque embedding 64, 85,594
-      parameters, against 96 and 48): v2's model widened without changing what it computed,
-      then trained 45 min more on v2's data (the coverage data and the policies' rollouts of
-      its refit rounds). It follows physics more closely on most probes of
-      `benchmarks/model_gap.py` (see the README); the vector env steps about a quarter
-      slower. Spaces, rewards, start
-      poses and policies are v2's; scores are not comparable, so older ids raise
-      `DeprecatedEnv`.
-    * v2: the dynamics model refitted to rollouts of the policies that `puba-distill` teaches
-      with an IK + PD controller on MuJoCo physics, and of the shipped pair (`puba-aggregate
-      --policy-steps 0`); the shipped Track policy is such a student now. Spaces, rewards and
-      start poses are v1's; scores are not comparable with v1's, so `gym.make` of a v0 or v1
-      id raises `DeprecatedEnv`.
-    * v1: the coverage model: trained on data that covers the whole range of motion, speed and
-      torque, then refined round by round on the policies' own experience on MuJoCo physics
-      (`puba-aggregate`, see the README); keypoints projected onto the bone lengths the body
-      can project (`bone_limits`); start poses from the coverage data's paper-family poses;
-      reset option `offsets`. Scores are not comparable with v0's, so `gym.make` of a v0 id
-      raises Gymnasium's `DeprecatedEnv`, naming v1.
-    * v0: initial release (learned model trained on the procedural motion library). Later
-      within v0: finite observation bounds, arguments checked, Track trajectories and pushes
-      defined past the horizon.
+    * v0: the only version; nothing has been released yet. The changes that led to it are
+      in `CHANGELOG.md`. From the first release on, a change that can alter learning
+      results bumps the version.
 """
 
 _REACH_GOAL = """    | 52-55 | x_R − target_R, x_L − target_L (wrists minus targets), / (W/2) | half-widths |"""
@@ -205,7 +156,7 @@ class PubaEnv(gym.Env):
         if goal_obs and not issubclass(cls, _GoalEnvMixin):
             if cls.task_name != "reach":
                 # A goal that moves every step cannot be relabelled by HER.
-                raise ValueError("goal_obs=True is for Puba-Reach-v6; Track's goal changes "
+                raise ValueError("goal_obs=True is for Puba-Reach-v0; Track's goal changes "
                                  "every step")
             cls = _goal_variant(cls)
         return super().__new__(cls)
@@ -411,19 +362,19 @@ def _set_backend_state(backend, state: dict) -> None:
 
 
 class PubaReachEnv(PubaEnv):
-    __doc__ = ("Puba-Reach-v6: move both wrists to two target points of the image.\n"
+    __doc__ = ("Puba-Reach-v0: move both wrists to two target points of the image.\n"
                + _COMMON_DOC.format(width=256, height=256, obs_dim=56, goal_rows=_REACH_GOAL))
     task_name = "reach"
 
 
 class PubaTrackEnv(PubaEnv):
-    __doc__ = ("Puba-Track-v6: follow one target point per step with each wrist.\n"
+    __doc__ = ("Puba-Track-v0: follow one target point per step with each wrist.\n"
                + _COMMON_DOC.format(width=256, height=256, obs_dim=56 + 4 * PREVIEW,
                                     goal_rows=_TRACK_GOAL.format(preview=PREVIEW)))
     task_name = "track"
 
 
 class PubaReachGoalEnv(_GoalEnvMixin, PubaReachEnv):
-    """`Puba-Reach-v6` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
+    """`Puba-Reach-v0` with `goal_obs=True`: dict observations and `compute_reward` for HER."""
 
 

@@ -1,6 +1,6 @@
 """Native vector envs: N PUBA envs in one batched core, one batched model call per step.
 
-`gym.make_vec("Puba-Reach-v6", num_envs=N, vectorization_mode="vector_entry_point")` returns
+`gym.make_vec("Puba-Reach-v0", num_envs=N, vectorization_mode="vector_entry_point")` returns
 these. Env i seeded with `seed + i` equals a single env seeded with `seed + i`, step for step.
 Autoreset follows Gymnasium's NEXT_STEP mode by default: the step after an episode ends resets
 that env and returns its first observation with reward 0 and both flags False.
@@ -167,14 +167,14 @@ class PubaVectorEnv(VectorEnv):
 
 
 class PubaReachVectorEnv(PubaVectorEnv):
-    """Native vector version of `Puba-Reach-v6` (see `PubaReachEnv` for the spaces)."""
+    """Native vector version of `Puba-Reach-v0` (see `PubaReachEnv` for the spaces)."""
 
     task_name = "reach"
     single_env_class = PubaReachEnv
 
 
 class PubaTrackVectorEnv(PubaVectorEnv):
-    """Native vector version of `Puba-Track-v6` (see `PubaTrackEnv` for the spaces)."""
+    """Native vector version of `Puba-Track-v0` (see `PubaTrackEnv` for the spaces)."""
 
     task_name = "track"
     single_env_class = PubaTrackEnv

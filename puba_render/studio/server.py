@@ -113,7 +113,7 @@ class Studio:
                  workers: int = 4) -> None:
         if policy is None:
             import puba_agents
-            policy = puba_agents.pretrained("Puba-Reach-v6")
+            policy = puba_agents.pretrained("Puba-Reach-v0")
         self.policy = policy
         self.person = person
         self.idle_seconds = float(idle_seconds)
