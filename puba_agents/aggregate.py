@@ -138,7 +138,8 @@ def collect_release(env_id: str, policy, model_path, episodes: int, seed: int, n
     pushing = ReleasePushes(NoisyPolicy(policy, noise, seed), rp, seed)
     on_mj = run(env_id, pushing, half, seed=seed, dynamics="mujoco", **kw)
     pushes = np.stack(pushing.torques, axis=1)
-    closed = run(env_id, Pushed(PolicyController(policy, deterministic=False), pushes), half,
+    closed = run(env_id, Pushed(PolicyController(policy, deterministic=False, seed=(seed, 2)),
+                                pushes), half,
                  seed=seed, dynamics="learned", model_path=model_path, **kw)
     replay = run(env_id, Pushed(Replay(closed.actions), pushes), half, seed=seed,
                  dynamics="mujoco", **kw)
@@ -163,7 +164,8 @@ def collect(env_id: str, policy, model_path, episodes: int, seed: int, noise: fl
                 env_kwargs={"random_push": COLLECT_PUSH}, pool_split="train",
                 rest_share=rest_share)
     # 2. Its actions on the learned model, replayed on physics from the same starts.
-    closed = run(env_id, PolicyController(policy, deterministic=False), episodes - half,
+    closed = run(env_id, PolicyController(policy, deterministic=False, seed=(seed, 2)),
+                 episodes - half,
                  seed=seed + half, dynamics="learned", model_path=model_path,
                  env_kwargs={"random_push": COLLECT_PUSH}, pool_split="train")
     replay = run(env_id, Replay(closed.actions), episodes - half, seed=seed + half,

@@ -19,9 +19,12 @@ has its own dynamics and produces keypoint trajectories directly.
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import mujoco
 import numpy as np
 
+from puba_agents.sampling import SeededSampler
 from puba_env.agent import ProxyAgent
 from puba_env.ik import InverseKinematics
 from puba_env.pool import WRISTS
@@ -55,13 +58,19 @@ class PolicyController:
 
     name = "ppo"
 
-    def __init__(self, policy, deterministic: bool = True, name: str = "ppo") -> None:
+    def __init__(self, policy, deterministic: bool = True, name: str = "ppo",
+                 seed: int | Sequence[int] = 0) -> None:
+        """`seed`: the stream of the stochastic actions (`deterministic=False`), which are
+        drawn apart from torch's global generator (`puba_agents.sampling`)."""
         self.policy = policy
         self.deterministic = deterministic
         self.name = name
+        self._sampler = None if deterministic else SeededSampler(seed)
 
     def act(self, obs: np.ndarray, core=None) -> np.ndarray:
-        return np.asarray(self.policy.predict(obs, deterministic=self.deterministic)[0])
+        if self._sampler is not None:
+            return self._sampler.sample(self.policy, obs)
+        return np.asarray(self.policy.predict(obs, deterministic=True)[0])
 
 
 class Sim3DBaseline:

@@ -119,13 +119,17 @@ class NoisyPolicy:
 
     def __init__(self, policy, noise: float = 0.0, seed: int = 0,
                  deterministic: bool = False) -> None:
+        from puba_agents.sampling import SeededSampler
         self.policy, self.noise, self.deterministic = policy, float(noise), deterministic
         self.rng = np.random.default_rng(seed)
+        # The policy's own sampling, seeded too: apart from torch's global generator.
+        self._sampler = None if deterministic else SeededSampler((seed, 1))
         self.name = "ppo"
 
     def act(self, obs: np.ndarray, core=None) -> np.ndarray:
-        a = np.asarray(self.policy.predict(obs, deterministic=self.deterministic)[0],
-                       dtype=np.float64)
+        a = self._sampler.sample(self.policy, obs) if self._sampler is not None \
+            else self.policy.predict(obs, deterministic=True)[0]
+        a = np.asarray(a, dtype=np.float64)
         if self.noise > 0:
             a = a + self.noise * self.rng.normal(0, 1, a.shape)
         return np.clip(a, -1, 1).astype(np.float32)
