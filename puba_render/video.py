@@ -7,13 +7,19 @@ go through the ffmpeg binary bundled with the ``imageio-ffmpeg`` wheel: H.264 in
 clean). Without that binary the writer falls back to OpenCV: VP9 ``.webm``, else MJPG ``.avi``.
 
 Files are written to a temporary name in the destination directory and renamed when complete,
-so a failed write (bad frame, encoder error, Ctrl-C) never leaves a truncated video behind.
+so a failed write (bad frame, encoder error, Ctrl-C) never leaves a truncated video behind. A
+writer killed outright (SIGKILL, a power cut) cannot remove its temporary file; the name records
+the writer's host and process id, and the next write to the same destination removes the
+temporaries whose writer is gone.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
+import re
 import secrets
+import socket
 import subprocess
 import tempfile
 import warnings
@@ -164,13 +170,62 @@ def _umask() -> int:
     return mask
 
 
+def _host_tag() -> str:
+    """8 hex digits naming this machine: process ids are only meaningful on their own host
+    (a destination folder may be shared with other machines)."""
+    return hashlib.sha1(socket.gethostname().encode()).hexdigest()[:8]
+
+
 def _temp_name(path: Path, ext: str) -> str:
     """A fresh hidden name next to ``path``; no file is created. The caller records the name
     before the encoder creates the file, so a termination signal arriving at any moment
     (Python runs handlers between any two bytecodes, whichever thread the kernel woke) finds
     it recorded and the clean-up removes it. The real extension stays last: OpenCV picks the
-    container from the file name."""
-    return str(path.parent / f".{path.stem}.{os.getpid()}.{secrets.token_hex(6)}.part{ext}")
+    container from the file name. The host and process id in the name let a later write find
+    the file again when its writer was killed (`_remove_stale_temps`)."""
+    return str(path.parent / f".{path.stem}.{_host_tag()}-{os.getpid()}.{secrets.token_hex(6)}.part{ext}")
+
+
+def _writer_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)  # signal 0: only asks whether the process exists
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    except (OverflowError, ValueError):  # not a process id this system can have
+        return False
+    return True
+
+
+def _remove_stale_temps(path: Path) -> list[Path]:
+    """Remove the temporary files of earlier writes to ``path`` (any supported extension, as
+    a fallback writes another) whose writer process on this host has ended; the paths
+    removed. Names without a host (written by earlier versions) count as this host's."""
+    if os.name != "posix":  # os.kill(pid, 0) is a liveness probe on POSIX only
+        return []
+    exts = "|".join(re.escape(e) for e in SUPPORTED_EXTENSIONS)
+    pattern = re.compile(rf"\.{re.escape(path.stem)}\.(?:([0-9a-f]{{8}})-)?(\d+)\.[0-9a-f]{{12}}\.part(?:{exts})")
+    host = _host_tag()
+    removed = []
+    try:
+        entries = list(os.scandir(path.parent))
+    except OSError:  # the write itself reports an unusable folder
+        return []
+    for entry in entries:
+        m = pattern.fullmatch(entry.name)
+        if m is None or (m.group(1) is not None and m.group(1) != host):
+            continue
+        if _writer_alive(int(m.group(2))):
+            continue
+        try:
+            os.unlink(entry.path)
+        except OSError:  # gone already, or not ours to remove
+            continue
+        removed.append(Path(entry.path))
+    return removed
 
 
 def write_video(
@@ -200,6 +255,7 @@ def write_video(
         raise ValueError(f"fps must be positive, got {fps}")
     if not path.parent.exists():
         raise FileNotFoundError(f"{path}: directory {path.parent} does not exist")
+    _remove_stale_temps(path)
     exe = ffmpeg_executable() if ext in (".mp4", ".gif") else None
     if ext in (".mp4", ".gif") and exe is None:
         path = path.with_suffix(".webm")

@@ -97,3 +97,47 @@ def test_fallback_without_ffmpeg_writes_webm(tmp_path, monkeypatch):
     assert back.shape[0] == 6 and back.shape[1:3] == (48, 64)
     assert fps == pytest.approx(25, rel=0.05)
     assert os.listdir(tmp_path) == [path.name]
+
+
+def test_a_killed_writers_temporary_is_removed_by_the_next_write(tmp_path, write_person):
+    """puba-animate killed with SIGKILL while encoding cannot clean up; the next run to the
+    same place does, and leaves the temporaries of live writers and other outputs alone."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from puba_render.cli import main
+
+    photo, kpf, _ = write_person(96)
+    out = tmp_path / "a.mp4"
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.Popen([sys.executable, "-m", "puba_render.cli", str(photo), "--keypoints", str(kpf),
+                             "--passive", "--steps", "20000", "-o", str(out)],
+                            env=dict(os.environ, PYTHONPATH=str(root)),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(tmp_path.glob(".a.*.part.mp4")):
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.monotonic() < deadline, "the video never started"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    stale = list(tmp_path.glob(".a.*.part.mp4"))
+    assert len(stale) == 1 and f"-{proc.pid}." in stale[0].name
+    host = video._host_tag()
+    live = Path(video._temp_name(out, ".mp4"))  # this process is alive: kept
+    other = tmp_path / f".b.{host}-{proc.pid}.{'0' * 12}.part.mp4"  # another output
+    elsewhere = tmp_path / f".a.{'f' * 8 if host != 'f' * 8 else '0' * 8}-{proc.pid}.{'0' * 12}.part.mp4"
+    for p in (live, other, elsewhere):
+        p.write_bytes(b"x")
+    assert main([str(photo), "--keypoints", str(kpf), "--passive", "--steps", "2", "-o", str(out)]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == sorted(
+        p.name for p in (live, other, elsewhere))
+    assert len(read_video(out)[0]) == 3
