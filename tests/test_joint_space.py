@@ -40,7 +40,8 @@ def test_saved_model_loads_to_the_same_steps(joint_model, agent, tmp_path):
     with pytest.raises(ValueError, match="must end in .joint.npz"):
         js.save(step, tmp_path / "copy.pt")
     np.savez(tmp_path / "other.joint.npz", w0=np.zeros(3))
-    with pytest.raises(ValueError, match="not a joint-space model"):
+    with pytest.raises(ValueError, match="not a joint-space model"), \
+            pytest.warns(UserWarning, match="carries no checksum"):
         js.load(tmp_path / "other.joint.npz")
     with pytest.raises(FileNotFoundError):
         js.load(tmp_path / "none.joint.npz")

@@ -15,8 +15,12 @@ offsets) as `puba_env.kinematics.TorchKinematics` is, and agree with MuJoCo to 1
 from __future__ import annotations
 
 import contextlib
+import functools
+import io
 import json
 import math
+import warnings
+import zipfile
 from importlib import resources
 from pathlib import Path
 
@@ -25,11 +29,12 @@ import numpy as np
 
 from puba_env.agent import ProxyAgent
 from puba_env.dynamics.config import JOINT_SPACE_SUFFIX, is_joint_space_file
+from puba_env.dynamics.integrity import CheckpointError, verify_checksum, with_checksum
 from puba_env.dynamics.kernels import bias_silu, silu_row
 from puba_env.jit import njit
 
 FORMAT = "puba-joint-space-2"
-#: The shipped joint-space model, the envs' default dynamics since v6.
+#: The shipped joint-space model, the envs' default dynamics.
 DEFAULT_FILE = "dynamics_joint.joint.npz"
 #: Batches up to this size run the whole MLP in the compiled loop; larger ones use BLAS.
 SMALL_BATCH = 16
@@ -44,24 +49,45 @@ def default_path() -> Path:
 
 def read_file(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     """The arrays of a joint-space model file (`layers` of (weight, bias) as w0, b0, ...;
-    `qd_std`, `dqd_std`) and its info, with clear errors for anything else."""
+    `qd_std`, `dqd_std`) and its info, with clear errors for anything else.
+
+    The file's checksum (`puba_env.dynamics.integrity`, as the 2D checkpoints carry) is
+    checked before anything is read: an empty, truncated or changed file raises
+    `CheckpointError` naming it. A file from before checksums loads with a warning."""
     path = Path(path)
     if not is_joint_space_file(path):
         raise ValueError(f"a joint-space model file must end in {JOINT_SPACE_SUFFIX}, got "
                          f"{path}")
     if not path.is_file():
         raise FileNotFoundError(f"joint-space model {path} does not exist")
+    data = path.read_bytes()
+    if not data:
+        raise CheckpointError(f"joint-space model {path} is empty (0 bytes)")
+    if not verify_checksum(data, path, what="joint-space model"):
+        _warn_unverified(path)
     try:
-        with np.load(path, allow_pickle=False) as f:
+        with np.load(io.BytesIO(data), allow_pickle=False) as f:
             arrays = {k: f[k] for k in f.files}
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{path} is not a joint-space model file ({FORMAT}): {exc}") from exc
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        raise CheckpointError(f"cannot read joint-space model {path}: the file is corrupt or "
+                              f"not a joint-space model file ({FORMAT}) "
+                              f"({type(exc).__name__}: {exc})") from exc
     fmt = str(arrays.pop("format", ""))
     if fmt != FORMAT:
-        raise ValueError(f"{path} is not a joint-space model file ({FORMAT}; it says "
-                         f"{fmt or 'nothing'})")
-    info = json.loads(str(arrays.pop("info", "{}")))
+        raise CheckpointError(f"{path} is not a joint-space model file ({FORMAT}; it says "
+                              f"{fmt or 'nothing'})")
+    try:
+        info = json.loads(str(arrays.pop("info", "{}")))
+    except ValueError as exc:
+        raise CheckpointError(f"{path}: unreadable info record ({exc})") from exc
     return arrays, info
+
+
+@functools.lru_cache(maxsize=None)
+def _warn_unverified(path: Path) -> None:
+    warnings.warn(f"joint-space model {path} carries no checksum (written before PUBA added "
+                  f"them), so damage to it cannot be detected; write it again with "
+                  f"`puba_env.dynamics.joint_inference.write_file`", stacklevel=4)
 
 
 def check_output_path(path: str | Path) -> Path:
@@ -73,13 +99,13 @@ def check_output_path(path: str | Path) -> Path:
 
 
 def write_file(path: str | Path, arrays: dict[str, np.ndarray], info: dict) -> Path:
-    """Write a joint-space model file through a temporary file (a crash leaves no half file)."""
+    """Write a joint-space model file, with its checksum, through a temporary file (a crash
+    leaves no half file)."""
+    from puba_env.dataset import write_bytes_atomic
     path = check_output_path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, format=np.array(FORMAT), info=np.array(json.dumps(info)), **arrays)
-    tmp.replace(path)
-    return path
+    buf = io.BytesIO()
+    np.savez(buf, format=np.array(FORMAT), info=np.array(json.dumps(info)), **arrays)
+    return write_bytes_atomic(path, with_checksum(buf.getvalue()))
 
 
 def num_layers(arrays: dict[str, np.ndarray]) -> int:

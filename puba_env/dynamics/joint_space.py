@@ -9,7 +9,7 @@ ranges (a joint at a limit keeps no velocity into it). Keypoints are the body's 
 of the angles (`puba_env.kinematics.TorchKinematics`), so every bone is one the body can
 project. It is fitted one step at a time with the loss taken after the projection, as the
 data's next state is, then fine-tuned on rollouts of a few steps (`fit_rollout`), where the
-errors a one-step fit leaves add up. The envs' default dynamics since v6.
+errors a one-step fit leaves add up. The envs' default dynamics.
 
 Files are written by `save` (`*.joint.npz`, plain arrays read without torch by
 `puba_env.dynamics.joint_inference`, whose compiled step the envs run); an env given such a

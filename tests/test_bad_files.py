@@ -1,0 +1,62 @@
+"""Damaged files and impossible sizes are refused up front, naming the file, and a failed
+run leaves nothing behind that it does not report."""
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import puba_env  # noqa: F401  (registers the envs)
+from puba_env.dynamics.integrity import CheckpointError
+from puba_env.dynamics.joint_inference import default_path, read_file, write_file
+
+
+def _damaged(tmp_path: Path) -> dict[str, Path]:
+    """The shipped joint-space model with one byte flipped, cut in half, and empty."""
+    data = default_path().read_bytes()
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 0xFF
+    files = {"flipped": bytes(flipped), "truncated": data[:len(data) // 2], "empty": b""}
+    for name, content in files.items():
+        (tmp_path / f"{name}.joint.npz").write_bytes(content)
+    return {name: tmp_path / f"{name}.joint.npz" for name in files}
+
+
+def test_the_shipped_joint_model_carries_a_checksum(tmp_path):
+    assert default_path().read_bytes()[-76:].startswith(b"puba-sha256:")
+    arrays, info = read_file(default_path())
+    again = write_file(tmp_path / "again.joint.npz", arrays, info)
+    assert again.read_bytes()[-76:].startswith(b"puba-sha256:")
+    np.testing.assert_array_equal(read_file(again)[0]["w0"], arrays["w0"])
+
+
+def test_damaged_joint_models_are_refused_by_name_in_gym_make(tmp_path):
+    for name, path in _damaged(tmp_path).items():
+        with pytest.raises(CheckpointError, match=f"{name}.joint.npz") as exc:
+            gym.make("Puba-Reach-v0", model_path=str(path))
+        assert ("corrupt" in str(exc.value)) or ("empty" in str(exc.value)), name
+
+
+@pytest.fixture(scope="module")
+def toy_data(tmp_path_factory):
+    from puba_env.dynamics.toydata import make_toy_dataset
+    return make_toy_dataset(tmp_path_factory.mktemp("toy") / "data", episodes=12, length=30,
+                            seed=0)
+
+
+@pytest.mark.parametrize("command", ["eval", "eval-joint", "joint-train"])
+def test_damaged_joint_models_are_refused_by_name_on_the_command_line(tmp_path, capsys,
+                                                                    toy_data, command):
+    from puba_env.dynamics.cli import main
+    for name, path in _damaged(tmp_path).items():
+        argv = {"eval": ["eval", "--data", str(toy_data), "--model", str(path)],
+                "eval-joint": ["eval", "--data", str(toy_data),
+                               "--joint-model", str(path)],
+                "joint-train": ["joint-train", "--data", str(toy_data), "--out",
+                                str(tmp_path / "out.joint.npz"), "--init", str(path),
+                                "--rollout", "2"]}[command]
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert f"{name}.joint.npz" in err and "Traceback" not in err, err
+        assert not (tmp_path / "out.joint.npz").exists()
