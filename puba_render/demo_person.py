@@ -52,11 +52,13 @@ def _ellipse(img, centre, axes, angle, color, thickness=-1, start=0, end=360) ->
     cv2.ellipse(img, _pt(centre), ax, float(angle), start, end, color, thickness, cv2.LINE_AA, _SHIFT)
 
 
-def demo_person(size: int = 256, keypoints: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def demo_person(size: int = 256, keypoints: np.ndarray | None = None,
+                arm_colour: tuple[int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """An illustrated person: (image (size, size, 3) uint8 RGB, keypoints (13, 2) in its pixels).
 
     ``keypoints`` are given in the canonical 256x256 space (default: the rest pose) and scaled
-    by size / 256 with the picture.
+    by size / 256 with the picture. ``arm_colour`` paints sleeves, forearms and hands in one
+    flat colour (a marker, to find every arm pixel in a rendered frame).
     """
     size = int(size)
     if size < 32:
@@ -117,18 +119,20 @@ def demo_person(size: int = 256, keypoints: np.ndarray | None = None) -> tuple[n
 
     # Arms: sleeves over the upper arms, bare forearms, hands past the wrists. Half-widths stay
     # inside PhotoAnimator's default capsules (0.19 S and 0.15 S).
+    sleeve, sleeve_shade = (SHIRT, SHIRT_SHADE) if arm_colour is None else (arm_colour, arm_colour)
+    skin, skin_shade = (SKIN, SKIN_SHADE) if arm_colour is None else (arm_colour, arm_colour)
     for s in ("l", "r"):
         sh, el, wr = P[f"{s}_shoulder"], P[f"{s}_elbow"], P[f"{s}_wrist"]
-        _limb(img, sh, el, 0.15 * shoulder_w, SHIRT_SHADE)
-        _limb(img, sh, sh + 0.85 * (el - sh), 0.13 * shoulder_w, SHIRT)
-        _limb(img, el, wr, 0.105 * shoulder_w, SKIN_SHADE)
-        _limb(img, el, wr, 0.08 * shoulder_w, SKIN)
+        _limb(img, sh, el, 0.15 * shoulder_w, sleeve_shade)
+        _limb(img, sh, sh + 0.85 * (el - sh), 0.13 * shoulder_w, sleeve)
+        _limb(img, el, wr, 0.105 * shoulder_w, skin_shade)
+        _limb(img, el, wr, 0.08 * shoulder_w, skin)
         d = wr - el
         d = d / max(float(np.linalg.norm(d)), 1e-9)
         hand = wr + d * 0.14 * shoulder_w
         hang = float(np.degrees(np.arctan2(d[1], d[0])))
-        _ellipse(img, hand, (0.19 * shoulder_w, 0.11 * shoulder_w), hang, SKIN_SHADE)
-        _ellipse(img, hand, (0.16 * shoulder_w, 0.085 * shoulder_w), hang, SKIN)
+        _ellipse(img, hand, (0.19 * shoulder_w, 0.11 * shoulder_w), hang, skin_shade)
+        _ellipse(img, hand, (0.16 * shoulder_w, 0.085 * shoulder_w), hang, skin)
     return img, kp
 
 

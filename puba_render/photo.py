@@ -1,34 +1,28 @@
 """Photo animation: make the person in one photo follow a keypoint sequence, fast, on a CPU.
 
-The paper renders with a person-specific generator network trained on minutes of video of
-the subject. Without such a network, PUBA warps the photo itself:
+The paper renders with a person-specific generator trained on minutes of video of the
+subject. With one photo and a CPU, PUBA moves the photo's own pixels, in layers:
 
-* **Limbs and head are skinned layers.** One global smooth warp (a thin-plate spline through
-  all keypoints) smears a limb that swings across the body, and rigid per-bone cut-outs tear
-  at the elbow. Instead each arm (upper arm, forearm and hand) and the head with the neck are
-  cut out once, as one layer each, with feathered capsules around their bones. A frame pulls
-  every output pixel back through a blend of the layer's bones' inverse maps, weighted by its
-  distance to each moved bone (linear blend skinning evaluated in the posed space, on a
-  coarse grid, then one ``cv2.remap``), so joints bend smoothly. A bone's map is its rotation
-  plus a stretch along it by the change of its projected length (a bone turning towards the
-  camera looks shorter, not thinner), clipped. Only the moved capsules show texture, so no
-  part is pulled through the wrong bone's map. Layers are drawn far to near. The head layer
-  passes from the neck's map to the head's below the chin, not by distance, so face and hair
-  turn as one piece. A layer cut by the photo's border (hair above a portrait's top)
-  continues the border's pixels.
-* **The vacated area is inpainted once.** The layers' capsules are inpainted (Telea, at
-  reduced resolution when large) and the base image shows that fill as far as each layer's
-  matte takes the photo away, so a limb that moves away reveals the body or background behind
-  it, not a copy of itself, and an unmoved layer redraws the photo. A joint the photo does not
-  show (``textured``) is neither cut out nor drawn, so an object in front of it stays.
-* **The torso bends smoothly.** The base image is warped by a thin-plate spline from the rest
-  torso keypoints (pelvis, hips, spine, thorax, shoulders) to their new places, with the image
-  border pinned so the background stays put. The spline is solved per frame in numpy,
-  evaluated on a coarse grid and upsampled, then applied with one ``cv2.remap``: OpenCV's TPS
-  transformer would evaluate the spline at every pixel.
+* **The person, not capsules** (`puba_render.segment`): a silhouette from GrabCut seeded by
+  the fitted body (or a mask the user gives), cut into parts by a watershed from the bones:
+  the trunk, the head with the neck, and each arm (upper arm, forearm with the hand). What
+  belongs to no part (the scene, a held object out of a limb's reach) never moves.
+* **A clean plate** (`puba_render.plate`): the scene behind the person, filled once by
+  texture synthesis, so a limb that moves reveals scenery, not a copy of itself. The trunk's
+  layer reaches under the arms and the chin, filled from the trunk's own pixels, so a raised
+  arm uncovers shirt.
+* **Meshes, not global warps** (`puba_render.mesh`): each layer is a triangle mesh over its
+  pixels. The arms and head are skinned from their bones (each bone's map is its rotation
+  plus a stretch along it by the change of its projected length, the stretch across following
+  within `MAX_ANISOTROPY`, so no triangle is sheared into a streak); the trunk bends by a
+  thin-plate spline through its own keypoints, applied to its mesh alone. Layers have soft
+  edges and are drawn in depth order (the nearest last), over the clean plate.
+* **A still photo where nothing moved.** Only the footprints, old and new, of the layers
+  that moved are composed anew; every other pixel is the photo's own, and a pose equal to
+  the photo's is the photo exactly.
 
-Set-up costs one inpainting; a frame costs one remap of the image and one small remap per
-layer, over 100 frames/s at 256x256 and 40 at 512x512 (``benchmarks/bench_photo_animation.py``).
+Set-up (segmentation, plate, meshes) takes well under 2 s for a 512-px photo; a frame costs a
+rasterisation and a small remap per moved layer (`benchmarks/photo_quality.py` prints both).
 """
 
 from __future__ import annotations
@@ -39,47 +33,33 @@ import cv2
 import numpy as np
 
 from puba_env.skeleton import KEYPOINT_INDEX, NUM_KEYPOINTS
+from puba_render.mesh import Mesh, grid_mesh, rasterise
+from puba_render.plate import clean_plate, fill_from
+from puba_render.segment import PART_LABEL, BodyGeometry, Segmentation, segment_person, segment_distance
 
 _K = KEYPOINT_INDEX
-
-#: Keypoints that drive the smooth torso/head warp.
-WARP_KEYPOINTS: tuple[int, ...] = tuple(
-    _K[n] for n in ("hip", "r_hip", "l_hip", "spine", "thorax", "nose", "head", "l_shoulder", "r_shoulder")
-)
-
-
-NECK_RADIUS = 0.35  # of the thorax-to-nose length
-#: Along the head's axis, in nose-to-crown lengths from the nose (negative: towards the
-#: thorax), where the head layer passes from the neck's map (below) to the head's (above).
-#: The chin lies about 0.65 below the nose, so face and hair move as one piece.
-HEAD_BLEND = (-1.0, -0.7)
 
 TORSO_WARP_KEYPOINTS: tuple[int, ...] = tuple(
     _K[n] for n in ("hip", "r_hip", "l_hip", "spine", "thorax", "l_shoulder", "r_shoulder")
 )
+#: Along the head's axis, in nose-to-crown lengths from the nose (negative: towards the
+#: thorax), where the head layer passes from the neck's map (below) to the head's (above).
+#: The chin lies about 0.65 below the nose, so face and hair move as one piece.
+HEAD_BLEND = (-1.0, -0.7)
+#: The largest ratio of a bone map's stretch along the bone to its stretch across it.
+MAX_ANISOTROPY = 1.3
+MOVED_PX = 0.05  # a layer whose vertices all moved less than this is drawn as it was
 
 
 @dataclass(frozen=True)
 class Bone:
     """One bone of a skinned layer: the segment start->end (keypoint indices) extended past
-    ``end`` by ``extension`` times its length (the hand beyond the wrist), with a capsule
-    ``radius`` in px."""
+    ``end`` by ``extension`` times its length (the hand beyond the wrist)."""
 
     name: str
     start: int
     end: int
-    radius: float
     extension: float = 0.0
-
-
-def _segment_distance(px: np.ndarray, py: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance of pixel centres (px, py) to the segment a-b."""
-    d = b - a
-    L2 = float(d @ d)
-    if L2 < 1e-12:
-        return np.hypot(px - a[0], py - a[1])
-    t = np.clip(((px - a[0]) * d[0] + (py - a[1]) * d[1]) / L2, 0.0, 1.0)
-    return np.hypot(px - (a[0] + t * d[0]), py - (a[1] + t * d[1]))
 
 
 def _tps_kernel(r2: np.ndarray) -> np.ndarray:
@@ -87,27 +67,6 @@ def _tps_kernel(r2: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         u = r2 * np.log(r2)
     return np.nan_to_num(u, nan=0.0, posinf=0.0, neginf=0.0)
-
-
-def _inpaint(photo: np.ndarray, mask: np.ndarray, radius: float) -> np.ndarray:
-    """Telea inpainting of ``mask`` (uint8) in ``photo``, at reduced resolution when the radius
-    is large: its cost grows with the masked area times the radius squared (seconds for a
-    512-px portrait's arms), while the fill it makes is smooth anyway. Pixels outside the mask
-    keep the photo's values exactly."""
-    k = max(1, int(radius // 3))
-    if k == 1:
-        return cv2.inpaint(photo, mask, radius, cv2.INPAINT_TELEA)
-    H, W = mask.shape
-    size = (max(1, W // k), max(1, H // k))
-    small = cv2.resize(photo, size, interpolation=cv2.INTER_AREA)
-    # A small pixel is masked when any of its full-resolution pixels is.
-    small_mask = (cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0)
-    filled = cv2.inpaint(small, small_mask.astype(np.uint8), radius / k, cv2.INPAINT_TELEA)
-    up = cv2.resize(filled, (W, H), interpolation=cv2.INTER_LINEAR)
-    out = photo.copy()
-    m = mask.astype(bool)
-    out[m] = up[m]
-    return out
 
 
 class ThinPlateSpline:
@@ -138,25 +97,56 @@ class ThinPlateSpline:
         return U @ self.weights + self.affine[0] + p @ self.affine[1:]
 
 
+def _smoothstep(t: np.ndarray) -> np.ndarray:
+    t = np.clip(t, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def _extend_colours(img: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """``img`` with every pixel outside ``region`` given the colour of the nearest region
+    pixel: a layer's soft edge then fades its own colour, not the scene's."""
+    if region.all() or not region.any():
+        return img.copy()
+    _, idx = cv2.distanceTransformWithLabels((~region).astype(np.uint8), cv2.DIST_L2, 3,
+                                             labelType=cv2.DIST_LABEL_PIXEL)
+    flat = img.reshape(-1, img.shape[2])
+    src = np.zeros((int(idx.max()) + 1, img.shape[2]), img.dtype)
+    src[idx[region]] = flat[np.flatnonzero(region.ravel())]
+    return src[idx]
+
+
+@dataclass
+class _Layer:
+    """One part's texture (RGBA, top-left at ``origin`` in rest photo px), its mesh and how
+    the mesh follows the bones."""
+
+    name: str
+    mesh: Mesh
+    rgba: np.ndarray
+    origin: tuple[int, int]
+    bones: tuple[Bone, ...]
+    weights: np.ndarray | None  # (V, bones) skinning weights; None: the trunk's spline
+
+    @property
+    def box(self) -> tuple[int, int, int, int]:
+        x0, y0 = self.origin
+        return x0, y0, x0 + self.rgba.shape[1], y0 + self.rgba.shape[0]
+
+
 class PhotoAnimator:
     """Animate the person in ``photo`` (H, W, 3 uint8 RGB) whose keypoints are ``keypoints``
     (13, 2, photo pixels; they may lie outside the photo): `render` gives the photo with the
     person in a new pose.
 
-    Optional sizes are in photo pixels and default to fractions of the shoulder width S:
-    ``upper_arm_radius`` 0.19 S, ``forearm_radius`` 0.15 S (covers the hand),
-    ``hand_extension`` 0.4 forearm lengths beyond the wrist, ``feather`` 0.35 of a radius
-    (at least 1 px). ``grid_step`` is the spacing in pixels of the coarse grid on which the
-    torso warp is evaluated (default: 8, or 1/32 of the long side if larger). ``stretch_bones=False`` uses similarity maps (bones also get thinner
-    as they get shorter). ``refine_matte`` makes the outer part of each capsule transparent
-    where the photo looks like the inpainted background, so a capsule wider than the arm does
-    not carry a rim of background along (the inner half stays opaque). ``textured`` (13,) bool
-    says which joints the photo really shows: a bone with a hidden end (a forearm behind an
-    object) is neither cut out nor drawn, so the object stays in front of it. ``head_layer``
-    cuts the head and neck out as well (a capsule of ``head_radius``, default 0.9 nose-to-head
-    lengths, around nose to head top; the neck ``neck_radius``, default 0.35 thorax-to-nose
-    lengths), so that a turning head turns as a whole instead of being smeared by the torso warp. ``layer_depth`` {"l": m, "r": m, "head": m} orders the layers by
-    distance from the camera: the nearest is drawn last (default: head, then the arms).
+    ``textured`` (13,) bool says which joints the photo really shows: a part with a hidden
+    joint (a forearm behind an object) is not cut out and does not move, so the object stays
+    in front of it. ``mask`` (H, W; nonzero or > 127 = person) replaces the automatic
+    segmentation, ``segmenter`` picks it ("grabcut", or "mediapipe" with the detect extra).
+    ``layer_depth`` {"torso"|"head"|"l"|"r": metres from the camera} orders the layers: the
+    nearest is drawn last (default: trunk, head, then the arms). ``max_stretch`` bounds how
+    much a bone's texture may lengthen (a bone may shorten to 0.25 of its length).
+    ``grid_step`` is the mesh's cell size in px (default: 4 % of the shoulder width, at least
+    3), ``feather`` the soft edge's width in px (default: 1.2 % of it, at least 1).
     """
 
     def __init__(
@@ -164,20 +154,13 @@ class PhotoAnimator:
         photo: np.ndarray,
         keypoints: np.ndarray,
         *,
-        upper_arm_radius: float | None = None,
-        forearm_radius: float | None = None,
-        hand_extension: float = 0.4,
-        feather: float | None = None,
-        grid_step: int | None = None,
-        stretch_bones: bool = True,
-        inpaint_radius: float | None = None,
-        refine_matte: bool = True,
         textured: np.ndarray | None = None,
+        mask: np.ndarray | None = None,
+        segmenter: str = "grabcut",
         layer_depth: dict[str, float] | None = None,
         max_stretch: float = 1.5,
-        head_layer: bool = True,
-        head_radius: float | None = None,
-        neck_radius: float | None = None,
+        grid_step: int | None = None,
+        feather: float | None = None,
     ) -> None:
         img = np.asarray(photo)
         if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
@@ -185,132 +168,139 @@ class PhotoAnimator:
         self.photo = np.ascontiguousarray(img)
         self.rest = self._check(keypoints)
         self.height, self.width = img.shape[:2]
-        self.stretch_bones = bool(stretch_bones)
         self.max_stretch = float(max_stretch)
+        if not self.max_stretch >= 1.0:
+            raise ValueError(f"max_stretch must be at least 1, got {max_stretch}")
         shown = np.ones(NUM_KEYPOINTS, bool) if textured is None else np.asarray(textured, bool)
         if shown.shape != (NUM_KEYPOINTS,):
             raise ValueError(f"textured must have {NUM_KEYPOINTS} entries, got {shown.shape}")
+        self.geometry = geo = BodyGeometry.of(self.rest)
+        for a, b, what in ((_K["r_shoulder"], _K["r_elbow"], "r_upper_arm"), (_K["l_shoulder"], _K["l_elbow"], "l_upper_arm"),
+                           (_K["r_elbow"], _K["r_wrist"], "r_forearm"), (_K["l_elbow"], _K["l_wrist"], "l_forearm")):
+            if np.linalg.norm(self.rest[b] - self.rest[a]) < 1.0:
+                raise ValueError(f"{what} is shorter than 1 px in the photo's keypoints; cannot animate it")
+        self.grid_step = max(3, round(0.04 * geo.scale)) if grid_step is None else max(2, int(grid_step))
+        self.feather = max(1.0, 0.012 * geo.scale) if feather is None else max(float(feather), 0.5)
 
-        shoulders = np.linalg.norm(self.rest[_K["l_shoulder"]] - self.rest[_K["r_shoulder"]])
-        torso = np.linalg.norm(self.rest[_K["thorax"]] - self.rest[_K["hip"]])
-        head = np.linalg.norm(self.rest[_K["head"]] - self.rest[_K["thorax"]])
-        # A person seen from the side has narrow shoulders, and a portrait may have no hips:
-        # the torso and neck lengths keep radii sane.
-        s = max(float(shoulders), 0.45 * float(torso), 0.6 * float(head), 2.0)
-        r_up = 0.19 * s if upper_arm_radius is None else float(upper_arm_radius)
-        r_fo = 0.15 * s if forearm_radius is None else float(forearm_radius)
-        if r_up <= 0 or r_fo <= 0:
-            raise ValueError("arm radii must be positive")
-        self.bones: tuple[Bone, ...] = (
-            Bone("r_upper_arm", _K["r_shoulder"], _K["r_elbow"], r_up),
-            Bone("l_upper_arm", _K["l_shoulder"], _K["l_elbow"], r_up),
-            Bone("r_forearm", _K["r_elbow"], _K["r_wrist"], r_fo, hand_extension),
-            Bone("l_forearm", _K["l_elbow"], _K["l_wrist"], r_fo, hand_extension),
-        )
-        for b in self.bones:
-            if np.linalg.norm(self.rest[b.end] - self.rest[b.start]) < 1.0:
-                raise ValueError(f"{b.name} is shorter than 1 px in the photo's keypoints; cannot cut it out")
+        self.segmentation: Segmentation = segment_person(self.photo, self.rest, shown, mask=mask,
+                                                         segmenter=segmenter)
+        labels = self.segmentation.labels
+        person = labels > 0
+        grow = max(1, int(np.ceil(self.feather + 1)))
+        hole = cv2.dilate(person.astype(np.uint8), cv2.getStructuringElement(
+            cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))) > 0
+        # Deep inside the trunk the trunk's own layer always covers the plate: leaving it out
+        # of the hole keeps the hole small, so its fill stays sharp and continues what lies
+        # around the limbs.
+        trunk = labels == PART_LABEL["torso"]
+        if trunk.any():
+            deep = max(1, int(round(0.12 * geo.scale)))
+            hole &= ~(cv2.erode(trunk.astype(np.uint8), cv2.getStructuringElement(
+                cv2.MORPH_ELLIPSE, (2 * deep + 1, 2 * deep + 1))) > 0)
+        #: The scene without the person (the photo outside the person's footprint).
+        self.plate = clean_plate(self.photo, hole)
 
-        H, W = self.height, self.width
-        removed = np.zeros((H, W), np.uint8)
-        chains: dict[str, tuple[Bone, ...]] = {
-            side: tuple(b for b in self.bones if b.name.startswith(side)) for side in "lr"}
-        neck_len = float(np.linalg.norm(self.rest[_K["nose"]] - self.rest[_K["thorax"]]))
-        head_len = float(np.linalg.norm(self.rest[_K["head"]] - self.rest[_K["nose"]]))
-        self.head_layer = bool(head_layer) and neck_len >= 1.0 and head_len >= 1.0
-        if self.head_layer:
-            r_head = 0.9 * head_len if head_radius is None else float(head_radius)
-            r_neck = min(NECK_RADIUS * neck_len, 0.6 * r_head) if neck_radius is None else float(neck_radius)
-            chains["head"] = (Bone("neck", _K["thorax"], _K["nose"], r_neck),
-                              Bone("head", _K["nose"], _K["head"], r_head, 0.15))
-        # One layer per chain of shown bones, cut out together so that joints bend smoothly.
-        depth = {"head": 1.0, "l": 0.0, "r": 0.0} if layer_depth is None else layer_depth
-        self._arms: list[_SkinnedLayer] = []
-        for name in sorted(chains, key=lambda n: -depth.get(n, 0.0)):  # farthest first
-            bones = [b for b in chains[name] if shown[b.start] and shown[b.end]]
-            if not bones:
-                continue
-            layer = _SkinnedLayer.build(self, bones, feather, refine_matte and name != "head", removed)
+        depth = {"torso": 1e9, "head": 0.0, "l": -1.0, "r": -1.0}
+        if layer_depth is not None:
+            depth.update({k: float(v) for k, v in layer_depth.items()})
+            depth.setdefault("torso", 1e9)
+        self._layers: list[_Layer] = []
+        for name in sorted(("torso", "head", "r", "l"), key=lambda n: -depth[n]):  # farthest first
+            layer = self._build_layer(name, labels, person)
             if layer is not None:
-                self._arms.append(layer)
-        self.arm_mask = removed.astype(bool)
-        radius = max(3.0, 0.5 * r_up) if inpaint_radius is None else float(inpaint_radius)
-        self.base = _inpaint(self.photo, removed, radius) if removed.any() else self.photo.copy()
-        for layer in self._arms:
-            layer.finish(self, refine_matte and layer.bones[0].name != "neck")
-        # The base shows the inpainted fill only as far as a layer takes the photo away: where
-        # a capsule's matte says "background", the real background stays (and is revealed
-        # unchanged when the limb moves off it), and an unmoved layer redraws the photo.
-        taken = np.zeros((H, W), np.float32)
-        for layer in self._arms:
-            (ys, xs), (ly, lx) = layer.inside(H, W)
-            np.maximum(taken[ys, xs], layer.rgba[ly, lx, 3].astype(np.float32) / 255.0,
-                       out=taken[ys, xs])
-        if self._arms:
-            fill = self.base.astype(np.float32)
-            photo_f = self.photo.astype(np.float32)
-            self.base = np.clip(photo_f + taken[..., None] * (fill - photo_f) + 0.5, 0, 255).astype(np.uint8)
-        # The torso warp is smooth: a grid of about 32 cells per side is exact enough at any size.
-        self._grid_step = max(8, round(max(H, W) / 32)) if grid_step is None else max(1, int(grid_step))
+                self._layers.append(layer)
 
-        # Torso warp set-up: pinned border points and the coarse evaluation grid. The grid sits
-        # on the sample positions cv2.resize(INTER_LINEAR) assumes, so upsampling is exact
-        # bilinear interpolation of the spline's values.
-        gw = max(2, int(np.ceil(W / self._grid_step)))
-        gh = max(2, int(np.ceil(H / self._grid_step)))
-        gx = (np.arange(gw) + 0.5) * (W / gw) - 0.5
-        gy = (np.arange(gh) + 0.5) * (H / gh) - 0.5
-        GX, GY = np.meshgrid(gx, gy)
-        self._grid_shape = (gh, gw)
-        self._norm = float(max(H, W))
-        self._grid = np.stack([GX.ravel(), GY.ravel()], axis=1) / self._norm
-        bx = np.linspace(0, W - 1, 5)
-        by = np.linspace(0, H - 1, 5)
-        border = [(x, 0) for x in bx] + [(x, H - 1) for x in bx] + [(0, y) for y in by[1:-1]] + [(W - 1, y) for y in by[1:-1]]
-        self._border = np.asarray(border, np.float64)
-        X, Y = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
-        self._ident_x, self._ident_y = X, Y
+    # ------------------------------------------------------------------ set-up
+    def _build_layer(self, name: str, labels: np.ndarray, person: np.ndarray) -> _Layer | None:
+        geo, H, W = self.geometry, self.height, self.width
+        if name == "torso":
+            own = labels == PART_LABEL["torso"]
+            bones: tuple[Bone, ...] = ()
+        elif name == "head":
+            own = labels == PART_LABEL["head"]
+            bones = (Bone("neck", _K["thorax"], _K["nose"]), Bone("head", _K["nose"], _K["head"], 0.15))
+        else:
+            up, fo = labels == PART_LABEL[f"{name}_upper_arm"], labels == PART_LABEL[f"{name}_forearm"]
+            if not up.any():
+                return None  # a forearm without its upper arm has nothing to hang from
+            own = up | fo
+            bones = (Bone(f"{name}_upper_arm", _K[f"{name}_shoulder"], _K[f"{name}_elbow"]),)
+            if fo.any():
+                bones += (Bone(f"{name}_forearm", _K[f"{name}_elbow"], _K[f"{name}_wrist"], 0.45),)
+        if not own.any():
+            return None
+        region = own
+        colour = self.photo
+        if name == "torso":
+            # The trunk reaches under the arms and the chin, filled from its own pixels.
+            hull = np.zeros((H, W), np.uint8)
+            cv2.fillPoly(hull, [np.round(geo.torso_hull(flank=0.12)).astype(np.int32)], 1)
+            region = own | (person & (hull > 0))
+            # Sources only a few px away from the other parts: pixels where a limb meets the
+            # trunk mix both, and a fill spreads whatever colour it starts from.
+            edge = max(2, int(round(0.02 * geo.scale)))
+            near = cv2.dilate((person & ~own).astype(np.uint8), np.ones((2 * edge + 1, 2 * edge + 1), np.uint8)) > 0
+            colour = fill_from(self.photo, own & ~near, region, max(3.0, 0.06 * geo.scale))
+        f = self.feather
+        pad = int(np.ceil(2 * f)) + 2
+        ys, xs = np.nonzero(region)
+        x0, y0 = max(int(xs.min()) - pad, 0), max(int(ys.min()) - pad, 0)
+        x1, y1 = min(int(xs.max()) + pad + 1, W), min(int(ys.max()) + pad + 1, H)
+        reg = region[y0:y1, x0:x1]
+        # Soft edge: the silhouette's matte outside, a ramp of `feather` px where the part
+        # meets another part (which lies under or over it).
+        outside = cv2.distanceTransform((~reg).astype(np.uint8), cv2.DIST_L2, 3)
+        ramp = np.clip(1.0 - outside / f, 0.0, 1.0)
+        matte = self.segmentation.alpha[y0:y1, x0:x1]
+        inner = cv2.erode(reg.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        alpha = ramp * np.where(inner, 1.0, np.clip(matte * 1.15, 0.0, 1.0))
+        if name == "torso":
+            # Where the trunk was hidden behind an arm it is opaque: the arm's matte is no edge.
+            alpha = np.where(reg & ~own[y0:y1, x0:x1], ramp, alpha)
+        rgba = np.empty((y1 - y0, x1 - x0, 4), np.uint8)
+        rgba[..., :3] = _extend_colours(colour[y0:y1, x0:x1], reg)
+        rgba[..., 3] = np.round(alpha * 255).astype(np.uint8)
+        cover = np.zeros((H, W), bool)
+        cover[y0:y1, x0:x1] = rgba[..., 3] > 0
+        mesh = grid_mesh(cover, self.grid_step)
+        weights = None if name == "torso" else self._weights(name, bones, mesh.rest)
+        return _Layer(name, mesh, rgba, (x0, y0), bones, weights)
 
-    def _matte(self, photo: np.ndarray, base: np.ndarray, d: np.ndarray, radius: float) -> np.ndarray:
-        """Soft foreground weight in a bone's crop (the photo's and the base's pixels there) from
-        how far the photo is from the base."""
-        diff = np.abs(photo.astype(np.int16) - base.astype(np.int16)).max(axis=2)
-        fg = np.clip((diff.astype(np.float64) - 10.0) / 25.0, 0.0, 1.0)
-        fg = cv2.GaussianBlur(fg, (0, 0), max(0.6, 0.08 * radius))
-        core = np.clip((0.6 * radius - d) / max(0.15 * radius, 0.5), 0.0, 1.0)
-        return np.maximum(fg, core)
+    def _weights(self, name: str, bones: tuple[Bone, ...], v: np.ndarray) -> np.ndarray:
+        """Skinning weights (V, len(bones)) of the mesh vertices ``v`` (rest px)."""
+        if len(bones) == 1:
+            return np.ones((len(v), 1))
+        kp = self.rest
+        if name == "head":
+            # Neck below the chin, head above: a blend by distance would run its seam through
+            # the nose and shear the face whenever head and neck turn apart.
+            nose, crown = kp[_K["nose"]], kp[_K["head"]]
+            L = max(float(np.linalg.norm(crown - nose)), 1e-6)
+            u = (crown - nose) / L
+            t = ((v - nose) @ u) / L
+            w1 = _smoothstep((t - HEAD_BLEND[0]) / (HEAD_BLEND[1] - HEAD_BLEND[0]))
+        else:
+            a, e = kp[bones[0].start], kp[bones[0].end]
+            w = kp[bones[1].end]
+            d0 = segment_distance(v[:, 0], v[:, 1], a, e)
+            d1 = segment_distance(v[:, 0], v[:, 1], e, w + bones[1].extension * (w - e))
+            blend = max(1.0, 0.05 * self.geometry.scale)
+            w1 = 1.0 / (1.0 + np.exp(np.clip((d1 - d0) / blend, -30, 30)))
+        return np.stack([1.0 - w1, w1], axis=1)
 
     @staticmethod
     def _check(keypoints: np.ndarray) -> np.ndarray:
         kp = np.asarray(keypoints, dtype=np.float64)
         if kp.shape != (NUM_KEYPOINTS, 2):
             raise ValueError(f"keypoints must have shape ({NUM_KEYPOINTS}, 2), got {kp.shape}")
-        if not np.all(np.isfinite(kp)):
-            raise ValueError("keypoints contain NaN or infinite values")
+        bad = ~np.all(np.isfinite(kp), axis=1)
+        if bad.any():
+            from puba_env.skeleton import KEYPOINT_NAMES
+            raise ValueError("keypoints contain NaN or infinite values: "
+                             + ", ".join(KEYPOINT_NAMES[i] for i in np.flatnonzero(bad)))
         return kp
 
-    # ------------------------------------------------------------------ per frame
-
-    def warp_maps(self, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """The cv2.remap maps of the torso/head warp for a pose, or None when it is the identity."""
-        kp = self._check(keypoints)
-        # With a head layer the head moves by itself; the torso warp follows the body only.
-        idx = list(TORSO_WARP_KEYPOINTS if self.head_layer else WARP_KEYPOINTS)
-        new = kp[idx]
-        old = self.rest[idx]
-        if np.max(np.abs(new - old)) < 1e-3:
-            return None
-        # Backward map: for each output pixel, where to sample the base image. Border points
-        # map to themselves.
-        centres = np.concatenate([new, self._border]) / self._norm
-        disp = np.concatenate([old - new, np.zeros_like(self._border)]) / self._norm
-        tps = ThinPlateSpline(centres, disp)
-        d = (tps(self._grid) * self._norm).astype(np.float32)
-        gh, gw = self._grid_shape
-        dx = cv2.resize(d[:, 0].reshape(gh, gw), (self.width, self.height), interpolation=cv2.INTER_LINEAR)
-        dy = cv2.resize(d[:, 1].reshape(gh, gw), (self.width, self.height), interpolation=cv2.INTER_LINEAR)
-        return self._ident_x + dx, self._ident_y + dy
-
+    # ------------------------------------------------------------------ bones
     def bone_pose(self, bone: Bone, keypoints: np.ndarray) -> tuple[np.ndarray, float]:
         """The bone's posed direction (unit vector) and clamped stretch along it."""
         v0 = self.rest[bone.end] - self.rest[bone.start]
@@ -318,34 +308,116 @@ class PhotoAnimator:
         L0, L1 = float(np.hypot(*v0)), float(np.hypot(*v1))
         # A collapsed bone keeps its direction; the clamp sets its length.
         u1 = v1 / L1 if L1 >= 1e-6 else v0 / L0
-        # Clamp the stretch: keypoint noise can make a bone almost vanish for a frame, and a
-        # near-singular map would squash its texture to a line.
         return u1, float(np.clip(L1 / L0, 0.25, self.max_stretch))
 
     def bone_matrix(self, bone: Bone, keypoints: np.ndarray) -> np.ndarray:
-        """The 2x3 affine map (photo pixels) taking the bone's rest pose to its pose in ``keypoints``."""
+        """The 2x3 affine map (photo pixels) taking the bone's rest pose to its pose in
+        ``keypoints``: rotation, the stretch k along the bone, and across it the stretch
+        nearest 1 that keeps k within `MAX_ANISOTROPY` of it."""
         a0, b0 = self.rest[bone.start], self.rest[bone.end]
         a1 = keypoints[bone.start]
         u0 = (b0 - a0) / float(np.hypot(*(b0 - a0)))
         n0 = np.array([-u0[1], u0[0]])
         u1, k = self.bone_pose(bone, keypoints)
         n1 = np.array([-u1[1], u1[0]])
-        w = 1.0 if self.stretch_bones else k
-        M = k * np.outer(u1, u0) + w * np.outer(n1, n0)
+        across = float(np.clip(1.0, k / MAX_ANISOTROPY, k * MAX_ANISOTROPY))
+        M = k * np.outer(u1, u0) + across * np.outer(n1, n0)
         t = a1 - M @ a0
         return np.concatenate([M, t[:, None]], axis=1)
 
+    def posed_vertices(self, layer: _Layer, keypoints: np.ndarray) -> np.ndarray:
+        """The layer's mesh vertices (V, 2) in pose ``keypoints``."""
+        v = layer.mesh.rest
+        if layer.weights is None:
+            idx = list(TORSO_WARP_KEYPOINTS)
+            new, old = keypoints[idx], self.rest[idx]
+            if np.max(np.abs(new - old)) < 1e-9:
+                return v.copy()
+            n = max(self.height, self.width)
+            tps = ThinPlateSpline(old / n, (new - old) / n)
+            return v + tps(v / n) * n
+        out = np.zeros_like(v)
+        for j, bone in enumerate(layer.bones):
+            A = self.bone_matrix(bone, keypoints)
+            out += layer.weights[:, j:j + 1] * (v @ A[:, :2].T + A[:, 2])
+        return out
+
+    # ------------------------------------------------------------------ per frame
     def render(self, keypoints: np.ndarray) -> np.ndarray:
         """The photo with the person in pose ``keypoints`` (13, 2, photo pixels); a new array."""
         kp = self._check(keypoints)
-        maps = self.warp_maps(kp)
-        if maps is None:
-            out = self.base.copy()
-        else:
-            out = cv2.remap(self.base, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        for layer in self._arms:
-            layer.draw(self, kp, out)
+        posed = [self.posed_vertices(layer, kp) for layer in self._layers]
+        moved = [len(p) > 0 and float(np.max(np.abs(p - layer.mesh.rest))) > MOVED_PX
+                 for layer, p in zip(self._layers, posed)]
+        out = self.photo.copy()
+        if not any(moved):
+            return out
+        H, W = self.height, self.width
+        pad = int(np.ceil(2 * self.feather)) + 3
+        boxes = []
+        for layer, p, m in zip(self._layers, posed, moved):
+            if m:
+                boxes.append(layer.box)
+                boxes.append((int(np.floor(p[:, 0].min())), int(np.floor(p[:, 1].min())),
+                              int(np.ceil(p[:, 0].max())) + 1, int(np.ceil(p[:, 1].max())) + 1))
+        b = np.array(boxes)
+        x0, y0 = max(int(b[:, 0].min()) - pad, 0), max(int(b[:, 1].min()) - pad, 0)
+        x1, y1 = min(int(b[:, 2].max()) + pad, W), min(int(b[:, 3].max()) + pad, H)
+        if x1 <= x0 or y1 <= y0:
+            return out
+        comp = self.plate[y0:y1, x0:x1].copy()
+        changed = np.zeros((y1 - y0, x1 - x0), np.float32)
+        for layer, p, m in zip(self._layers, posed, moved):
+            a = self._draw(layer, p if m else None, comp, (x0, y0, x1, y1))
+            if m and a is not None:
+                # The layer's old place and its new place both change.
+                np.maximum(changed, a, out=changed)
+                lx0, ly0, lx1, ly1 = layer.box
+                cx0, cy0, cx1, cy1 = max(lx0, x0), max(ly0, y0), min(lx1, x1), min(ly1, y1)
+                if cx1 > cx0 and cy1 > cy0:
+                    old = layer.rgba[cy0 - ly0:cy1 - ly0, cx0 - lx0:cx1 - lx0, 3].astype(np.float32) / 255.0
+                    sub = changed[cy0 - y0:cy1 - y0, cx0 - x0:cx1 - x0]
+                    np.maximum(sub, old, out=sub)
+        # Grow the changed area a little so the layers' soft edges show in full, then let it
+        # fade into the untouched photo.
+        k = 2 * int(np.ceil(self.feather)) + 1
+        w = cv2.dilate((changed > 0.02).astype(np.float32), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+        w = cv2.GaussianBlur(w, (0, 0), 0.5 * self.feather)
+        w = np.maximum(w, changed)
+        region = out[y0:y1, x0:x1]
+        region[...] = cv2.blendLinear(comp, region, w, 1.0 - w)
         return out
+
+    def _draw(self, layer: _Layer, posed: np.ndarray | None, comp: np.ndarray,
+              box: tuple[int, int, int, int]) -> np.ndarray | None:
+        """Draw ``layer`` (posed, or as it was if ``posed`` is None) over ``comp``, the area
+        ``box`` of the photo; its alpha over that area, or None if it misses it."""
+        bx0, by0, bx1, by1 = box
+        if posed is None:
+            lx0, ly0, lx1, ly1 = layer.box
+            x0, y0, x1, y1 = max(lx0, bx0), max(ly0, by0), min(lx1, bx1), min(ly1, by1)
+            if x1 <= x0 or y1 <= y0:
+                return None
+            tex = layer.rgba[y0 - ly0:y1 - ly0, x0 - lx0:x1 - lx0]
+            alpha = tex[..., 3].astype(np.float32) / 255.0
+            rgb = np.ascontiguousarray(tex[..., :3])
+        else:
+            x0 = max(int(np.floor(posed[:, 0].min())), bx0)
+            y0 = max(int(np.floor(posed[:, 1].min())), by0)
+            x1 = min(int(np.ceil(posed[:, 0].max())) + 1, bx1)
+            y1 = min(int(np.ceil(posed[:, 1].max())) + 1, by1)
+            if x1 <= x0 or y1 <= y0:
+                return None
+            mx, my, cover = rasterise(layer.mesh, posed, (x0, y0, x1, y1), layer.origin)
+            warped = cv2.remap(layer.rgba, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                               borderValue=(0, 0, 0, 0))
+            alpha = warped[..., 3].astype(np.float32) * (cover.astype(np.float32) / 255.0)
+            rgb = np.ascontiguousarray(warped[..., :3])
+        sub = comp[y0 - by0:y1 - by0, x0 - bx0:x1 - bx0]
+        sub[...] = cv2.blendLinear(rgb, sub, alpha, 1.0 - alpha)
+        full = np.zeros(comp.shape[:2], np.float32)
+        full[y0 - by0:y1 - by0, x0 - bx0:x1 - bx0] = alpha
+        return full
 
     def render_sequence(self, keypoints_seq: np.ndarray) -> list[np.ndarray]:
         """Frames for a pose sequence (T, 13, 2) in photo pixels."""
@@ -353,149 +425,3 @@ class PhotoAnimator:
         if seq.ndim != 3:
             raise ValueError(f"keypoints_seq must have shape (T, 13, 2), got {seq.shape}")
         return [self.render(k) for k in seq]
-
-
-class _SkinnedLayer:
-    """One chain's texture (an arm: upper arm, forearm and hand, or the part the photo shows; or
-    neck and head) with
-    a smooth deformation: each output pixel is pulled back through a blend of the bones'
-    inverse maps, weighted by how close it is to each moved bone (linear blend skinning,
-    evaluated in the posed space), so the elbow bends without a seam or a gap."""
-
-    def __init__(self, bones, crop, rgba, feather_w):
-        self.bones = bones
-        self.x0, self.y0, self.x1, self.y1 = crop
-        self.rgba = rgba
-        self.blend = feather_w  # px over which neighbouring bones' maps blend
-
-    @classmethod
-    def build(cls, anim: "PhotoAnimator", bones, feather, refine_matte, removed):
-        H, W = anim.height, anim.width
-        segs = []
-        reach_all = 0.0
-        for b in bones:
-            f = max(1.0, 0.35 * b.radius) if feather is None else max(float(feather), 1e-3)
-            a, e = anim.rest[b.start], anim.rest[b.end]
-            tip = e + b.extension * (e - a)
-            segs.append((b, a, tip, f))
-            reach_all = max(reach_all, b.radius + 0.5 * f + 1.0)
-        pts = np.array([p for _, a, t, _ in segs for p in (a, t)])
-        # The crop may reach past the photo's border (a head cut by the top of a portrait):
-        # there the texture continues the border's pixels, so a part that moves inwards does
-        # not show the photo's edge as a hard line.
-        x0 = int(np.floor(pts[:, 0].min() - reach_all))
-        y0 = int(np.floor(pts[:, 1].min() - reach_all))
-        x1 = int(np.ceil(pts[:, 0].max() + reach_all)) + 1
-        y1 = int(np.ceil(pts[:, 1].max() + reach_all)) + 1
-        if x1 <= 0 or y1 <= 0 or x0 >= W or y0 >= H:
-            return None  # the arm lies outside the photo
-        ys, xs = np.mgrid[y0:y1, x0:x1].astype(np.float64)
-        cy0, cy1, cx0, cx1 = max(y0, 0), min(y1, H), max(x0, 0), min(x1, W)
-        alpha = np.zeros(xs.shape)
-        dists = []
-        for b, a, tip, f in segs:
-            d = _segment_distance(xs, ys, a, tip)
-            dists.append((d, b.radius))
-            t = np.clip((b.radius + 0.5 * f - d) / f, 0.0, 1.0)
-            alpha = np.maximum(alpha, t * t * (3.0 - 2.0 * t))
-            removed[cy0:cy1, cx0:cx1] |= (d[cy0 - y0:cy1 - y0, cx0 - x0:cx1 - x0]
-                                          <= b.radius + 0.5 * f + 1.0).astype(np.uint8)
-        layer = cls(tuple(b for b, *_ in segs), (x0, y0, x1, y1), None,
-                    max(1.0, 0.5 * min(b.radius for b in bones)))
-        layer._alpha, layer._dists = alpha, dists
-        return layer
-
-    def inside(self, H: int, W: int) -> tuple[tuple[slice, slice], tuple[slice, slice]]:
-        """The crop's part inside an H x W photo: (rows, cols) in the photo, then in the crop."""
-        cy0, cy1 = max(self.y0, 0), min(self.y1, H)
-        cx0, cx1 = max(self.x0, 0), min(self.x1, W)
-        return ((slice(cy0, cy1), slice(cx0, cx1)),
-                (slice(cy0 - self.y0, cy1 - self.y0), slice(cx0 - self.x0, cx1 - self.x0)))
-
-    def _crop(self, img: np.ndarray) -> np.ndarray:
-        """The crop of ``img``, its border pixels repeated where the crop leaves the image."""
-        H, W = img.shape[:2]
-        (ys, xs), _ = self.inside(H, W)
-        return cv2.copyMakeBorder(img[ys, xs], ys.start - self.y0, self.y1 - ys.stop,
-                                  xs.start - self.x0, self.x1 - xs.stop, cv2.BORDER_REPLICATE)
-
-    def finish(self, anim: "PhotoAnimator", refine_matte: bool) -> None:
-        """Build the RGBA texture once the inpainted base exists (the matte compares with it)."""
-        alpha = self._alpha
-        photo = self._crop(anim.photo)
-        if refine_matte:
-            base = self._crop(anim.base)
-            m = np.zeros_like(alpha)
-            for d, r in self._dists:
-                m = np.maximum(m, anim._matte(photo, base, d, r) * (d <= r * 1.6))
-            alpha = alpha * m
-        rgba = np.empty(photo.shape[:2] + (4,), np.uint8)
-        rgba[..., :3] = photo
-        rgba[..., 3] = np.round(alpha * 255.0).astype(np.uint8)
-        self.rgba = rgba
-        del self._alpha, self._dists
-
-    def draw(self, anim: "PhotoAnimator", kp: np.ndarray, out: np.ndarray) -> None:
-        H, W = anim.height, anim.width
-        inv, segs = [], []
-        for b in self.bones:
-            A = anim.bone_matrix(b, kp)
-            M = A[:, :2]
-            Mi = np.linalg.inv(M)
-            inv.append((Mi, -Mi @ A[:, 2]))
-            a = kp[b.start]
-            L0 = np.linalg.norm(anim.rest[b.end] - anim.rest[b.start])
-            u, k = anim.bone_pose(b, kp)
-            segs.append((a, a + u * L0 * k * (1.0 + b.extension), b.radius))
-        pts = np.array([p for a, t, _ in segs for p in (a, t)])
-        pad = max(r for *_, r in segs) * 1.3 + 3.0
-        x0 = max(int(np.floor(pts[:, 0].min() - pad)), 0)
-        y0 = max(int(np.floor(pts[:, 1].min() - pad)), 0)
-        x1 = min(int(np.ceil(pts[:, 0].max() + pad)) + 1, W)
-        y1 = min(int(np.ceil(pts[:, 1].max() + pad)) + 1, H)
-        if x1 <= x0 or y1 <= y0:
-            return
-        # Evaluate the pull-back on a coarse grid laid out as cv2.resize expects, then upsample.
-        g = max(1, min(anim._grid_step // 2, 4))
-        bw, bh = x1 - x0, y1 - y0
-        gw, gh = max(2, -(-bw // g)), max(2, -(-bh // g))
-        gx = x0 + (np.arange(gw) + 0.5) * (bw / gw) - 0.5
-        gy = y0 + (np.arange(gh) + 0.5) * (bh / gh) - 0.5
-        GX, GY = np.meshgrid(gx, gy)
-        src = [GX * Mi[0, 0] + GY * Mi[0, 1] + t[0] for Mi, t in inv], \
-              [GX * Mi[1, 0] + GY * Mi[1, 1] + t[1] for Mi, t in inv]
-        d = [_segment_distance(GX, GY, a, t) for a, t, _ in segs]
-        if len(inv) == 1:
-            sx, sy = src[0][0], src[1][0]
-        elif self.bones[1].name == "head":
-            # Neck below the chin, head above: a blend by distance would run its seam through
-            # the nose and shear the face whenever head and neck turn apart.
-            nose = kp[self.bones[1].start]
-            u, _ = anim.bone_pose(self.bones[1], kp)
-            L0 = float(np.linalg.norm(anim.rest[self.bones[1].end] - anim.rest[self.bones[1].start]))
-            t = ((GX - nose[0]) * u[0] + (GY - nose[1]) * u[1]) / L0
-            lo, hi = HEAD_BLEND
-            w1 = np.clip((t - lo) / (hi - lo), 0.0, 1.0)
-            w1 = w1 * w1 * (3.0 - 2.0 * w1)
-            sx = src[0][0] + w1 * (src[0][1] - src[0][0])
-            sy = src[1][0] + w1 * (src[1][1] - src[1][0])
-        else:
-            # Blend across the elbow over a band of `blend` px either side of equal distance.
-            w1 = 1.0 / (1.0 + np.exp(np.clip((d[1] - d[0]) / self.blend, -30, 30)))
-            sx = src[0][0] + w1 * (src[0][1] - src[0][0])
-            sy = src[1][0] + w1 * (src[1][1] - src[1][0])
-        # Only the moved capsules may show texture: a pixel far from every moved bone would
-        # otherwise pull back, through the wrong bone's map, a ghost of some other part.
-        reach = np.min([di - 1.2 * r for di, (_, _, r) in zip(d, segs)], axis=0)
-        gate = np.clip(1.0 - reach / self.blend, 0.0, 1.0).astype(np.float32)
-        mx = (sx - self.x0).astype(np.float32)
-        my = (sy - self.y0).astype(np.float32)
-        if (gw, gh) != (bw, bh):
-            mx = cv2.resize(mx, (bw, bh), interpolation=cv2.INTER_LINEAR)
-            my = cv2.resize(my, (bw, bh), interpolation=cv2.INTER_LINEAR)
-            gate = cv2.resize(gate, (bw, bh), interpolation=cv2.INTER_LINEAR)
-        layer = cv2.remap(self.rgba, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                          borderValue=(0, 0, 0, 0))
-        alpha = cv2.multiply(layer[..., 3], gate, scale=1.0 / 255.0, dtype=cv2.CV_32F)
-        region = out[y0:y1, x0:x1]
-        region[...] = cv2.blendLinear(np.ascontiguousarray(layer[..., :3]), region, alpha, 1.0 - alpha)

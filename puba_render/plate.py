@@ -1,0 +1,89 @@
+"""What lies behind the person: a clean plate of the scene, and the trunk behind the arms.
+
+When a limb moves, the photo shows what it covered. Two fills are made once per photo:
+
+* **The clean plate**: the photo with the person removed and the hole filled by texture
+  synthesis (opencv-contrib's ``xphoto.inpaint`` with the fast frequency-selective
+  reconstruction), not diffusion: stripes, clouds and walls continue into the hole instead of
+  smearing across it. The fill runs on the hole's crop, downsampled until the hole has at most
+  `PLATE_BUDGET` pixels (its cost grows with the hole's area), then upsampled; outside the
+  hole the plate is the photo itself.
+* **The trunk behind the arms and chin**: where an arm (or the neck) covers the trunk's hull,
+  the trunk layer is filled from the trunk's own pixels (Telea at reduced resolution over a
+  mask of everything that is not trunk), so that a raised arm uncovers shirt, not scenery and
+  not a copy of the arm.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+PLATE_BUDGET = 6000  # hole pixels the texture synthesis works on
+
+
+def _box(mask: np.ndarray, pad: int) -> tuple[int, int, int, int] | None:
+    ys, xs = np.nonzero(mask)
+    if len(ys) == 0:
+        return None
+    H, W = mask.shape
+    return (max(xs.min() - pad, 0), max(ys.min() - pad, 0),
+            min(xs.max() + pad + 1, W), min(ys.max() + pad + 1, H))
+
+
+def clean_plate(photo: np.ndarray, hole: np.ndarray) -> np.ndarray:
+    """``photo`` (H, W, 3 uint8) with ``hole`` (H, W bool) filled by texture synthesis; a new
+    array, equal to the photo outside the hole."""
+    out = np.array(photo, copy=True)
+    if not hole.any():
+        return out
+    area = int(hole.sum())
+    k = max(1.0, float(np.sqrt(area / PLATE_BUDGET)))
+    box = _box(hole, int(np.ceil(6 * k)))
+    assert box is not None
+    x0, y0, x1, y1 = box
+    crop, hcrop = photo[y0:y1, x0:x1], hole[y0:y1, x0:x1]
+    w, h = max(2, int(round((x1 - x0) / k))), max(2, int(round((y1 - y0) / k)))
+    small = cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA)
+    # A small pixel is in the hole when any of its full-resolution pixels is: the person's
+    # edge never leaks into the known part.
+    small_hole = cv2.resize(hcrop.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0
+    small_hole = cv2.dilate(small_hole.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    if small_hole.all():
+        fill = np.broadcast_to(np.median(photo[~hole], axis=0) if (~hole).any() else 128,
+                               small.shape).astype(np.uint8)
+    else:
+        fill = np.zeros_like(small)
+        import os
+        if os.environ.get("PLATE") == "telea":
+            fill = cv2.inpaint(small, small_hole.astype(np.uint8), 3, cv2.INPAINT_TELEA)
+        else:
+            cv2.xphoto.inpaint(small, (~small_hole).astype(np.uint8), fill, cv2.xphoto.INPAINT_FSR_FAST)
+    up = cv2.resize(fill, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
+    region = out[y0:y1, x0:x1]
+    region[hcrop] = up[hcrop]
+    return out
+
+
+def fill_from(photo: np.ndarray, known: np.ndarray, region: np.ndarray, radius: float) -> np.ndarray:
+    """``photo`` with the pixels of ``region`` (bool) filled from those of ``known`` (bool)
+    only, by Telea inpainting at reduced resolution; a new array."""
+    out = np.array(photo, copy=True)
+    todo = region & ~known
+    if not todo.any() or not known.any():
+        return out
+    box = _box(todo | known, int(np.ceil(2 * radius)) + 2)
+    assert box is not None
+    x0, y0, x1, y1 = box
+    k = max(1, int(radius // 3))
+    w, h = max(2, (x1 - x0) // k), max(2, (y1 - y0) // k)
+    small = cv2.resize(photo[y0:y1, x0:x1], (w, h), interpolation=cv2.INTER_AREA)
+    # Everything that is not the source is unknown, so the fill draws on the source alone.
+    unknown = cv2.resize((~known[y0:y1, x0:x1]).astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0
+    if unknown.all():
+        return out
+    filled = cv2.inpaint(small, unknown.astype(np.uint8), max(1.0, radius / k), cv2.INPAINT_TELEA)
+    up = cv2.resize(filled, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
+    sub = todo[y0:y1, x0:x1]
+    out[y0:y1, x0:x1][sub] = up[sub]
+    return out

@@ -1,0 +1,117 @@
+"""How believable an animated photo is, in numbers: ghosts, a still background, sharpness,
+agreement with a ground truth, seams.
+
+`benchmarks/photo_quality.py` prints these figures for the project's own photos and the
+tests assert them; both build the same scripted motions here, so a figure in the docs and a
+test's threshold measure the same thing.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from puba_env.skeleton import EDGES, KEYPOINT_INDEX, NUM_KEYPOINTS
+from puba_render.segment import BodyGeometry, segment_distance
+
+_K = KEYPOINT_INDEX
+MARKER = (255, 0, 255)
+
+
+def rotate(p: np.ndarray, centre: np.ndarray, angle: float) -> np.ndarray:
+    """``p`` turned about ``centre`` by ``angle`` rad (image axes: positive turns +x to +y)."""
+    c, s = np.cos(angle), np.sin(angle)
+    d = np.asarray(p, np.float64) - centre
+    return centre + np.array([c * d[0] - s * d[1], s * d[0] + c * d[1]])
+
+
+def reach_up_and_out(start: np.ndarray, steps: int = 100, raise_right: float = 2.3,
+                     raise_left: float = 1.3, bend: float = 0.5) -> np.ndarray:
+    """A scripted reach (steps + 1, 13, 2) from pose ``start``: the right arm rises up and out
+    by ``raise_right`` rad about its shoulder, the left out by ``raise_left``, both elbows
+    bend by ``bend`` rad; eased in and out, bone lengths kept. The right arm's side is taken
+    from the pose (its shoulder lies on the image's left for a person facing the camera)."""
+    start = np.asarray(start, np.float64)
+    if start.shape != (NUM_KEYPOINTS, 2):
+        raise ValueError(f"start must have shape ({NUM_KEYPOINTS}, 2), got {start.shape}")
+    out = np.repeat(start[None], steps + 1, axis=0)
+    facing = 1.0 if start[_K["r_shoulder"], 0] < start[_K["l_shoulder"], 0] else -1.0
+    for t in range(steps + 1):
+        e = t / steps
+        e = e * e * (3 - 2 * e)
+        for side, ang in (("r", raise_right * facing), ("l", -raise_left * facing)):
+            sh, el, wr = (_K[f"{side}_{j}"] for j in ("shoulder", "elbow", "wrist"))
+            out[t, el] = rotate(start[el], start[sh], e * ang)
+            w = rotate(start[wr], start[sh], e * ang)
+            out[t, wr] = rotate(w, out[t, el], e * bend * np.sign(ang))
+    return out
+
+
+def bone_distance(keypoints: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Distance (H, W) of every pixel to the nearest bone of the skeleton ``keypoints``."""
+    H, W = shape
+    ys, xs = np.mgrid[0:H, 0:W].astype(np.float32)
+    kp = np.asarray(keypoints, np.float64)
+    return np.min([segment_distance(xs, ys, kp[a], kp[b]) for a, b in EDGES], axis=0)
+
+
+def grey(img: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY).astype(np.int16)
+
+
+def background_change(frame: np.ndarray, photo: np.ndarray, far: np.ndarray, levels: int = 8) -> float:
+    """The share of the pixels of ``far`` (bool: far from the person) whose grey value in
+    ``frame`` differs from the photo's by more than ``levels``."""
+    if not far.any():
+        return 0.0
+    return float((np.abs(grey(frame) - grey(photo))[far] > levels).mean())
+
+
+def far_from_bones(rest: np.ndarray, pose: np.ndarray, shape: tuple[int, int], fraction: float = 0.5) -> np.ndarray:
+    """Pixels farther than ``fraction`` shoulder widths from every bone, in both poses."""
+    s = BodyGeometry.of(rest).scale
+    return (bone_distance(rest, shape) > fraction * s) & (bone_distance(pose, shape) > fraction * s)
+
+
+def marker(img: np.ndarray, colour: tuple[int, int, int] = MARKER, tol: int = 60) -> np.ndarray:
+    """Pixels (bool) within ``tol`` of the marker colour in every channel."""
+    return np.all(np.abs(img.astype(np.int16) - np.array(colour, np.int16)) <= tol, axis=2)
+
+
+def psnr(a: np.ndarray, b: np.ndarray, box: tuple[int, int, int, int]) -> float:
+    """PSNR (dB) of two images in ``box`` (x0, y0, x1, y1)."""
+    x0, y0, x1, y1 = box
+    d = a[y0:y1, x0:x1].astype(np.float64) - b[y0:y1, x0:x1].astype(np.float64)
+    mse = float(np.mean(d * d))
+    return float("inf") if mse == 0 else 10.0 * np.log10(255.0 ** 2 / mse)
+
+
+def share_off(a: np.ndarray, b: np.ndarray, box: tuple[int, int, int, int], levels: int = 40) -> float:
+    """The share of the pixels in ``box`` whose grey values differ by more than ``levels``."""
+    x0, y0, x1, y1 = box
+    return float((np.abs(grey(a[y0:y1, x0:x1]) - grey(b[y0:y1, x0:x1])) > levels).mean())
+
+
+def laplacian_variance(img: np.ndarray, region: np.ndarray) -> float:
+    """Variance of the Laplacian of the grey image inside ``region`` (bool), a sharpness."""
+    lap = cv2.Laplacian(cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY).astype(np.float64), cv2.CV_64F)
+    inner = cv2.erode(region.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    return float(lap[inner].var()) if inner.sum() > 10 else float("nan")
+
+
+def limb_region(keypoints: np.ndarray, a: str, b: str, radius: float, shape: tuple[int, int],
+                extension: float = 0.0) -> np.ndarray:
+    """A capsule (bool) of ``radius`` px around the bone a -> b (extended past b)."""
+    H, W = shape
+    ys, xs = np.mgrid[0:H, 0:W].astype(np.float32)
+    p, q = keypoints[_K[a]], keypoints[_K[b]]
+    return segment_distance(xs, ys, p, q + extension * (q - p)) <= radius
+
+
+def box_around(masks: list[np.ndarray], pad: int) -> tuple[int, int, int, int]:
+    """The bounding box (x0, y0, x1, y1) of the union of ``masks``, grown by ``pad`` px."""
+    m = np.logical_or.reduce(masks)
+    ys, xs = np.nonzero(m)
+    H, W = m.shape
+    return (max(int(xs.min()) - pad, 0), max(int(ys.min()) - pad, 0),
+            min(int(xs.max()) + pad + 1, W), min(int(ys.max()) + pad + 1, H))
