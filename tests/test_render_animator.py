@@ -86,11 +86,12 @@ def test_targets_scale_with_the_photo_arm_length():
 def test_a_replan_carries_the_motion_on():
     """The re-plan every 50 steps restarts the episode from the pose reached *and its motion*:
     on MuJoCo physics, a body still swaying from a push moves as much in the step after the
-    re-plan as in the step before it (it used to stop dead there)."""
+    re-plan as in the step before it (it used to stop dead there). The push starts the
+    dynamics of the body at rest at step 0, so the re-plan falls at step 50."""
     from puba_render.demo_person import rest_keypoints
     from puba_render.fit import identity_fit
     start = rest_keypoints()
-    push = Push({"waist_lateral": -300.0}, 40, 46)
+    push = Push({"waist_lateral": -300.0}, 0, 6)
     anim = Animator(None, start, [Segment("passive", 60)], pushes=[push], dynamics="mujoco",
                     fit=identity_fit(start), smooth=False)
     x = anim.simulate()

@@ -367,16 +367,25 @@ def test_a_session_retargets_the_running_episode_and_pushes_like_image_space_pus
     from puba_env.wrappers import ImageSpacePush
     from puba_render.studio.session import StudioSession, demo_photo
     img, pts = demo_photo(512)
-    s = StudioSession(img, pts, policy)
+    s = StudioSession(img, pts, policy, render=False)
+    for _ in range(10):
+        s.step()
+    # left alone, the person is still: the photo's own pose, no dynamics stepped
+    np.testing.assert_array_equal(s.keypoints(), s.fit.photo_keypoints)
+    r_wrist = pts[KEYPOINT_INDEX["r_wrist"]]
+    s.set_target("r", r_wrist + [-40.0, -60.0])
     for _ in range(10):
         s.step()
     core = s.main.live_env.unwrapped.core
+    assert int(core.t[0]) == 10  # the dynamics started from rest when the target moved
     before = core.targets[0].copy()
-    s.set_target("r", pts[KEYPOINT_INDEX["r_wrist"]] + [-40.0, -60.0])
+    s.set_target("r", r_wrist + [-60.0, -40.0])
     # the running episode (not the next one) aims at the new target, mapped to canonical px
+    # and within reach
     assert int(core.t[0]) == 10
-    np.testing.assert_allclose(core.targets[0], s.main.to_canonical_targets(s.targets), atol=1e-9)
-    assert np.linalg.norm(core.targets[0][0] - before[0]) > 10
+    want = s.main.reachable(s.main.to_canonical_targets(s.targets), core.x[0])
+    np.testing.assert_allclose(core.targets[0], want, atol=1e-9)
+    assert np.linalg.norm(core.targets[0][0] - before[0]) > 5
     np.testing.assert_allclose(core.targets[0][1], before[1], atol=1e-9)
     # a held push: the torques of the wrapper for the same force, from the first step on
     s.start_push(s.keypoints()[KEYPOINT_INDEX["thorax"]])

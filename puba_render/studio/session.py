@@ -4,10 +4,27 @@ The browser studio (`puba_render.studio.server`) gives every tab one `StudioSess
 session holds a `LiveAnimator` (the learned model; a second one on MuJoCo physics when shown
 side by side) with a single endless reach segment whose wrist targets follow the pointer. The
 targets are written into the running episode at every step, so the policy re-plans at once
-instead of at the next 50-step episode. A push is `puba_env.wrappers.ImageSpacePush` on the
-animator's env: the drag vector, as a force on the grabbed keypoint, turned into joint torques
-through the proxy body. Everything here is plain, thread-free Python; the server runs it in a
-worker thread.
+instead of at the next 50-step episode; a target out of reach becomes the nearest point
+towards it, which `state()` reports (``reach_targets``) for the page's target ring. Left
+alone, the person holds the photo's pose and is still (`puba_render.animator`). Everything
+here is plain, thread-free Python; the server runs it in a worker thread.
+
+**Pushes.** The user grabs the torso or head keypoint nearest the pointer and drags: the
+drag point is the grabbed keypoint's place at the grab plus the drag vector (at most
+`MAX_DRAG_PX` canonical px long, and inside the photo). The push is a damped spring from the
+keypoint to the drag point,
+
+    F = PUSH_STIFFNESS * gap - PUSH_DAMPING * speed      (newtons, at most MAX_PUSH_N)
+
+where ``gap`` is the vector from the keypoint's current place to the drag point and ``speed``
+the keypoint's motion over the last step, both measured where the user sees them (photo px of
+the animated person) and turned into canonical px by the photo's scale. The force acts on the
+keypoint (`puba_env.wrappers.ImageSpacePush`: torques through the proxy body's Jacobian), so
+the pushed point follows the drag and stops near the drag point, however weak or strong the
+body is there (a neck is 50 times softer than a waist): a drag of d px moves it by about d,
+less where the body's joints end first. The spring is stiff against the body's posture hold
+(the body resists with about 10 N per canonical px at the thorax, 3 at the head) and damped so that it does not
+overshoot. On release the force is gone and the person comes back to the pose it held.
 """
 
 from __future__ import annotations
@@ -22,17 +39,19 @@ import numpy as np
 from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_env.skeleton import KEYPOINT_NAMES
 from puba_env.wrappers import ImageSpacePush
-from puba_render.animator import WRISTS, Animator, Segment
+from puba_render.animator import RELAX_MODES, WRISTS, Animator, Segment
 from puba_render.fit import fit_body
 from puba_render.photo import PhotoAnimator
 
 FPS = 50
 ENDLESS = 10**12  # steps of the one live segment: it never ends by itself
-#: Newtons per canonical pixel of push drag, and the largest push force. A drag across the
-#: chest (about 60 canonical px) pushes with 480 N, enough to bend the trunk visibly
-#: against the policy, which holds the wrists where they are.
-PUSH_GAIN = 8.0
+#: The push spring (module docstring): newtons per canonical px of gap between the pushed
+#: keypoint and the drag point, newtons per canonical px per step of the keypoint's speed,
+#: the largest force, and the longest drag (canonical px; a shoulder width is 35).
+PUSH_STIFFNESS = 50.0
+PUSH_DAMPING = 160.0
 MAX_PUSH_N = 600.0
+MAX_DRAG_PX = 48.0
 #: Keypoints a push can grab: the torso and head (the wrists have handles of their own).
 PUSHABLE = ("hip", "r_hip", "l_hip", "spine", "thorax", "l_shoulder", "r_shoulder", "nose", "head")
 MAX_RECORD_STEPS = 60 * FPS  # a recording stops by itself after a minute
@@ -96,15 +115,18 @@ class LiveAnimator(Animator):
     def live_env(self) -> HeldPush:
         return self._env_for("reach")
 
+    def _pushed(self, t: int) -> bool:
+        env = self.live_env
+        return env.start < env.end or super()._pushed(t)
+
     def retarget(self) -> None:
-        """Give the running episode the plan's current photo-pixel targets: the next action
-        already aims at them."""
+        """Give the running episode the plan's current photo-pixel targets (within reach):
+        the next action already aims at them."""
         env = self._env
-        if env is None:  # the next step starts an episode, from the plan's targets
-            return
+        if env is None or self.plan[0].kind != "reach":
+            return  # the next step starts an episode, from the plan's targets
         core = env.unwrapped.core
-        tg = self.to_canonical_targets(self.plan[0].targets)
-        core.targets[0] = np.clip(tg, 0.0, np.array([core.width, core.height]) - 1e-3)
+        core.targets[0] = self._reach_targets(self.plan[0], core.x[0])
         core.refresh_targets(np.zeros(1, dtype=np.int64))
         self._obs = env.unwrapped._obs()
 
@@ -119,38 +141,62 @@ class LiveAnimator(Animator):
 
 @dataclass
 class Push:
-    """A held push: the keypoint grabbed and the drag vector in photo pixels."""
+    """A held push: the keypoint grabbed, where it was at the grab in each panel (photo px),
+    and the drag vector in photo pixels."""
 
     keypoint: str
+    grab: dict[str, np.ndarray]
     vector: np.ndarray
+
+
+#: What the studio's let-go relaxes (`puba_render.animator.RELAX_MODES`).
+LET_GO_MODES = RELAX_MODES
 
 
 class StudioSession:
     """A person in a photo, steered live; photo pixels throughout its interface.
 
     ``photo`` RGB uint8, ``keypoints`` (13, 2) photo px (NaN rows for missing joints),
-    ``policy`` an object with ``predict`` (shared between sessions: it is stateless).
+    ``policy`` an object with ``predict`` (shared between sessions: it is stateless),
+    ``mask`` an optional person mask for the renderer. With ``render=False`` the renderer is
+    built only when a frame is asked for, so a session that is only stepped (tests,
+    benchmarks) skips its set-up.
     """
 
     def __init__(self, photo: np.ndarray, keypoints: np.ndarray, policy: Any,
-                 confidence: np.ndarray | None = None, *, model_path: str | Path | None = None) -> None:
+                 confidence: np.ndarray | None = None, *, model_path: str | Path | None = None,
+                 mask: np.ndarray | None = None, render: bool = True) -> None:
         self.photo = np.ascontiguousarray(photo)
+        self.mask = mask
         self.height, self.width = self.photo.shape[:2]
         self.policy = policy
         self.model_path = model_path
         self.fit = fit_body(np.asarray(keypoints, np.float64), confidence)
-        self.renderer = PhotoAnimator(self.photo, self.fit.photo_keypoints, textured=self.fit.given)
+        self._renderer: PhotoAnimator | None = None
         self.side_by_side = False
+        self.let_go_mode = "arms"
         self.recording: list[list[np.ndarray]] | None = None
+        if render:  # the photo's set-up (mask, clean plate, meshes) happens now
+            self._renderer = self._make_renderer()
         self.reset()
+
+    def _make_renderer(self) -> PhotoAnimator:
+        return PhotoAnimator(self.photo, self.fit.photo_keypoints, textured=self.fit.given,
+                             mask=self.mask)
+
+    @property
+    def renderer(self) -> PhotoAnimator:
+        if self._renderer is None:
+            self._renderer = self._make_renderer()
+        return self._renderer
 
     # -- set-up ---------------------------------------------------------------------------
     def _animator(self, dynamics: str) -> LiveAnimator:
         start = self.fit.photo_keypoints[list(WRISTS)].copy()
-        return LiveAnimator(self.photo, self.fit.photo_keypoints, [Segment("reach", ENDLESS, start, "live")],
+        return LiveAnimator(None, self.fit.photo_keypoints, [Segment("reach", ENDLESS, start, "live")],
                             policy=self.policy, dynamics=dynamics,
                             model_path=self.model_path if dynamics == "learned" else None,
-                            smooth=False, fit=self.fit, renderer=self.renderer)
+                            smooth=False, fit=self.fit)
 
     def reset(self) -> None:
         """Back to the photo's pose, at rest, holding the wrists where they are."""
@@ -189,12 +235,21 @@ class StudioSession:
 
     @property
     def targets(self) -> np.ndarray:
-        """The wrists' targets (2, 2) photo px: right, left."""
+        """The wrists' targets (2, 2) photo px, as asked for: right, left."""
         return self.main.plan[0].targets.copy()
 
+    def reach_targets(self, dynamics: str = "learned") -> np.ndarray:
+        """Where the wrists go for (2, 2) photo px: `targets` moved within the body's reach."""
+        a = self.animators[dynamics]
+        tg = a.current_targets
+        if tg is None:
+            tg = a.reachable(a.to_canonical_targets(a.plan[0].targets))
+        return a.to_photo_targets(tg)
+
     def set_target(self, wrist: str, point) -> None:
-        """Move the ``wrist`` ("r" or "l") handle to ``point``: the person reaches for it. After
-        a let-go the other hand holds where it has fallen to."""
+        """Move the ``wrist`` ("r" or "l") handle to ``point``: the person reaches for it (or
+        as far towards it as the arm goes). After a let-go the other hand holds where it has
+        fallen to."""
         if wrist not in ("r", "l"):
             raise ValueError(f"wrist must be 'r' or 'l', got {wrist!r}")
         p = self._clip(point)
@@ -207,21 +262,34 @@ class StudioSession:
             seg.targets[0 if wrist == "r" else 1] = p
             a.retarget()
 
-    def let_go(self) -> None:
-        """Zero torque from now on: the person goes limp until a handle is dragged again."""
+    def set_let_go_mode(self, mode: str) -> None:
+        """What `let_go` relaxes from now on: "arms" (the arms drop, the trunk and head keep
+        their posture) or "all" (zero torque on every joint: a ragdoll)."""
+        if mode not in LET_GO_MODES:
+            raise ValueError(f"let-go mode must be one of {', '.join(LET_GO_MODES)}, got {mode!r}")
+        self.let_go_mode = mode
+
+    def let_go(self, mode: str | None = None) -> None:
+        """Let go until a handle is dragged again: ``mode`` (default `let_go_mode`) "arms"
+        relaxes the arms while the trunk and neck keep their posture; "all" puts zero torque
+        on every joint. The released joints' torques fade out over 0.2 s."""
+        if mode is not None:
+            self.set_let_go_mode(mode)
         for a in self.animators.values():
             a.plan[0].kind = "passive"
+            a.plan[0].relax = self.let_go_mode
 
     def start_push(self, point) -> str:
         """Grab the torso or head keypoint nearest ``point``; its name."""
         p = self._clip(point)
         kp = self.keypoints()
         name = min(PUSHABLE, key=lambda n: float(np.linalg.norm(kp[K[n]] - p)))
-        self.push = Push(name, np.zeros(2))
+        grab = {d: self.keypoints(d)[K[name]].copy() for d in self.animators}
+        self.push = Push(name, grab, np.zeros(2))
         return name
 
     def drag_push(self, vector) -> None:
-        """The held push's drag vector (photo px; force along it, growing with its length)."""
+        """The held push's drag vector (photo px from where the push was grabbed)."""
         if self.push is None:
             return
         v = np.asarray(vector, np.float64).reshape(2)
@@ -247,23 +315,51 @@ class StudioSession:
         return rec
 
     # -- stepping -------------------------------------------------------------------------
-    def _apply_push(self, a: LiveAnimator) -> None:
+    def drag_point(self, dynamics: str = "learned") -> np.ndarray | None:
+        """Where the held push pulls the grabbed keypoint to (photo px), or None."""
+        if self.push is None:
+            return None
+        a = self.animators[dynamics]
+        v = self.push.vector
+        longest = MAX_DRAG_PX / a.fit.mapping.scale_x
+        n = float(np.linalg.norm(v))
+        if n > longest:
+            v = v * (longest / n)
+        grab = self.push.grab.get(dynamics)
+        if grab is None:  # a panel shown after the grab
+            grab = self.keypoints(dynamics)[K[self.push.keypoint]]
+            self.push.grab[dynamics] = grab.copy()
+        return self._clip(grab + v)
+
+    def push_force(self, dynamics: str = "learned") -> np.ndarray:
+        """The held push's force (2,) N on its keypoint now (module docstring); zeros when
+        there is none."""
+        if self.push is None:
+            return np.zeros(2)
+        a = self.animators[dynamics]
+        k = K[self.push.keypoint]
+        seq = a.canonical
+        now = a.transfer(seq[-1])[k]
+        before = a.transfer(seq[-2])[k] if len(seq) > 1 else now
+        s = a.fit.mapping.scale_x  # photo px to canonical px
+        f = s * (PUSH_STIFFNESS * (self.drag_point(dynamics) - now) - PUSH_DAMPING * (now - before))
+        n = float(np.linalg.norm(f))
+        if n > MAX_PUSH_N:
+            f *= MAX_PUSH_N / n
+        return f
+
+    def _apply_push(self, a: LiveAnimator, dynamics: str = "learned") -> None:
         env = a.live_env
         if self.push is None:
             env.start = env.end = 0
             return
-        s = a.fit.mapping.scale_x  # photo px to canonical px
-        f = PUSH_GAIN * s * self.push.vector
-        n = float(np.linalg.norm(f))
-        if n > MAX_PUSH_N:
-            f *= MAX_PUSH_N / n
-        env.keypoint, env.force = self.push.keypoint, f
+        env.keypoint, env.force = self.push.keypoint, self.push_force(dynamics)
         env.start, env.end = 0, ENDLESS
 
     def step(self) -> None:
         """One step (1/50 s) of every shown dynamics."""
-        for a in self.animators.values():
-            self._apply_push(a)
+        for d, a in self.animators.items():
+            self._apply_push(a, d)
             a.simulate_step()
             a.trim()
         self.steps += 1
@@ -281,20 +377,25 @@ class StudioSession:
         if len(poses) == 1:
             return self.renderer.render(poses[0])
         # The second panel renders on another thread: OpenCV's warps release the GIL.
-        other = _panel_pool().submit(self.renderer.render, poses[1])
-        first = self.renderer.render(poses[0])
+        renderer = self.renderer
+        other = _panel_pool().submit(renderer.render, poses[1])
+        first = renderer.render(poses[0])
         return np.concatenate([first, other.result()], axis=1)
 
     def state(self) -> dict[str, Any]:
-        """What the page draws over the frame and tests read: photo px, rounded."""
+        """What the page draws over the frame and tests read: photo px, rounded.
+        ``targets`` are the handles' points as asked for, ``reach_targets`` where the hands go
+        (the nearest reachable points: the page's target rings)."""
         out: dict[str, Any] = {
             "step": self.steps, "width": self.width, "height": self.height,
             "mode": "passive" if self.passive else "reach",
+            "let_go_mode": self.let_go_mode,
             "side_by_side": self.side_by_side,
             "recording": self.recording is not None,
             "recorded_steps": 0 if self.recording is None else len(self.recording),
             "keypoint_names": list(KEYPOINT_NAMES),
             "targets": np.round(self.targets, 2).tolist(),
+            "reach_targets": np.round(self.reach_targets(), 2).tolist(),
             "panels": {},
         }
         for d in self.animators:
@@ -305,7 +406,8 @@ class StudioSession:
         if self.push is not None:
             at = self.keypoints()[K[self.push.keypoint]]
             out["push"] = {"keypoint": self.push.keypoint, "point": np.round(at, 2).tolist(),
-                           "vector": np.round(self.push.vector, 2).tolist()}
+                           "vector": np.round(self.push.vector, 2).tolist(),
+                           "drag_point": np.round(self.drag_point(), 2).tolist()}
         else:
             out["push"] = None
         return out
@@ -327,4 +429,4 @@ def demo_photo(size: int = 512) -> tuple[np.ndarray, np.ndarray]:
     return demo_person(size)
 
 
-__all__ = ["StudioSession", "LiveAnimator", "demo_photo", "FPS", "PUSHABLE"]
+__all__ = ["StudioSession", "LiveAnimator", "demo_photo", "FPS", "PUSHABLE", "LET_GO_MODES"]
