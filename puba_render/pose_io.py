@@ -82,8 +82,8 @@ def _coco_to_ours(xy: np.ndarray, score: np.ndarray, path: Path, min_score: floa
         missing.append("nose (or any eye/ear)")
     if missing:
         raise PoseFileError(path, f"missing keypoints (score <= {min_score}): {', '.join(missing)}")
+    _check_finite_coco(xy, present, path)
     xy = xy.copy()
-    _check_finite(xy[[i for i in range(17) if present[i]]], path)
     # from_coco17 places the head top above the mean of the four eyes and ears; a missing one is
     # replaced by the mean of those present (so the mean is theirs), or by the nose.
     face_centre = xy[face].mean(axis=0) if face else xy[0]
@@ -95,10 +95,13 @@ def _coco_to_ours(xy: np.ndarray, score: np.ndarray, path: Path, min_score: floa
     return from_coco17(xy)
 
 
-def _coco_to_ours_partial(xy: np.ndarray, score: np.ndarray, min_score: float
+def _coco_to_ours_partial(xy: np.ndarray, score: np.ndarray, min_score: float, path: Path
                           ) -> tuple[np.ndarray, np.ndarray]:
-    """Our 13 keypoints (NaN where COCO lacks what they are made of) and a confidence each."""
-    present = (score > min_score) & np.all(np.isfinite(xy), axis=1)
+    """Our 13 keypoints (NaN where COCO lacks what they are made of) and a confidence each;
+    NaN or infinite values of a joint the file gives are refused."""
+    _check_scores(score, COCO17_NAMES, path)
+    present = score > min_score
+    _check_finite_coco(xy, present, path)
     out = np.full((NUM_KEYPOINTS, 2), np.nan)
     conf = np.zeros(NUM_KEYPOINTS)
     for ours, coco in enumerate(COCO17_INDEX):
@@ -133,9 +136,18 @@ def _coco_to_ours_partial(xy: np.ndarray, score: np.ndarray, min_score: float
     return out, np.clip(conf, 0.0, 1.0)
 
 
-def _check_finite(points: np.ndarray, path: Path) -> None:
-    if not np.all(np.isfinite(points)):
-        raise PoseFileError(path, "keypoints contain NaN or infinite values")
+def _check_finite_coco(xy: np.ndarray, present: np.ndarray, path: Path) -> None:
+    """Refuse NaN or infinite coordinates of the COCO joints the file marks as present: a
+    joint is missing by its score (0), not by a number that is not one."""
+    bad = [COCO17_NAMES[i] for i in range(17) if present[i] and not np.all(np.isfinite(xy[i]))]
+    if bad:
+        raise PoseFileError(path, f"keypoints with NaN or infinite values: {', '.join(bad)}")
+
+
+def _check_scores(score: np.ndarray, names: Sequence[str], path: Path) -> None:
+    bad = [names[i] for i in range(len(score)) if not np.isfinite(score[i])]
+    if bad:
+        raise PoseFileError(path, f"NaN or infinite scores: {', '.join(bad)}")
 
 
 def _from_body25(values: Any, path: Path, min_score: float) -> np.ndarray:
@@ -146,7 +158,9 @@ def _from_body25(values: Any, path: Path, min_score: float) -> np.ndarray:
             + (" (54 numbers is the COCO-18 model, which is not supported)" if arr.size == 54 else "")
         )
     b = arr.reshape(25, 3)
+    _check_body25_extras(b, path, min_score)
     coco = b[list(BODY25_TO_COCO17)]
+    _check_scores(coco[:, 2], COCO17_NAMES, path)
     ours = _coco_to_ours(coco[:, :2], coco[:, 2], path, min_score)
     # BODY_25 has a mid-hip and a neck of its own; they beat the midpoints COCO forces on us.
     hip, thorax = KEYPOINT_INDEX["hip"], KEYPOINT_INDEX["thorax"]
@@ -158,19 +172,34 @@ def _from_body25(values: Any, path: Path, min_score: float) -> np.ndarray:
     return ours
 
 
+def _check_body25_extras(b: np.ndarray, path: Path, min_score: float) -> None:
+    """The BODY_25 neck and mid-hip, which COCO lacks: finite where given."""
+    for j, name in ((BODY25_NECK, "Neck"), (BODY25_MIDHIP, "MidHip")):
+        if not np.isfinite(b[j, 2]):
+            raise PoseFileError(path, f"NaN or infinite scores: {name}")
+        if b[j, 2] > min_score and not np.all(np.isfinite(b[j, :2])):
+            raise PoseFileError(path, f"keypoints with NaN or infinite values: {name}")
+
+
+def _puba_order(data: dict, path: Path) -> np.ndarray:
+    """For each of our keypoints, its row in a puba-13 file (whose ``names`` may list them in
+    another order)."""
+    names = data.get("names")
+    if names is None:
+        return np.arange(NUM_KEYPOINTS)
+    if not isinstance(names, list) or sorted(map(str, names)) != sorted(KEYPOINT_NAMES):
+        raise PoseFileError(path, f"names must be the {NUM_KEYPOINTS} keypoint names {list(KEYPOINT_NAMES)}")
+    order = np.empty(NUM_KEYPOINTS, int)
+    for i, n in enumerate(names):
+        order[KEYPOINT_INDEX[n]] = i
+    return order
+
+
 def _from_puba(data: dict, path: Path) -> np.ndarray:
     arr = _num_list(data.get("keypoints"), path, "keypoints")
     if arr.shape != (NUM_KEYPOINTS, 2):
         raise PoseFileError(path, f"a {PUBA_FORMAT} file holds {NUM_KEYPOINTS} [x, y] keypoints, got shape {arr.shape}")
-    names = data.get("names")
-    if names is None:
-        return arr
-    if not isinstance(names, list) or sorted(map(str, names)) != sorted(KEYPOINT_NAMES):
-        raise PoseFileError(path, f"names must be the {NUM_KEYPOINTS} keypoint names {list(KEYPOINT_NAMES)}")
-    out = np.empty_like(arr)
-    for i, n in enumerate(names):
-        out[KEYPOINT_INDEX[n]] = arr[i]
-    return out
+    return arr[_puba_order(data, path)]
 
 
 def _raw_pose(data: Any, path: Path, person: int) -> tuple[str, Any]:
@@ -224,19 +253,33 @@ def parse_pose(data: Any, path: str | os.PathLike = "<data>", person: int = 0,
     kind, raw = _raw_pose(data, path, person)
     if kind == "puba":
         rows = raw.get("keypoints")
+        null = np.zeros(NUM_KEYPOINTS, bool)
         if isinstance(rows, list):
+            null = np.array([r is None for r in rows])
             rows = [[np.nan, np.nan] if r is None else r for r in rows]
-        kp = _from_puba({**raw, "keypoints": rows}, path)
-        conf = np.asarray(raw.get("confidence", np.ones(NUM_KEYPOINTS)), dtype=np.float64)
+        kp = _from_puba({**raw, "keypoints": rows}, path)  # (checks the shape and names)
+        order = _puba_order(raw, path)
+        null = null[order]
+        # A missing joint is written null; NaN or Infinity (which Python's JSON reads) is a
+        # broken file, not a missing joint.
+        broken = [KEYPOINT_NAMES[i] for i in range(NUM_KEYPOINTS)
+                  if not null[i] and not np.all(np.isfinite(kp[i]))]
+        if broken:
+            raise PoseFileError(path, f"keypoints with NaN or infinite values: {', '.join(broken)} "
+                                "(write null for a missing joint)")
+        conf = _num_list(raw.get("confidence", np.ones(NUM_KEYPOINTS)), path, "confidence")
         if conf.shape != (NUM_KEYPOINTS,):
             raise PoseFileError(path, f"confidence must list {NUM_KEYPOINTS} numbers")
-        bad = ~np.all(np.isfinite(kp), axis=1) | (conf <= min_score)
+        conf = conf[order]
+        _check_scores(conf, KEYPOINT_NAMES, path)
+        bad = null | (conf <= min_score)
         kp[bad] = np.nan
         return kp, np.where(bad, 0.0, np.clip(conf, 0.0, 1.0))
     if kind == "body25":
         b = raw
+        _check_body25_extras(b, path, min_score)
         coco = b[list(BODY25_TO_COCO17)]
-        kp, conf = _coco_to_ours_partial(coco[:, :2], coco[:, 2], min_score)
+        kp, conf = _coco_to_ours_partial(coco[:, :2], coco[:, 2], min_score, path)
         hip, thorax, spine = KEYPOINT_INDEX["hip"], KEYPOINT_INDEX["thorax"], KEYPOINT_INDEX["spine"]
         for i, j in ((hip, BODY25_MIDHIP), (thorax, BODY25_NECK)):
             if b[j, 2] > min_score:
@@ -245,8 +288,9 @@ def parse_pose(data: Any, path: str | os.PathLike = "<data>", person: int = 0,
             kp[spine], conf[spine] = 0.5 * (kp[hip] + kp[thorax]), min(conf[hip], conf[thorax])
         return kp, conf
     xy, score = raw
+    _check_scores(score, COCO17_NAMES, path)  # (before the clip below turns inf into 1)
     # COCO visibility flags (0 unlabelled, 1 labelled but hidden, 2 visible) read as scores.
-    return _coco_to_ours_partial(xy, np.minimum(score, 1.0), min_score)
+    return _coco_to_ours_partial(xy, np.minimum(score, 1.0), min_score, path)
 
 
 def parse_keypoints(data: Any, path: str | os.PathLike = "<data>", person: int = 0, min_score: float = 0.0) -> np.ndarray:
@@ -259,6 +303,7 @@ def parse_keypoints(data: Any, path: str | os.PathLike = "<data>", person: int =
     if kind == "body25":
         return _from_body25(raw.reshape(-1), path, min_score)
     xy, score = raw
+    _check_scores(score, COCO17_NAMES, path)
     return _coco_to_ours(xy, score, path, min_score)
 
 

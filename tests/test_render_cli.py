@@ -69,6 +69,11 @@ def test_bad_inputs_fail_cleanly(tmp_path, person, capsys):
                                                    "keypoints": outside.tolist()}))
     cases.append(([str(photo), "--keypoints", str(tmp_path / "out.json"), "--passive"],
                   "outside"))
+    broken = kp.tolist()
+    broken[4][1] = float("nan")  # json writes NaN, and Python's reader takes it
+    (tmp_path / "nan.json").write_text(json.dumps({"format": "puba-13", "keypoints": broken}))
+    cases.append(([str(photo), "--keypoints", str(tmp_path / "nan.json"), "--passive"],
+                  "keypoints with NaN or infinite values: thorax"))
     for argv, message in cases:
         assert main(argv + ["-o", str(out)]) == 2, argv
         err = capsys.readouterr().err

@@ -126,3 +126,61 @@ def test_missing_nan_outside(tmp_path):
         load_keypoints(p)
     with pytest.raises(PoseFileError, match="outside the 300x300 image: .*l_wrist"):
         load_keypoints(write(tmp_path, coco17().tolist(), "big.json"), image_size=(300, 300))
+
+
+@pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity"])
+def test_puba13_nan_or_infinity_is_refused_with_the_joints_name(tmp_path, token):
+    from puba_render.pose_io import load_pose
+    rows = [[10.0 + i, 20.0 + i] for i in range(13)]
+    text = json.dumps({"format": "puba-13", "keypoints": rows}).replace("22.0]", f"{token}]", 1)
+    with pytest.raises(PoseFileError, match=f"NaN or infinite values: {KEYPOINT_NAMES[2]} "
+                                            r"\(write null for a missing joint\)"):
+        load_pose(write(tmp_path, text))
+    # with names in another order the name is the joint's, not the row's
+    names = list(reversed(KEYPOINT_NAMES))
+    text = json.dumps({"format": "puba-13", "names": names, "keypoints": rows}).replace("22.0]", f"{token}]", 1)
+    with pytest.raises(PoseFileError, match=f"values: {names[2]} "):
+        load_pose(write(tmp_path, text, "named.json"))
+
+
+def test_puba13_null_is_a_missing_joint_and_confidence_follows_the_names(tmp_path):
+    from puba_render.pose_io import load_pose
+    names = list(reversed(KEYPOINT_NAMES))
+    rows = [[10.0 + i, 20.0 + i] for i in range(13)]
+    rows[0] = None  # names[0], the last of ours
+    conf = [1.0] * 13
+    conf[1] = 0.0  # names[1]
+    kp, c = load_pose(write(tmp_path, {"format": "puba-13", "names": names, "keypoints": rows,
+                                       "confidence": conf}))
+    missing = {KEYPOINT_NAMES[i] for i in range(13) if np.isnan(kp[i, 0])}
+    assert missing == {names[0], names[1]}
+    assert c[K[names[1]]] == 0 and c[K[names[2]]] == 1
+    with pytest.raises(PoseFileError, match=f"NaN or infinite scores: {names[3]}$"):
+        conf[3] = float("nan")
+        load_pose(write(tmp_path, {"format": "puba-13", "names": names, "keypoints": rows,
+                                   "confidence": conf}, "c.json"))
+
+
+def test_coco_and_body25_nan_is_refused_where_the_joint_is_given(tmp_path):
+    from puba_render.pose_io import load_pose
+    c = coco17()
+    c[10, 0] = np.nan
+    with pytest.raises(PoseFileError, match="NaN or infinite values: right_wrist$"):
+        load_pose(write(tmp_path, c.tolist()))
+    with pytest.raises(PoseFileError, match="NaN or infinite values: right_wrist$"):
+        load_keypoints(write(tmp_path, c.tolist()))
+    c[10, 2] = 0.0  # not labelled: its coordinates mean nothing
+    kp, conf = load_pose(write(tmp_path, c.tolist()))
+    assert np.isnan(kp[K["r_wrist"]]).all() and conf[K["r_wrist"]] == 0
+    c = coco17()
+    c[3, 2] = np.inf
+    with pytest.raises(PoseFileError, match="NaN or infinite scores: left_ear$"):
+        load_pose(write(tmp_path, c.tolist()))
+    body = np.zeros((25, 3))
+    for coco_i, b_i in enumerate(BODY25_TO_COCO17):
+        body[b_i] = coco17()[coco_i]
+    body[1] = (np.nan, 158, 0.8)  # Neck
+    people = {"people": [{"pose_keypoints_2d": body.ravel().tolist()}]}
+    for read in (load_pose, load_keypoints):
+        with pytest.raises(PoseFileError, match="NaN or infinite values: Neck$"):
+            read(write(tmp_path, people))
