@@ -94,7 +94,8 @@ def test_the_command_prints_the_url_and_warns_off_localhost():
 @pytest.fixture(scope="module")
 def policy():
     import puba_agents
-    return puba_agents.pretrained("Puba-Reach-v0")
+    from puba_env import ENV_IDS
+    return puba_agents.pretrained(ENV_IDS["reach"])
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,8 @@ An aiohttp server. Every browser tab opens one WebSocket and gets its own `Studi
 a task per tab steps it at 50 steps a second in a worker thread and streams frames back as
 JPEG, at most two ahead of what the page has drawn, so a slow tab gets fewer frames, never a
 queue of stale ones. Messages from the page are small JSON commands;
-anything malformed is logged and ignored. Uploads are decoded in memory
+anything malformed (NaN, infinite or non-numeric coordinates among them) is logged and ignored,
+and points are clipped into the photo. Uploads are decoded in memory
 (`puba_render.studio.uploads`); recordings are written to the server's own temporary folder
 and served by an id the server made, so no client-supplied path reaches the file system.
 """
@@ -15,6 +16,7 @@ import argparse
 import asyncio
 import json
 import logging
+import math
 import secrets
 import shutil
 import struct
@@ -33,8 +35,8 @@ import numpy as np
 from aiohttp import WSMsgType, web
 
 from puba_render.studio.session import FPS, StudioSession, demo_photo
-from puba_render.studio.uploads import (MAX_UPLOAD_BYTES, UploadError, decode_photo, fit_display,
-                                        parse_keypoints_upload)
+from puba_render.studio.uploads import (MAX_UPLOAD_BYTES, UploadError, decode_mask, decode_photo,
+                                        fit_display, fit_display_mask, parse_keypoints_upload)
 
 log = logging.getLogger("puba.studio")
 
@@ -81,17 +83,31 @@ class Tab:
     closed: bool = False
 
 
+def _finite(value: Any) -> float | None:
+    """``value`` as a float when it is a finite JSON number (not a bool), else None. Python's
+    JSON reader turns NaN, Infinity and 1e309 into floats and long digit strings into ints
+    too large for a float: all of them are refused here."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        v = float(value)
+    except OverflowError:
+        return None
+    return v if math.isfinite(v) else None
+
+
 def check_command(msg: Any) -> dict[str, Any]:
-    """A page command, validated; ValueError naming what is wrong."""
-    if not isinstance(msg, dict) or msg.get("type") not in COMMANDS:
+    """A page command, validated; ValueError naming what is wrong. Points are finite but not
+    yet bounded: `Studio._apply` clips them to the photo of the session they reach."""
+    if not isinstance(msg, dict) or not isinstance(msg.get("type"), str) or msg["type"] not in COMMANDS:
         raise ValueError(f"unknown command {str(msg)[:80]!r}")
     kind = msg["type"]
 
     def point(*names: str) -> list[float]:
-        vals = [msg.get(n) for n in names]
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in vals):
+        vals = [_finite(msg.get(n)) for n in names]
+        if any(v is None for v in vals):
             raise ValueError(f"{kind}: {', '.join(names)} must be finite numbers")
-        return [float(v) for v in vals]
+        return vals
 
     if kind == "target":
         if msg.get("wrist") not in ("r", "l"):
@@ -113,7 +129,8 @@ class Studio:
                  workers: int = 4) -> None:
         if policy is None:
             import puba_agents
-            policy = puba_agents.pretrained("Puba-Reach-v0")
+            from puba_env import ENV_IDS
+            policy = puba_agents.pretrained(ENV_IDS["reach"])
         self.policy = policy
         self.person = person
         self.idle_seconds = float(idle_seconds)
@@ -229,14 +246,18 @@ class Studio:
         """One command, in the worker thread, between steps (so the session is never changed
         while it steps)."""
         kind, session = cmd["type"], tab.session
+        if "point" in cmd:
+            # Onto the photo, as the page clamps its pointer: a drag vector made of points
+            # far off (1e308) would overflow into an infinite push force.
+            cmd = {**cmd, "point": _on_photo(session, cmd["point"])}
         if kind == "target":
             session.set_target(cmd["wrist"], cmd["point"])
         elif kind == "push_start":
             session.start_push(cmd["point"])
-            tab.push_origin = np.asarray(cmd["point"])
+            tab.push_origin = cmd["point"]
         elif kind == "push_move":
             if tab.push_origin is not None:
-                session.drag_push(np.asarray(cmd["point"]) - tab.push_origin)
+                session.drag_push(cmd["point"] - tab.push_origin)
         elif kind == "push_end":
             session.end_push()
             tab.push_origin = None
@@ -366,6 +387,9 @@ class Studio:
         try:
             photo = decode_photo(photo_bytes, f"photo {fields.get('photo_name', '')}".strip())
             size = (photo.shape[1], photo.shape[0])
+            mask = None  # an optional person mask the user made, white = person
+            if fields.get("mask"):
+                mask = decode_mask(fields["mask"], size, f"mask {fields.get('mask_name', '')}".strip())
             if fields.get("keypoints"):
                 kp, conf = parse_keypoints_upload(fields["keypoints"], size)
             elif fields.get("detect") == b"1":
@@ -374,14 +398,18 @@ class Studio:
                 raise UploadError("a photo needs its keypoints file (JSON)"
                                   + ("" if _detector() else "; the pose detector is not installed"))
             photo, kp = fit_display(photo, kp)
-            session = await self.run_blocking(lambda: StudioSession(photo, kp, self.policy, conf))
+            if mask is not None:
+                mask = fit_display_mask(mask, photo.shape[:2])
+            session = await self.run_blocking(
+                lambda: StudioSession(photo, kp, self.policy, conf, mask=mask))
         except UploadError as exc:
             return refuse(str(exc))
         except (ValueError, RuntimeError) as exc:  # a pose the body fit cannot use
             return refuse(f"cannot animate this person: {exc}")
         tab.commands.append({"type": "replace", "session": session})
         tab.last_input = time.monotonic()
-        return web.json_response({"ok": True, "width": photo.shape[1], "height": photo.shape[0]})
+        return web.json_response({"ok": True, "width": photo.shape[1], "height": photo.shape[0],
+                                  "mask": mask is not None})
 
 
 async def _read_form(request: web.Request) -> dict[str, Any]:
@@ -396,7 +424,7 @@ async def _read_form(request: web.Request) -> dict[str, Any]:
         if part is None:
             return out
         name = part.name
-        if name not in ("photo", "keypoints", "detect"):
+        if name not in ("photo", "keypoints", "detect", "mask"):
             await part.release()
             continue
         chunks = []
@@ -409,8 +437,13 @@ async def _read_form(request: web.Request) -> dict[str, Any]:
                 raise UploadError(f"the upload is larger than {MAX_UPLOAD_BYTES // (1024 * 1024)} MB")
             chunks.append(chunk)
         out[name] = b"".join(chunks)
-        if name == "photo" and part.filename:
-            out["photo_name"] = Path(part.filename).name[:80]
+        if name in ("photo", "mask") and part.filename:
+            out[f"{name}_name"] = Path(part.filename).name[:80]
+
+
+def _on_photo(session: StudioSession, point: list[float]) -> np.ndarray:
+    """A finite photo-pixel point clipped into the session's photo."""
+    return np.clip(np.asarray(point, np.float64), 0.0, [session.width - 1.0, session.height - 1.0])
 
 
 def _detector() -> bool:

@@ -149,7 +149,7 @@ class Push:
     vector: np.ndarray
 
 
-#: What the studio's let-go relaxes (`puba_render.animator.RELAX_MODES`).
+#: What the studio's let-go relaxes (`puba_render.posture.RELAX_MODES`).
 LET_GO_MODES = RELAX_MODES
 
 

@@ -1,9 +1,11 @@
-"""Checking what a browser uploads to the studio: a photo and its keypoints, in memory.
+"""Checking what a browser uploads to the studio: a photo, its keypoints and an optional
+person mask, in memory.
 
 Nothing uploaded touches the file system: the bytes are checked for a known image signature,
 decoded by OpenCV from memory, bounded in size, and the keypoints are parsed from JSON text
-with `puba_render.pose_io.parse_pose`. Every refusal is an `UploadError` whose message the page
-shows as it is.
+with `puba_render.pose_io.parse_pose`. A mask is any 8-bit image of the photo's size, grey or
+colour, whose pixels brighter than 127 are the person. Every refusal is an `UploadError` whose
+message the page shows as it is.
 """
 
 from __future__ import annotations
@@ -60,6 +62,49 @@ def decode_photo(data: bytes, name: str = "photo") -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
+def decode_mask(data: bytes, photo_size: tuple[int, int], name: str = "mask") -> np.ndarray:
+    """The person mask (H, W) bool of an uploaded 8-bit image: grey, or colour taken as its
+    grey level, transparent pixels (an alpha channel) as black; brighter than 127 is the
+    person. ``photo_size`` = (width, height) of the photo it belongs to, which it must match."""
+    if not data:
+        raise UploadError(f"{name}: the file is empty")
+    if len(data) > MAX_UPLOAD_BYTES:
+        raise UploadError(f"{name}: larger than {MAX_UPLOAD_BYTES // (1024 * 1024)} MB")
+    kind = image_kind(data)
+    if kind is None:
+        raise UploadError(f"{name}: not an image (a PNG or JPEG, white where the person is)")
+    if _header_pixels(data, kind) > MAX_PIXELS:
+        raise UploadError(f"{name}: more than {MAX_PIXELS // 1_000_000} megapixels")
+    # A JPEG has no alpha: read as grey, which also turns it as its EXIF orientation says (as
+    # the photo is read). Other formats keep their channels, alpha included.
+    flags = cv2.IMREAD_GRAYSCALE if kind == "JPEG" else cv2.IMREAD_UNCHANGED
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    except cv2.error:
+        img = None
+    if img is None or img.ndim not in (2, 3) or img.size == 0:
+        raise UploadError(f"{name}: a broken or unreadable {kind} file")
+    if img.dtype != np.uint8:
+        raise UploadError(f"{name}: a {img.dtype.itemsize * 8}-bit image; save the mask with 8 bits "
+                          "per channel")
+    h, w = img.shape[:2]
+    if (w, h) != tuple(photo_size):
+        raise UploadError(f"{name}: {w}x{h} px, but the photo is {photo_size[0]}x{photo_size[1]}; "
+                          "the mask must have the photo's size")
+    # (OpenCV reads 1-bit PNGs as 0 and 255, grey with alpha as BGRA.)
+    if img.ndim == 2:
+        grey = img
+    else:
+        grey = cv2.cvtColor(img[:, :, :3], cv2.COLOR_BGR2GRAY)
+        if img.shape[2] == 4:  # a person cut out on a transparent background
+            grey = (grey.astype(np.uint16) * img[:, :, 3] // 255).astype(np.uint8)
+    mask = grey > 127
+    if not mask.any():
+        raise UploadError(f"{name}: no pixel is brighter than 127; the mask is white where the "
+                          "person is")
+    return mask
+
+
 def _header_pixels(data: bytes, kind: str) -> int:
     """Width x height as the header states it (0 when it cannot be read: the decoder then
     decides)."""
@@ -100,7 +145,9 @@ def parse_keypoints_upload(data: bytes, image_size: tuple[int, int],
         raise UploadError(f"{name}: not JSON ({exc})") from None
     try:
         kp, conf = parse_pose(parsed, name)
-    except (PoseFileError, ValueError, TypeError, KeyError, IndexError) as exc:
+    except PoseFileError as exc:  # its message already starts with the name
+        raise UploadError(str(exc)) from None
+    except (ValueError, TypeError, KeyError, IndexError) as exc:
         raise UploadError(f"{name}: {exc}") from None
     if kp.shape != (NUM_KEYPOINTS, 2) or not np.any(conf > 0):
         raise UploadError(f"{name}: no usable keypoints")
@@ -124,3 +171,13 @@ def fit_display(photo: np.ndarray, keypoints: np.ndarray,
     interp = cv2.INTER_AREA if k < 1 else cv2.INTER_CUBIC
     out = cv2.resize(photo, new, interpolation=interp)
     return out, np.asarray(keypoints, np.float64) * np.array([new[0] / w, new[1] / h])
+
+
+def fit_display_mask(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A person mask (H, W) bool scaled to ``shape`` = (height, width) of the displayed photo
+    (`fit_display`): a pixel is the person where most of what it covers is."""
+    if mask.shape == tuple(shape):
+        return mask
+    scaled = cv2.resize(mask.astype(np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_AREA
+                        if shape[0] < mask.shape[0] else cv2.INTER_LINEAR)
+    return scaled >= 0.5

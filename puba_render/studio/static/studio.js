@@ -113,7 +113,8 @@
     octx.clearRect(0, 0, overlay.width, overlay.height);
     if (!s) return;
     if (s.mode === "reach") {  // the targets, where a hand is still on its way
-      s.targets.forEach((t, i) => {
+      // (the nearest points the hands can reach, towards the handles)
+      (s.reach_targets || s.targets).forEach((t, i) => {
         const w = s.keypoints[i === 0 ? "r_wrist" : "l_wrist"];
         if (Math.hypot(t[0] - w[0], t[1] - w[1]) > 6) {
           octx.strokeStyle = "rgba(20,160,60,0.9)"; octx.lineWidth = 2;
@@ -194,7 +195,8 @@
   overlay.addEventListener("pointercancel", endDrag);
 
   // -- buttons -----------------------------------------------------------------------------
-  document.getElementById("let-go").onclick = () => send({ type: "let_go" });
+  const ragdoll = document.getElementById("ragdoll");
+  document.getElementById("let-go").onclick = () => send({ type: "let_go", mode: ragdoll.checked ? "all" : "arms" });
   document.getElementById("reset").onclick = () => send({ type: "reset" });
   const sbs = document.getElementById("side-by-side");
   sbs.onclick = () => {
@@ -223,7 +225,8 @@
       try { body = await resp.json(); } catch (e) { body = { error: `the server answered ${resp.status}` }; }
       if (!resp.ok || body.error) show("upload refused: " + (body.error || resp.status), true);
       else {
-        show(`now animating the uploaded photo (${body.width}×${body.height})`);
+        show(`now animating the uploaded photo (${body.width}×${body.height}` +
+             (body.mask ? ", with its person mask)" : ")"));
         sbs.classList.remove("toggled");
       }
     } catch (e) {
