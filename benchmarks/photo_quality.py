@@ -33,11 +33,11 @@ import numpy as np
 from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_render.demo_person import demo_person
 from puba_render.fit import fit_body
-from puba_render.photo import PhotoAnimator
+from puba_render.photo import Bone, PhotoAnimator
 from puba_render.pose_io import parse_pose
 from puba_render.quality import (MARKER, background_change, box_around, far_from_bones, laplacian_variance,
-                                 limb_region, marker, psnr, reach_up_and_out, share_off)
-from puba_render.segment import BodyGeometry
+                                 marker, psnr, reach_up_and_out, share_off)
+from puba_render.segment import PART_LABEL, BodyGeometry
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
 
@@ -107,19 +107,14 @@ def per_photo(name: str, photo: np.ndarray, kp: np.ndarray, shown: np.ndarray, s
     per_frame = (time.perf_counter() - t) / len(seq)
     worst_bg = max(background_change(f, photo, far_from_bones(kp, pose, photo.shape[:2]))
                    for f, pose in zip(frames, seq))
-    s = BodyGeometry.of(kp).scale
-    r = 0.08 * s
     side = "r" if shown[K["r_wrist"]] else "l"
-    start = limb_region(kp, f"{side}_elbow", f"{side}_wrist", r, photo.shape[:2])
-    end = limb_region(seq[-1], f"{side}_elbow", f"{side}_wrist", r, photo.shape[:2])
-    sharp = laplacian_variance(frames[-1], end) / laplacian_variance(photo, start)
-    # Seams: a 3 px band just outside the moved arm's new footprint, against the clean plate
-    # (what should be seen there).
-    arm = np.zeros(photo.shape[:2], bool)
-    for a, b in (("shoulder", "elbow"), ("elbow", "wrist")):
-        arm |= limb_region(seq[-1], f"{side}_{a}", f"{side}_{b}", 0.2 * s, photo.shape[:2], 0.4 if b == "wrist" else 0)
+    sharp = forearm_sharpness(anim, frames[-1], seq[-1], side)
+    # Seams: a 3 px band just outside the moved arm's new footprint, where no other layer is
+    # drawn, against the clean plate (what should be seen there).
+    alphas = anim.layer_alphas(seq[-1])
+    arm = alphas[side] > 0.5
     band = (cv2.dilate(arm.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0) & ~arm
-    band &= ~(anim.segmentation.labels > 0)
+    band &= ~np.logical_or.reduce([a > 0.02 for a in alphas.values()])
     seam = float(np.abs(frames[-1].astype(np.int16) - anim.plate.astype(np.int16))[band].mean()) if band.any() else 0.0
     if sheet is not None:
         picks = np.linspace(0, len(frames) - 1, 4).round().astype(int)
@@ -127,6 +122,16 @@ def per_photo(name: str, photo: np.ndarray, kp: np.ndarray, shown: np.ndarray, s
     return {f"{name}_setup_s": setup, f"{name}_ms_per_frame": 1e3 * per_frame,
             f"{name}_background_worst_pct": 100 * worst_bg, f"{name}_forearm_sharpness": sharp,
             f"{name}_seam_mean_levels": seam}
+
+
+def forearm_sharpness(anim: PhotoAnimator, frame: np.ndarray, pose: np.ndarray, side: str) -> float:
+    """The Laplacian variance of the forearm in ``frame`` (pose ``pose``) over its value in the
+    photo: the forearm's own pixels, carried by the forearm's bone map."""
+    region = anim.segmentation.labels == PART_LABEL[f"{side}_forearm"]
+    bone = Bone(f"{side}_forearm", K[f"{side}_elbow"], K[f"{side}_wrist"])
+    A = anim.bone_matrix(bone, pose)
+    moved = cv2.warpAffine(region.astype(np.uint8), A, (anim.width, anim.height), flags=cv2.INTER_NEAREST) > 0
+    return laplacian_variance(frame, moved) / laplacian_variance(anim.photo, region)
 
 
 def main(argv: list[str] | None = None) -> int:

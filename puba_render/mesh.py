@@ -31,13 +31,14 @@ class Mesh:
     triangles: np.ndarray
 
 
-def grid_mesh(region: np.ndarray, step: int) -> Mesh:
+def grid_mesh(region: np.ndarray, step: int, origin: tuple[int, int] = (0, 0)) -> Mesh:
     """A mesh of ``step``-px square cells (two triangles each) covering every pixel of
-    ``region`` (H, W bool)."""
+    ``region`` (H, W bool, its top-left pixel at ``origin`` in photo px)."""
     step = max(2, int(step))
     ys, xs = np.nonzero(region)
     if len(ys) == 0:
         return Mesh(np.zeros((0, 2)), np.zeros((0, 3), np.int32))
+    xs, ys = xs + int(origin[0]), ys + int(origin[1])
     x0, y0 = int(xs.min()) - 1, int(ys.min()) - 1
     nx = (int(xs.max()) + 2 - x0) // step + 1
     ny = (int(ys.max()) + 2 - y0) // step + 1

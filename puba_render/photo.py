@@ -189,14 +189,6 @@ class PhotoAnimator:
         grow = max(1, int(np.ceil(self.feather + 1)))
         hole = cv2.dilate(person.astype(np.uint8), cv2.getStructuringElement(
             cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))) > 0
-        # Deep inside the trunk the trunk's own layer always covers the plate: leaving it out
-        # of the hole keeps the hole small, so its fill stays sharp and continues what lies
-        # around the limbs.
-        trunk = labels == PART_LABEL["torso"]
-        if trunk.any():
-            deep = max(1, int(round(0.12 * geo.scale)))
-            hole &= ~(cv2.erode(trunk.astype(np.uint8), cv2.getStructuringElement(
-                cv2.MORPH_ELLIPSE, (2 * deep + 1, 2 * deep + 1))) > 0)
         #: The scene without the person (the photo outside the person's footprint).
         self.plate = clean_plate(self.photo, hole)
 
@@ -260,9 +252,16 @@ class PhotoAnimator:
         rgba = np.empty((y1 - y0, x1 - x0, 4), np.uint8)
         rgba[..., :3] = _extend_colours(colour[y0:y1, x0:x1], reg)
         rgba[..., 3] = np.round(alpha * 255).astype(np.uint8)
-        cover = np.zeros((H, W), bool)
-        cover[y0:y1, x0:x1] = rgba[..., 3] > 0
-        mesh = grid_mesh(cover, self.grid_step)
+        # A part cut by the photo's border (hair above a portrait's top) continues the
+        # border's pixels beyond it, so moving inwards it shows no hard edge.
+        b = int(np.ceil(0.3 * geo.scale))
+        cut = [b * bool(np.any(rgba[0 if i == 0 else -1, :, 3])) if i < 2 else
+               b * bool(np.any(rgba[:, 0 if i == 2 else -1, 3])) for i in range(4)]
+        cut = [c if edge else 0 for c, edge in zip(cut, (y0 == 0, y1 == H, x0 == 0, x1 == W))]
+        if any(cut):
+            rgba = cv2.copyMakeBorder(rgba, cut[0], cut[1], cut[2], cut[3], cv2.BORDER_REPLICATE)
+            x0, y0 = x0 - cut[2], y0 - cut[0]
+        mesh = grid_mesh(rgba[..., 3] > 0, self.grid_step, (x0, y0))
         weights = None if name == "torso" else self._weights(name, bones, mesh.rest)
         return _Layer(name, mesh, rgba, (x0, y0), bones, weights)
 
@@ -284,8 +283,10 @@ class PhotoAnimator:
             w = kp[bones[1].end]
             d0 = segment_distance(v[:, 0], v[:, 1], a, e)
             d1 = segment_distance(v[:, 0], v[:, 1], e, w + bones[1].extension * (w - e))
+            # A band of 2 `blend` either side of equal distance; outside it each vertex follows
+            # one bone alone, so the limb away from the elbow keeps its bone's map exactly.
             blend = max(1.0, 0.05 * self.geometry.scale)
-            w1 = 1.0 / (1.0 + np.exp(np.clip((d1 - d0) / blend, -30, 30)))
+            w1 = _smoothstep((d0 - d1) / (4 * blend) + 0.5)
         return np.stack([1.0 - w1, w1], axis=1)
 
     @staticmethod
@@ -418,6 +419,17 @@ class PhotoAnimator:
         full = np.zeros(comp.shape[:2], np.float32)
         full[y0 - by0:y1 - by0, x0 - bx0:x1 - bx0] = alpha
         return full
+
+    def layer_alphas(self, keypoints: np.ndarray) -> dict[str, np.ndarray]:
+        """Each layer's coverage (H, W) float32 in [0, 1] in pose ``keypoints``, by layer name
+        ("torso", "head", "r", "l"): where it is drawn."""
+        kp = self._check(keypoints)
+        box = (0, 0, self.width, self.height)
+        out = {}
+        for layer in self._layers:
+            a = self._draw(layer, self.posed_vertices(layer, kp), np.zeros((self.height, self.width, 3), np.uint8), box)
+            out[layer.name] = np.zeros((self.height, self.width), np.float32) if a is None else a
+        return out
 
     def render_sequence(self, keypoints_seq: np.ndarray) -> list[np.ndarray]:
         """Frames for a pose sequence (T, 13, 2) in photo pixels."""

@@ -54,11 +54,11 @@ def clean_plate(photo: np.ndarray, hole: np.ndarray) -> np.ndarray:
                                small.shape).astype(np.uint8)
     else:
         fill = np.zeros_like(small)
-        import os
-        if os.environ.get("PLATE") == "telea":
-            fill = cv2.inpaint(small, small_hole.astype(np.uint8), 3, cv2.INPAINT_TELEA)
-        else:
-            cv2.xphoto.inpaint(small, (~small_hole).astype(np.uint8), fill, cv2.xphoto.INPAINT_FSR_FAST)
+        cv2.xphoto.inpaint(small, (~small_hole).astype(np.uint8), fill, cv2.xphoto.INPAINT_FSR_FAST)
+        # The reconstruction rings past the scene's own range near strong edges: keep it
+        # within the colours around the hole.
+        known = small[~small_hole]
+        fill = np.clip(fill, known.min(axis=0), known.max(axis=0)).astype(np.uint8)
     up = cv2.resize(fill, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
     region = out[y0:y1, x0:x1]
     region[hcrop] = up[hcrop]

@@ -78,20 +78,20 @@ class BodyGeometry:
 
     def torso_hull(self, flank: float = 0.05) -> np.ndarray:
         """A polygon (N, 2) around the trunk, shoulders to hips and up into the neck, its
-        flanks ``flank`` shoulder widths outside the shoulders (and six times as far, in hip
-        widths, outside the hips): where the trunk is, even behind an arm or the chin."""
+        flanks ``flank`` shoulder widths outside the shoulders (and 1.8 ``flank`` hip widths
+        outside the hips): where the trunk is, even behind an arm or the chin."""
         kp, s, side, up = self.keypoints, self.scale, self.side, self.up
         hip_w = max(float(np.linalg.norm(kp[_K["l_hip"]] - kp[_K["r_hip"]])), 0.5 * s)
         neck = kp[_K["thorax"]] + 0.3 * (kp[_K["nose"]] - kp[_K["thorax"]])
         return np.array([
-            kp[_K["r_hip"]] - side * (0.1 + 2 * flank) * hip_w - up * 0.1 * s,
+            kp[_K["r_hip"]] - side * 1.8 * flank * hip_w - up * 0.1 * s,
             kp[_K["r_shoulder"]] - side * flank * s - up * 0.1 * s,
             kp[_K["r_shoulder"]] + up * 0.12 * s,
             neck - side * 0.18 * s,
             neck + side * 0.18 * s,
             kp[_K["l_shoulder"]] + up * 0.12 * s,
             kp[_K["l_shoulder"]] + side * flank * s - up * 0.1 * s,
-            kp[_K["l_hip"]] + side * (0.1 + 2 * flank) * hip_w - up * 0.1 * s,
+            kp[_K["l_hip"]] + side * 1.8 * flank * hip_w - up * 0.1 * s,
         ])
 
     def allowed(self, part: str, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
@@ -272,9 +272,11 @@ def label_parts(photo: np.ndarray, person: np.ndarray, geo: BodyGeometry, parts:
         segs = geo.segments(part)
         allowed[i] = geo.allowed(part, gx, gy)
         mk = np.zeros(inside.shape, np.uint8)
-        core = 0.03 * geo.scale
-        trim = (0.45, 1.0) if part == "head" else (0.0, 0.9) if part.endswith("upper_arm") else \
-            (0.1, 1.0) if part.endswith("forearm") else (0.0, 1.0)
+        # Limb markers are most of a limb wide: where a sleeve's rim lies on a trunk of the
+        # same colour, no edge tells them apart, and the limb's own width decides.
+        core = (0.08 if part.endswith("upper_arm") else 0.06 if part.endswith("forearm") else 0.03) * geo.scale
+        trim = (0.45, 1.0) if part == "head" else (0.1, 0.9) if part.endswith("upper_arm") else \
+            (0.15, 1.0) if part.endswith("forearm") else (0.0, 1.0)
         if part == "torso":
             # The shoulder joint belongs to the arm: a sleeve starts there.
             segs = segs[:2] + [(a, a + 0.5 * (b - a)) for a, b in segs[2:4]] + segs[4:]
@@ -295,6 +297,15 @@ def label_parts(photo: np.ndarray, person: np.ndarray, geo: BodyGeometry, parts:
         src = np.zeros(int(idx.max()) + 1, np.int32)
         src[idx[out > 0]] = out[out > 0]
         out[gap] = src[idx[gap]]
+    # A limb's own width wins over the trunk where no edge split them (a sleeve's rim on a
+    # shirt of the same colour): trunk pixels within a limb's typical half-width of its bone
+    # go to the limb.
+    trunk = PART_LABEL["torso"]
+    for part in parts:
+        if part.endswith(("upper_arm", "forearm")):
+            (a, b), = geo.segments(part)
+            width = (0.15 if part.endswith("upper_arm") else 0.105) * geo.scale
+            out[(out == trunk) & (segment_distance(gx, gy, a, b) <= width)] = PART_LABEL[part]
     for i, part in enumerate(parts):
         lab = PART_LABEL[part]
         out[(out == lab) & ~allowed[i]] = 0
@@ -350,7 +361,8 @@ def segment_person(photo: np.ndarray, keypoints: np.ndarray, shown: np.ndarray |
             _draw_segments(seed, geo.segments(part), 1, 2.0)
         keep = np.unique(comp[(seed > 0) & person])
         person = np.isin(comp, keep[keep > 0])
-    person = fill_small_holes(person, (0.12 * geo.scale) ** 2)
+    if mask is None:  # a user's mask is taken as drawn
+        person = fill_small_holes(person, (0.12 * geo.scale) ** 2)
     labels = label_parts(img, person, geo, parts)
     alpha = refine_matte(img, labels > 0, geo.scale)
     return Segmentation(alpha=alpha, labels=labels)

@@ -72,9 +72,7 @@ def test_red_forearm_follows_its_keypoints(angle):
 def test_rest_pose_reproduces_the_photo():
     img, kp = demo_person(256)
     frame = PhotoAnimator(img, kp).render(kp)
-    diff = np.abs(frame.astype(int) - img.astype(int))
-    assert diff.mean() < 0.5
-    assert np.percentile(diff, 99.5) < 25
+    np.testing.assert_array_equal(frame, img)
 
 
 def test_torso_warp_moves_a_torso_marker_and_pins_the_border():
@@ -176,7 +174,7 @@ def test_hidden_joint_is_neither_cut_out_nor_drawn():
     shown[K["r_wrist"]] = False
     anim = PhotoAnimator(img, kp, textured=shown)
     # The forearm stays in the photo (not inpainted) and does not move with the keypoints.
-    np.testing.assert_array_equal(anim.base[168:186, 78:92], img[168:186, 78:92])
+    np.testing.assert_array_equal(anim.plate[168:186, 78:92], img[168:186, 78:92])
     new = kp.copy()
     new[K["r_wrist"]] = rotate(kp[K["r_wrist"]], kp[K["r_elbow"]], 1.0)
     frame = anim.render(new)

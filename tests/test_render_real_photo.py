@@ -14,6 +14,7 @@ from puba_env.skeleton import KEYPOINT_INDEX as K, PARENTS
 from puba_render.animator import Animator, Segment
 from puba_render.demo_person import demo_person
 from puba_render.pose_io import parse_pose
+from puba_render.segment import PART_LABEL
 
 skimage_data = pytest.importorskip("skimage.data")
 DATA = Path(__file__).parent / "data"
@@ -130,7 +131,7 @@ def test_chest_up_portrait_keeps_head_and_torso(hide_forearm):
         assert obj.sum() > 100
         for f in frames:
             assert np.abs(f.image[obj].astype(int) - OBJECT).max(axis=1).mean() < 20
-        assert all(layer.bones[-1].name != "l_forearm" for layer in anim.renderer._arms)
+        assert not (anim.renderer.segmentation.labels == PART_LABEL["l_forearm"]).any()
 
 
 def test_astronaut_portrait_hips_out_of_frame_forearm_behind_the_helmet():
