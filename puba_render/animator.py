@@ -48,15 +48,13 @@ from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_env.skeleton import L_WRIST, NUM_KEYPOINTS, R_WRIST
 from puba_render.fit import BodyFit, fit_body
 from puba_render.photo import PhotoAnimator
-from puba_render.posture import Posture
+from puba_render.posture import RELAX_MODES, Posture
 from puba_render.reach import arm_lengths, clamp_targets
 from puba_render.transfer import BoneTransfer
 
 WRISTS = (R_WRIST, L_WRIST)
 REPLAN_STEPS = 50
 SMOOTH_HALF = 5  # the paper's window of 11 frames
-#: What letting go relaxes: the arms only (the trunk and neck keep their posture), or all.
-RELAX_MODES = ("arms", "all")
 #: Hold modes: "still" (posture feedback, and no dynamics while at rest with nothing acting)
 #: or "posture" (posture feedback only, the dynamics always stepped: to measure it alone).
 HOLD_MODES = ("still", "posture")

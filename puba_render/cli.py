@@ -1,15 +1,20 @@
 """``puba-animate``: animate a person in a photo (or the built-in demo person) and write a video.
 
     puba-animate PHOTO --keypoints FILE (--reach X,Y X,Y [--then X,Y X,Y ...] | --track FILE
-                 | --passive | --motion FILE) [--seconds S] [--push SPEC] [--overlay LIST]
-                 [--save-keypoints FILE] [-o FILE]
+                 | --passive [arms|all] | --motion FILE) [--seconds S] [--push SPEC]
+                 [--overlay LIST] [--save-keypoints FILE] [-o FILE]
     puba-animate --demo [--out DIR]
 
 The proxy body is fitted to the photo's keypoints (2D inverse kinematics; missing joints and
 joints outside the frame are allowed), a policy drives the dynamics model from the fitted pose
 towards the wrist targets (photo pixels: right wrist then left wrist; `--then` chains further
-targets), along wrist trajectories (`--track`), or lets go (`--passive`: zero torque, gravity
-and pushes only), re-planning every 50 steps for as long as asked. The photo's own skeleton
+targets; a target the arm cannot reach becomes the nearest point it can, towards it), along
+wrist trajectories (`--track`), or lets go (`--passive`), re-planning every 50 steps for as
+long as asked. Targets at the wrists themselves hold the photo's pose: the person is still.
+`--passive` (or `--passive arms`) relaxes the arms (zero torque on shoulders and elbows) while
+the trunk and neck keep their posture, as a person lets the arms drop; `--passive all` puts
+zero torque on every joint (a ragdoll: the trunk slumps onto its passive springs and the head
+drops). Either way the released torques fade out over 0.2 s. The photo's own skeleton
 follows the motion bone by bone and the photo is warped with it. Keypoint files: COCO-17 (a
 list of 17 [x, y, score], or COCO's flat "keypoints"), OpenPose BODY_25 or puba-13; see the
 README. The video is clean unless `--overlay` asks for targets, trajectory, skeleton, push or
@@ -32,6 +37,7 @@ import numpy as np
 from puba_env.skeleton import KEYPOINT_INDEX, NUM_KEYPOINTS
 from puba_render import draw, overlays
 from puba_render.pose_io import PUBA_FORMAT, PoseFileError, load_pose
+from puba_render.posture import RELAX_MODES
 from puba_render.video import SUPPORTED_EXTENSIONS, write_video
 
 FPS = 50  # the dynamics' rate: one step per frame
@@ -105,7 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     mot.add_argument("--then", nargs=2, metavar="X,Y", action="append", default=[],
                      help="further wrist targets reached in turn after --reach; repeatable")
     mot.add_argument("--track", type=Path, help="wrist trajectories (T, 2, 2) in photo pixels: .npy or .json")
-    mot.add_argument("--passive", action="store_true", help="zero policy torque: gravity and pushes only")
+    mot.add_argument("--passive", nargs="?", const="arms", default=None, choices=RELAX_MODES,
+                     help="let go: 'arms' (the default) relaxes the arms while the trunk and "
+                          "neck keep their posture; 'all' puts zero torque on every joint")
     mot.add_argument("--motion", type=Path, help="replay a canonical keypoint sequence (T, 13, 2): .npy, .npz or .json")
     mot.add_argument("--push", action="append", default=[], metavar="SPEC",
                      help='a push: "joint=waist_lateral,start=20,end=30,torque=150" (N·m, steps); repeatable')
@@ -200,7 +208,8 @@ def check_arguments(args: argparse.Namespace) -> None:
     else:
         _check_output(args.out if args.out is not None else Path("puba_animation.mp4"),
                       SUPPORTED_EXTENSIONS, "--out")
-        chosen = [bool(args.reach), args.track is not None, args.passive, args.motion is not None]
+        chosen = [bool(args.reach), args.track is not None, args.passive is not None,
+                  args.motion is not None]
         if sum(chosen) != 1:
             raise InputError("choose one of --reach X,Y X,Y, --track FILE, --passive or --motion FILE")
         if args.then and not args.reach:
@@ -301,7 +310,7 @@ def _plan(args, photo_size, steps):
         _check_inside(tr, photo_size, f"{args.track}: trajectory points")
         n = len(tr) - 1 if args.seconds is None and args.steps is None else steps
         return [Segment("track", n, tr, label="track")]
-    return [Segment("passive", steps, None, label="passive")]
+    return [Segment("passive", steps, None, label="passive", relax=args.passive)]
 
 
 def _save_trajectory(path: Path, photo_kp, trajectory, size) -> None:

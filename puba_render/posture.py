@@ -19,10 +19,16 @@ Torques are returned as actions, normalised by the actuators' limits and clipped
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from puba_env.agent import ProxyAgent
+if TYPE_CHECKING:
+    from puba_env.agent import ProxyAgent
 
+#: What letting go relaxes: the arms only (the trunk and neck keep their posture), or every
+#: joint (a ragdoll).
+RELAX_MODES = ("arms", "all")
 #: Natural frequency (rad/s) and damping ratio of the posture feedback.
 OMEGA = 8.0
 ZETA = 1.0
