@@ -60,3 +60,54 @@ def test_damaged_joint_models_are_refused_by_name_on_the_command_line(tmp_path, 
         err = capsys.readouterr().err
         assert f"{name}.joint.npz" in err and "Traceback" not in err, err
         assert not (tmp_path / "out.joint.npz").exists()
+
+
+def test_generate_refuses_impossible_sizes_before_planning(tmp_path, capsys):
+    from puba_env.datagen import cli
+    out = tmp_path / "huge"
+    assert cli.main(["generate", "--frames", "1000000000000", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "at most 100,000,000" in err and "puba-data link" in err
+    assert cli.main(["generate", "--frames", "1000", "--frames-per-shard", "100000000",
+                     "--out", str(out)]) == 2
+    assert "frames_per_shard must be at most" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_generate_refuses_a_run_its_disk_cannot_hold(tmp_path, capsys, monkeypatch):
+    import shutil
+    from collections import namedtuple
+
+    from puba_env.datagen import cli, sizes
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(sizes.shutil, "disk_usage", lambda p: usage(10**9, 10**9 - 10**6,
+                                                                    10**6))
+    out = tmp_path / "a" / "b"
+    assert cli.main(["generate", "--frames", "50000", "--out", str(out), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "need about 30.5 MB" in err and "1.0 MB free" in err and str(tmp_path) in err
+    assert "left nothing behind" in err and not (tmp_path / "a").exists()
+    monkeypatch.setattr(sizes.shutil, "disk_usage", shutil.disk_usage)
+    assert sizes.estimate_bytes(50000) == int(50000 * 1.1 * 555)
+
+
+def test_a_run_that_fails_before_its_first_shard_leaves_nothing(tmp_path, capsys,
+                                                               monkeypatch):
+    from puba_env.datagen import cli, pipeline
+    # The torque-noise calibration (seconds) plays no part in how a run fails.
+    monkeypatch.setattr(pipeline, "calibrate_torque_sigma", lambda *a: np.ones(14))
+    bvh = tmp_path / "clips"
+    bvh.mkdir()
+    (bvh / "broken.bvh").write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n")
+    out = tmp_path / "ds"
+    assert cli.main(["generate", "--frames", "0", "--bvh", str(bvh), "--out", str(out),
+                     "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "broken.bvh" in err and "left nothing behind" in err and "kept" not in err
+    assert not out.exists()
+    # Into a folder that was there: its own files stay, the run's go.
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    assert cli.main(["generate", "--frames", "0", "--bvh", str(bvh), "--out", str(out),
+                     "--quiet"]) == 1
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]

@@ -54,10 +54,18 @@ def _generate(args: argparse.Namespace) -> int:
     try:
         stats_path = generate(args.out, config, progress=not args.quiet)
     except (DatasetError, ValueError, OSError) as exc:
-        # Shards finished before the failure stay on disk; a rerun resumes after them.
+        # Shards finished before the failure stay on disk and a rerun resumes after them; a
+        # run that failed before its first shard has removed what it wrote.
         print(f"error: {exc}", file=sys.stderr)
-        print(f"shards written so far are kept in {args.out}; fix the input and rerun to "
-              f"resume", file=sys.stderr)
+        from puba_env.dataset import shard_paths
+        kept = shard_paths(Path(args.out)) if Path(args.out).is_dir() else []
+        if kept:
+            print(f"{len(kept)} finished shard{'s' if len(kept) > 1 else ''} "
+                  f"({kept[0].name} .. {kept[-1].name}) kept in {args.out}; fix the input "
+                  f"and rerun the same command to resume after them", file=sys.stderr)
+        else:
+            print(f"no shard was finished; this run left nothing behind in {args.out}",
+                  file=sys.stderr)
         return 1
     print(f"dataset: {Path(args.out).resolve()} (stats: {stats_path})")
     return 0

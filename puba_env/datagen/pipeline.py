@@ -30,6 +30,7 @@ from puba_env.dataset import (SHARD_PATTERN, SOURCES, SPLITS, STATS_FILE, Datase
                               write_npz_atomic)
 from puba_env.datagen.motions import (FAMILIES, PAPER_FAMILIES, MotionLibrary,
                                       minimum_jerk_profile)
+from puba_env.datagen.sizes import check_counts, check_disk_space
 from puba_env.ik import InverseKinematics
 from puba_env.inverse_dynamics import holding_torque, inverse_dynamics
 from puba_env.mocap.report import (REPORT_FILE, SHARD_REPORT_PATTERN, ClipReport, clip_table,
@@ -92,6 +93,7 @@ class GenerateConfig:
                              "a Human3.6M file")
         if self.mix not in MIXES:
             raise ValueError(f"mix must be one of {', '.join(MIXES)}, got {self.mix!r}")
+        check_counts(int(self.frames), int(self.frames_per_shard))
 
     @property
     def source_mix(self) -> dict[str, float]:
@@ -549,9 +551,36 @@ def generate(out: str | Path, config: GenerateConfig,
     `puba_env.mocap.MocapError` after the shards before it are safely on disk. Each mocap
     shard gets a per-clip report (`shard_XXXXX.clips.json`), gathered in
     `mocap_report.json` and logged as a table at the end.
+
+    The run is refused before it starts when its shards would not fit on the disk
+    (`sizes.check_disk_space`). A run that fails before its first shard is written removes
+    what it wrote (its settings, clip reports, and `out` itself if it made it), so a failure
+    leaves either nothing or finished shards that a rerun resumes after.
     """
     out = Path(out)
+    check_disk_space(out, config.frames, config.frames_per_shard)
+    made = not out.exists()
+    before = set(out.iterdir()) if not made else set()
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        return _generate(out, config, load_mocap, progress, log)
+    except BaseException:
+        if not shard_paths(out):
+            _remove_new_files(out, before, made)
+        raise
+
+
+def _remove_new_files(out: Path, before: set[Path], made: bool) -> None:
+    """Remove the files a failed run added to `out` (and `out`, if the run made it)."""
+    for path in set(out.iterdir()) - before:
+        if path.is_file():
+            path.unlink()
+    if made and not any(out.iterdir()):
+        out.rmdir()
+
+
+def _generate(out: Path, config: GenerateConfig, load_mocap, progress: bool,
+              log: Callable[[str], None]) -> Path:
     agent = ProxyAgent()
     library = MotionLibrary(agent)
     sim = Simulator(agent)
