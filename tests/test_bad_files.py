@@ -111,3 +111,42 @@ def test_a_run_that_fails_before_its_first_shard_leaves_nothing(tmp_path, capsys
     assert cli.main(["generate", "--frames", "0", "--bvh", str(bvh), "--out", str(out),
                      "--quiet"]) == 1
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+def test_a_failed_dynamics_train_init_leaves_no_run_folder(tmp_path, toy_data, capsys):
+    from puba_env.dynamics.cli import main
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"")
+    out = tmp_path / "run"
+    assert main(["train", "--data", str(toy_data), "--out", str(out), "--init", str(bad),
+                 "--epochs", "1", "--hidden", "16", "--window", "10"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.pt" in err and "empty" in err and "Traceback" not in err
+    assert not out.exists()
+    # A folder that was there before stays, whatever the run did.
+    out.mkdir()
+    assert main(["train", "--data", str(toy_data), "--out", str(out), "--init", str(bad),
+                 "--epochs", "1", "--window", "10"]) == 2
+    assert out.is_dir()
+
+
+def test_bvh_files_with_a_duplicate_joint_name_are_refused_naming_it(tmp_path, capsys,
+                                                                     monkeypatch):
+    from test_mocap import write_bvh
+
+    from puba_env.datagen import cli, pipeline
+    monkeypatch.setattr(pipeline, "calibrate_torque_sigma", lambda *a: np.ones(14))
+    from puba_env.mocap import MocapError, load_bvh
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    # Both legs' upper joints named alike: the right hip's joint would be the left one's.
+    path = write_bvh(clips / "twice.bvh", names={"RightUpLeg": "LeftUpLeg"})
+    with pytest.raises(MocapError, match=r"twice\.bvh: line \d+: duplicate joint name "
+                                         r"'LeftUpLeg' \(first on line \d+\)"):
+        load_bvh(path)
+    out = tmp_path / "ds"
+    assert cli.main(["generate", "--frames", "0", "--bvh", str(clips), "--out", str(out),
+                     "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "duplicate joint name 'LeftUpLeg'" in err and "r_hip" not in err
+    assert not out.exists()

@@ -15,6 +15,7 @@ s_t, a_t -> dx_{t+1} and is only rolled out autoregressively at evaluation time.
 from __future__ import annotations
 
 import math
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -328,7 +329,23 @@ class ExtraTerm(Protocol):
 def train(cfg: TrainConfig, log: Callable[[str], None] | None = None,
           extra: ExtraTerm | None = None) -> dict[str, Any]:
     """Run (or resume) training; returns a summary dict also written to `out/summary.json`.
-    `extra`: a loss term beside the data's (`ExtraTerm`)."""
+    `extra`: a loss term beside the data's (`ExtraTerm`).
+
+    A run that fails before it wrote a checkpoint (a bad `init` file, say) removes the `out`
+    folder it made, so it leaves nothing behind; checkpoints written before a later failure
+    stay, for `resume`."""
+    out = Path(cfg.out)
+    made = not out.exists()
+    try:
+        return _train(cfg, log, extra)
+    except BaseException:
+        if made and out.is_dir() and not any(out.glob("*.pt")):
+            shutil.rmtree(out)
+        raise
+
+
+def _train(cfg: TrainConfig, log: Callable[[str], None] | None,
+           extra: ExtraTerm | None) -> dict[str, Any]:
     if log is None:
         # Flushed, so a log file of a background run is current.
         def log(msg: str) -> None:

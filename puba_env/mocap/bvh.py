@@ -159,6 +159,7 @@ class _Tokens:
 def _parse_hierarchy(tk: _Tokens) -> list[BvhJoint]:
     joints: list[BvhJoint] = []
     n_channels = 0
+    first_line: dict[str, int] = {}  # joint name -> the line naming it
 
     def offset(owner: str) -> np.ndarray:
         tk.expect("OFFSET")
@@ -176,6 +177,12 @@ def _parse_hierarchy(tk: _Tokens) -> list[BvhJoint]:
         name = " ".join(words)
         if not name:
             raise tk.fail(keyword_line, "joint without a name")
+        if name in first_line:
+            # Keypoints find their joints by name: a second joint of that name makes the
+            # match ambiguous, and a rig's bones would silently come from the wrong one.
+            raise tk.fail(keyword_line, f"duplicate joint name {name!r} (first on line "
+                                        f"{first_line[name]}); every joint needs its own name")
+        first_line[name] = keyword_line
         if not brace:
             tk.expect("{")
         off = offset(name)
