@@ -55,6 +55,14 @@ class Tab:
             self.states.append(state)
             return state
 
+    async def until(self, ok, frames: int = 50) -> dict:
+        """The first state within ``frames`` frames for which ``ok(state)``, else the last."""
+        for _ in range(frames):
+            state = await self.frame()
+            if ok(state):
+                break
+        return state
+
     async def send(self, *texts: str) -> dict:
         """Send raw messages, then the state once the server has applied them: commands run in
         order, so a left-wrist target sent last, once seen, says the ones before ran too."""
@@ -127,10 +135,15 @@ async def _every_field(url: str) -> Tab:
             for tok in NOT_FINITE + HUGE:
                 s = await tab.send(f'{{"type": "{kind}", "on": {tok}}}')
                 assert s["side_by_side"] is False and s["recording"] is False, (kind, tok)
-        for tok in NOT_FINITE + HUGE:
-            await tab.send(f'{{"type": {tok}}}', f'{{"type": "let_go", "x": {tok}}}')
-        s = await tab.send('{"type": "reset", "y": NaN}')
-        assert s["mode"] == "reach"
+        for tok in NOT_FINITE + HUGE + ('"sideways"',):
+            s = await tab.send(f'{{"type": {tok}}}', f'{{"type": "let_go", "mode": {tok}}}')
+            assert s["let_go_mode"] == "arms", tok
+        # (a target ends a let-go, so these two are not followed by one)
+        await ws.send_str('{"type": "let_go", "mode": "all", "x": NaN}')  # a field it has not
+        s = await tab.until(lambda s: s["mode"] == "passive")
+        assert s["mode"] == "passive" and s["let_go_mode"] == "all"
+        await ws.send_str('{"type": "reset", "y": NaN}')
+        assert (await tab.until(lambda s: s["mode"] == "reach"))["mode"] == "reach"
         return tab
 
 
@@ -145,7 +158,9 @@ def test_every_websocket_field_huge_nan_or_infinite_is_clipped_or_ignored(policy
         for panel in state["panels"].values():
             assert all(math.isfinite(v) for xy in panel.values() for v in xy), state["step"]
     ignored = sum("ignored a malformed message" in r.getMessage() for r in records)
-    assert ignored >= 4 * len(NOT_FINITE) + 3 * (len(NOT_FINITE) + len(HUGE))
+    # (x and y of target, push_start and push_move with 3 values that are not numbers; wrist,
+    # side_by_side and record with 5 values; type and let_go's mode with 6)
+    assert ignored >= 6 * len(NOT_FINITE) + 3 * len(NOT_FINITE + HUGE) + 2 * (len(NOT_FINITE + HUGE) + 1)
 
 
 def test_command_numbers_too_large_for_a_float_are_refused():
@@ -231,20 +246,19 @@ async def _upload(url: str, photo: bytes, keypoints: bytes, mask: bytes) -> tupl
 
 
 def test_the_upload_takes_a_mask_of_the_photos_size(policy, monkeypatch):
-    """The mask reaches the studio's session at the displayed photo's size (the renderer's
-    use of it is the renderer's tests' business)."""
+    """The mask reaches the studio's renderer at the displayed photo's size."""
     from puba_render.demo_person import demo_person
     photo, kp = demo_person(300)
     photo_png = _png(cv2.cvtColor(photo, cv2.COLOR_RGB2BGR))
-    person = np.zeros((300, 300), np.uint8)
-    lo, hi = np.floor(kp.min(0)).astype(int) - 20, np.ceil(kp.max(0)).astype(int) + 20
-    person[lo[1]:hi[1], lo[0]:hi[0]] = 255
+    # All of the photo but a disc over the left hand, which segmentation would find
+    person = np.full((300, 300), 255, np.uint8)
+    cv2.circle(person, tuple(int(v) for v in kp[K["l_wrist"]]), 14, 0, -1)
     seen = []
 
     class Session(studio_server.StudioSession):
         def __init__(self, *args, mask=None, **kw):
-            seen.append(mask)
-            super().__init__(*args, **kw)
+            super().__init__(*args, mask=mask, **kw)
+            seen.append((mask, self))
 
     monkeypatch.setattr(studio_server, "StudioSession", Session)
     with running_studio(policy=policy) as (url, studio):
@@ -257,6 +271,14 @@ def test_the_upload_takes_a_mask_of_the_photos_size(policy, monkeypatch):
         assert status == 400 and "NaN or infinite values: l_wrist" in body["error"]
         status, body = asyncio.run(_upload(url, photo_png, puba13(kp), _png(person)))
         assert status == 200 and body["mask"] is True, body
-    first = [m for m in seen if m is not None]
-    assert len(first) == 1 and first[0].shape == (512, 512) and first[0].dtype == bool
-    assert abs(first[0].mean() - (person > 127).mean()) < 0.01
+    masked = [(m, session) for m, session in seen if m is not None]
+    assert len(masked) == 1
+    mask, session = masked[0]
+    assert mask.shape == (512, 512) and mask.dtype == bool
+    assert abs(mask.mean() - (person > 127).mean()) < 0.001
+    # The renderer cut the person along it: the hand, a part of the person in the tab's first
+    # session (the same picture at 512 px, segmented without a mask), is not in the upload's.
+    first = next(session for m, session in seen if m is None)
+    assert first.renderer.segmentation.person[~mask].sum() > 100
+    assert not session.renderer.segmentation.person[~mask].any()
+    assert session.renderer.segmentation.person.sum() > 0.8 * first.renderer.segmentation.person.sum()

@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 from aiohttp import WSMsgType, web
 
-from puba_render.studio.session import FPS, StudioSession, demo_photo
+from puba_render.studio.session import FPS, LET_GO_MODES, StudioSession, demo_photo
 from puba_render.studio.uploads import (MAX_UPLOAD_BYTES, UploadError, decode_mask, decode_photo,
                                         fit_display, fit_display_mask, parse_keypoints_upload)
 
@@ -115,6 +115,13 @@ def check_command(msg: Any) -> dict[str, Any]:
         return {"type": kind, "wrist": msg["wrist"], "point": point("x", "y")}
     if kind in ("push_start", "push_move"):
         return {"type": kind, "point": point("x", "y")}
+    if kind == "let_go":
+        mode = msg.get("mode")  # none: the session's own
+        if mode is None:
+            return {"type": kind}
+        if not isinstance(mode, str) or mode not in LET_GO_MODES:
+            raise ValueError(f"let_go: mode must be one of {', '.join(LET_GO_MODES)}")
+        return {"type": kind, "mode": mode}
     if kind in ("side_by_side", "record"):
         if not isinstance(msg.get("on"), bool):
             raise ValueError(f"{kind}: 'on' must be true or false")
@@ -266,7 +273,7 @@ class Studio:
             tab.push_origin = None
             session.close()
         elif kind == "let_go":
-            session.let_go()
+            session.let_go(cmd.get("mode"))
         elif kind == "reset":
             session.reset()
         elif kind == "side_by_side":
