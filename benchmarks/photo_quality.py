@@ -101,7 +101,8 @@ def per_photo(name: str, photo: np.ndarray, kp: np.ndarray, shown: np.ndarray, s
     t = time.perf_counter()
     anim = PhotoAnimator(photo, kp, textured=shown)
     setup = time.perf_counter() - t
-    seq = reach_up_and_out(kp, steps)
+    # Up and out as far as keeps a hand near the frame's edge inside the photo.
+    seq = reach_up_and_out(kp, steps, raise_right=1.6, raise_left=1.0)
     t = time.perf_counter()
     frames = anim.render_sequence(seq)
     per_frame = (time.perf_counter() - t) / len(seq)
@@ -130,6 +131,14 @@ def forearm_sharpness(anim: PhotoAnimator, frame: np.ndarray, pose: np.ndarray, 
     region = anim.segmentation.labels == PART_LABEL[f"{side}_forearm"]
     bone = Bone(f"{side}_forearm", K[f"{side}_elbow"], K[f"{side}_wrist"])
     A = anim.bone_matrix(bone, pose)
+    # Like for like: only the forearm pixels whose new place is still inside the photo.
+    ys, xs = np.nonzero(region)
+    to = np.stack([xs, ys, np.ones_like(xs)], 1) @ A.T
+    keep = (to[:, 0] >= 0) & (to[:, 0] <= anim.width - 1) & (to[:, 1] >= 0) & (to[:, 1] <= anim.height - 1)
+    if keep.mean() < 0.8:
+        return float("nan")  # the forearm left the photo
+    region = np.zeros_like(region)
+    region[ys[keep], xs[keep]] = True
     moved = cv2.warpAffine(region.astype(np.uint8), A, (anim.width, anim.height), flags=cv2.INTER_NEAREST) > 0
     return laplacian_variance(frame, moved) / laplacian_variance(anim.photo, region)
 

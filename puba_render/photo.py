@@ -410,7 +410,7 @@ class PhotoAnimator:
             if x1 <= x0 or y1 <= y0:
                 return None
             mx, my, cover = rasterise(layer.mesh, posed, (x0, y0, x1, y1), layer.origin)
-            warped = cv2.remap(layer.rgba, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+            warped = cv2.remap(layer.rgba, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT,
                                borderValue=(0, 0, 0, 0))
             alpha = warped[..., 3].astype(np.float32) * (cover.astype(np.float32) / 255.0)
             rgb = np.ascontiguousarray(warped[..., :3])

@@ -53,8 +53,15 @@ def clean_plate(photo: np.ndarray, hole: np.ndarray) -> np.ndarray:
         fill = np.broadcast_to(np.median(photo[~hole], axis=0) if (~hole).any() else 128,
                                small.shape).astype(np.uint8)
     else:
-        fill = np.zeros_like(small)
-        cv2.xphoto.inpaint(small, (~small_hole).astype(np.uint8), fill, cv2.xphoto.INPAINT_FSR_FAST)
+        # A grey photo is filled as one channel: the reconstruction of three equal channels
+        # can drift apart into colour.
+        grey = bool(np.all(small[..., 0] == small[..., 1]) and np.all(small[..., 1] == small[..., 2]))
+        src = np.ascontiguousarray(small[..., :1]) if grey else small
+        fill = np.zeros_like(src)
+        cv2.xphoto.inpaint(src, (~small_hole).astype(np.uint8), fill, cv2.xphoto.INPAINT_FSR_FAST)
+        fill = fill.reshape(src.shape)
+        if grey:
+            fill = np.repeat(fill, 3, axis=2)
         # The reconstruction rings past the scene's own range near strong edges: keep it
         # within the colours around the hole.
         known = small[~small_hole]
