@@ -28,10 +28,6 @@ TORSO_INDICES: tuple[int, ...] = tuple(
     for n in ("hip", "r_hip", "l_hip", "spine", "thorax", "nose", "head", "l_shoulder", "r_shoulder")
 )
 PELVIS: int = KEYPOINT_INDEX["hip"]
-#: How far outside an image (px) a point may lie and still count as on its edge: a tiny
-#: fraction of a pixel, the size of the rounding of a map to and fro (1e-13 px) and of
-#: keypoints written with four decimals (1e-4 px), far below anything a person can click.
-EDGE_TOLERANCE_PX = 1e-3
 
 
 def _points(points: np.ndarray, name: str) -> np.ndarray:
@@ -136,25 +132,6 @@ class PoseMapping:
             )
         t = md - s * ms
         return cls(float(s[0]), float(s[1]), float(t[0]), float(t[1]))
-
-
-def snap_into_image(points: np.ndarray, size: tuple[float, float],
-                    tolerance: float = EDGE_TOLERANCE_PX) -> np.ndarray:
-    """Points (..., 2) with those less than ``tolerance`` px outside the image ``size`` =
-    (width, height) moved onto its edge, so that [0, width) x [0, height) holds them; points
-    further out are returned unchanged, for the caller's own check to refuse.
-
-    A photo's edge can map to the edge of the canonical image (the built-in person is drawn in
-    it), and floating-point rounding then puts the mapped point a hair outside: at -5.7e-14 px
-    for the photo's x = 0.
-    """
-    p = _points(points, "points").copy()
-    for axis, extent in enumerate(size):
-        top = np.nextafter(float(extent), -np.inf)  # the largest coordinate inside
-        v = p[..., axis]
-        v[(v < 0.0) & (v > -tolerance)] = 0.0
-        v[(v > top) & (v < extent + tolerance)] = top
-    return p
 
 
 def body_size(keypoints: np.ndarray, indices: Sequence[int] = TORSO_INDICES) -> float:

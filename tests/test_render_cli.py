@@ -82,6 +82,16 @@ def test_bad_inputs_fail_cleanly(tmp_path, person, capsys):
     assert not [p for p in tmp_path.iterdir() if p.suffix in (".mp4", ".tmp")]
 
 
+def test_targets_on_the_photos_edge_are_valid(tmp_path, person):
+    """The built-in person fills the canonical image as the photo does: the photo's edge maps
+    to the canonical edge, where rounding once put x = 0 at -5.7e-14 and refused it."""
+    photo, kpf, _ = person
+    out = tmp_path / "edge.mp4"
+    assert main([str(photo), "--keypoints", str(kpf), "--reach", "100,100", "0,199",
+                 "--then", "199,199", "0,0", "--steps", "2", "-o", str(out)]) == 0
+    assert len(read_video(out)[0]) == 5
+
+
 def test_demo_runs_end_to_end(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["--demo", "--steps", "6", "--out", str(out)]) == 0

@@ -65,16 +65,3 @@ def test_retarget_aligns_pelvis_and_scale(rest):
     # A clean source pose gives exactly the photo-to-photo scale.
     np.testing.assert_allclose(retarget(rest[None], target)[0], target, atol=1e-9)
 
-
-def test_points_a_hair_outside_are_snapped_onto_the_edge_and_far_ones_kept():
-    from puba_render.mapping import EDGE_TOLERANCE_PX, snap_into_image
-    pts = np.array([[-5.684e-14, 254.72], [-1.7e-4, 10.0], [255.9999, 256.0 + 1e-9],
-                    [-0.01, 100.0], [100.0, 256.5], [0.0, 0.0]])
-    out = snap_into_image(pts, (256, 256))
-    inside = (out >= 0) & (out < 256)
-    assert inside[:3].all() and inside[5].all()
-    np.testing.assert_array_equal(out[:2, 0], 0.0)
-    assert out[2, 1] == np.nextafter(256.0, 0) and out[2, 0] == 255.9999
-    np.testing.assert_array_equal(out[3:], pts[3:])  # further than the tolerance: unchanged
-    assert EDGE_TOLERANCE_PX < 0.01
-    assert np.shares_memory(out, pts) is False
