@@ -64,4 +64,3 @@ def test_retarget_aligns_pelvis_and_scale(rest):
     np.testing.assert_allclose(out[5] - out[0], ratio * (seq[5] - seq[0]), rtol=1e-9, atol=1e-9)
     # A clean source pose gives exactly the photo-to-photo scale.
     np.testing.assert_allclose(retarget(rest[None], target)[0], target, atol=1e-9)
-
