@@ -189,6 +189,14 @@ class PhotoAnimator:
         grow = max(1, int(np.ceil(self.feather + 1)))
         hole = cv2.dilate(person.astype(np.uint8), cv2.getStructuringElement(
             cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))) > 0
+        # Deep inside the trunk its own layer always covers the plate: leaving that out of
+        # the hole keeps the hole small, and the texture synthesis sharp and sane (in a hole
+        # as large as a chest-up portrait's whole suit it invents glare).
+        trunk = labels == PART_LABEL["torso"]
+        if trunk.any():
+            deep = max(1, int(round(0.12 * geo.scale)))
+            hole &= ~(cv2.erode(trunk.astype(np.uint8), cv2.getStructuringElement(
+                cv2.MORPH_ELLIPSE, (2 * deep + 1, 2 * deep + 1))) > 0)
         #: The scene without the person (the photo outside the person's footprint).
         self.plate = clean_plate(self.photo, hole)
 

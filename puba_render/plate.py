@@ -31,13 +31,24 @@ def _box(mask: np.ndarray, pad: int) -> tuple[int, int, int, int] | None:
             min(xs.max() + pad + 1, W), min(ys.max() + pad + 1, H))
 
 
-def clean_plate(photo: np.ndarray, hole: np.ndarray) -> np.ndarray:
-    """``photo`` (H, W, 3 uint8) with ``hole`` (H, W bool) filled by texture synthesis; a new
+def _slices(box: tuple[int, int, int, int] | None) -> tuple[slice, slice]:
+    assert box is not None
+    x0, y0, x1, y1 = box
+    return slice(y0, y1), slice(x0, x1)
+
+
+def clean_plate(photo: np.ndarray, hole: np.ndarray, unknown: np.ndarray | None = None) -> np.ndarray:
+    """``photo`` (H, W, 3 uint8) with ``hole`` (H, W bool) filled by texture synthesis from
+    the pixels outside ``unknown`` (default: the hole; pass the whole person, so that a part
+    of them that stays, legs or a held object, is not continued into the scene); a new
     array, equal to the photo outside the hole."""
     out = np.array(photo, copy=True)
     if not hole.any():
         return out
-    area = int(hole.sum())
+    unknown = hole if unknown is None else (unknown | hole)
+    if unknown.all():
+        unknown = hole
+    area = int(unknown[_slices(_box(hole, 0))].sum())
     k = max(1.0, float(np.sqrt(area / PLATE_BUDGET)))
     box = _box(hole, int(np.ceil(6 * k)))
     assert box is not None
@@ -45,9 +56,9 @@ def clean_plate(photo: np.ndarray, hole: np.ndarray) -> np.ndarray:
     crop, hcrop = photo[y0:y1, x0:x1], hole[y0:y1, x0:x1]
     w, h = max(2, int(round((x1 - x0) / k))), max(2, int(round((y1 - y0) / k)))
     small = cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA)
-    # A small pixel is in the hole when any of its full-resolution pixels is: the person's
-    # edge never leaks into the known part.
-    small_hole = cv2.resize(hcrop.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0
+    # A small pixel is unknown when any of its full-resolution pixels is: the person's edge
+    # never leaks into the known part.
+    small_hole = cv2.resize(unknown[y0:y1, x0:x1].astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0
     small_hole = cv2.dilate(small_hole.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     if small_hole.all():
         fill = np.broadcast_to(np.median(photo[~hole], axis=0) if (~hole).any() else 128,
@@ -57,9 +68,13 @@ def clean_plate(photo: np.ndarray, hole: np.ndarray) -> np.ndarray:
         # can drift apart into colour.
         grey = bool(np.all(small[..., 0] == small[..., 1]) and np.all(small[..., 1] == small[..., 2]))
         src = np.ascontiguousarray(small[..., :1]) if grey else small
-        fill = np.zeros_like(src)
-        cv2.xphoto.inpaint(src, (~small_hole).astype(np.uint8), fill, cv2.xphoto.INPAINT_FSR_FAST)
-        fill = fill.reshape(src.shape)
+        # Padded by reflection: blocks at the photo's border otherwise come back garbled.
+        p = 8
+        padded = cv2.copyMakeBorder(src, p, p, p, p, cv2.BORDER_REFLECT).reshape(h + 2 * p, w + 2 * p, -1)
+        known = cv2.copyMakeBorder((~small_hole).astype(np.uint8), p, p, p, p, cv2.BORDER_REFLECT)
+        filled = np.zeros_like(padded)
+        cv2.xphoto.inpaint(padded, known, filled, cv2.xphoto.INPAINT_FSR_FAST)
+        fill = filled.reshape(padded.shape)[p:-p, p:-p]
         if grey:
             fill = np.repeat(fill, 3, axis=2)
         # The reconstruction rings past the scene's own range near strong edges: keep it

@@ -150,11 +150,12 @@ def _draw_segments(img: np.ndarray, segs, value: int, thickness: float, scale: f
 
 @dataclass
 class Segmentation:
-    """A person's soft matte (H, W) float32 in [0, 1] and part labels (H, W) uint8 (0: no part,
-    else ``PART_LABEL``), for one photo."""
+    """A person's soft matte (H, W) float32 in [0, 1] of the moving parts, part labels (H, W)
+    uint8 (0: no part, else ``PART_LABEL``) and the whole silhouette, for one photo."""
 
     alpha: np.ndarray
     labels: np.ndarray
+    silhouette: np.ndarray  # (H, W) bool: the whole person, parts that never move included
 
     @property
     def person(self) -> np.ndarray:
@@ -365,4 +366,4 @@ def segment_person(photo: np.ndarray, keypoints: np.ndarray, shown: np.ndarray |
         person = fill_small_holes(person, (0.12 * geo.scale) ** 2)
     labels = label_parts(img, person, geo, parts)
     alpha = refine_matte(img, labels > 0, geo.scale)
-    return Segmentation(alpha=alpha, labels=labels)
+    return Segmentation(alpha=alpha, labels=labels, silhouette=person | (labels > 0))
