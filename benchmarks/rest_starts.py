@@ -22,10 +22,20 @@ Every figure is printed beside MuJoCo physics from the same fitted start:
   at rest, towards the targets of 100 test episodes, one
   50-step episode each: success (the env's `is_success` at the last step) on each backend and
   the mean keypoint distance between the two closed loops;
-- **studio idle**: the studio's built-in person left alone (the Reach policy re-planned every
-  50 steps): the larger wrist drift after 1, 2, 3 and 5 s (canonical px).
+- **studio idle**: the studio's built-in person left alone: the larger wrist drift after 1,
+  2, 3, 5 and 10 s (canonical px) and the largest keypoint drift in 10 s (shoulder widths);
+- **hold still from a photo**: the built-in person, the astronaut and the camera man, wrists
+  asked to stay where they are for 10 s (a reach whose targets are the wrists' start), as
+  `puba-animate` and the studio hold them (`puba_render.animator`: posture feedback, and no
+  dynamics while at rest with nothing acting), with the posture feedback alone (the dynamics
+  stepped all along) and with the shipped Reach policy alone (one 500-step episode, the
+  dynamics' state carried on, as re-plans do): the largest keypoint drift over the 10 s
+  (shoulder widths, `puba_render.probes.shoulder_width`) and the first step's largest
+  keypoint motion (photo px).
 
-    python benchmarks/rest_starts.py [--model-path P]
+    python benchmarks/rest_starts.py [--model-path P] [--photos-only]
+
+`--photos-only` prints the last two only (seconds, where the whole run takes minutes).
 """
 
 from __future__ import annotations
@@ -37,17 +47,19 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-import puba_env  # noqa: F401  (registers the envs)
 from puba_agents.shipped import pretrained
+from puba_env import ENV_IDS
 from puba_env.inverse_dynamics import holding_torque
 from puba_env.pool import WRISTS
 from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_render.demo_person import demo_person
 from puba_render.fit import BodyFit, fit_body
+from puba_render import probes
+from puba_render.animator import Segment
 from puba_render.pose_io import parse_pose
 from puba_render.studio.session import StudioSession, demo_photo
 
-ENV = "Puba-Reach-v0"
+ENV = ENV_IDS["reach"]
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
 HOLD_STARTS = 48
 
@@ -177,27 +189,79 @@ def held_by_torque(kw: dict, starts: int = 40, seconds: int = 5, seed: int = 200
     return np.array(out)
 
 
-def studio_idle(policy, model_path: str | None) -> dict[str, np.ndarray]:
+def studio_idle(policy, model_path: str | None) -> dict[str, tuple[np.ndarray, float]]:
+    """Per panel: the larger wrist drift (canonical px) after 1, 2, 3, 5 and 10 s, and the
+    largest keypoint drift (shoulder widths) over the 10 s, of the demo person left alone."""
     photo, kp = demo_photo()
-    s = StudioSession(photo, kp, policy, model_path=model_path)
+    s = StudioSession(photo, kp, policy, model_path=model_path, render=False)
     s.set_side_by_side(True)
     wr = list(WRISTS)
-    start = {d: s.keypoints(d)[wr].copy() for d in s.animators}
+    width = probes.shoulder_width(s.fit)
+    start = {d: s.keypoints(d).copy() for d in s.animators}
     drift = {d: [] for d in s.animators}
-    for _ in range(250):
+    most = {d: 0.0 for d in s.animators}
+    for _ in range(500):
         s.step()
-        for d in s.animators:
-            drift[d].append(np.linalg.norm(s.keypoints(d)[wr] - start[d], axis=1).max())
-    return {d: np.array(v)[[49, 99, 149, 249]] for d, v in drift.items()}
+        for d, a in s.animators.items():
+            now = s.keypoints(d)
+            drift[d].append(np.linalg.norm(now[wr] - start[d][wr], axis=1).max() * a.fit.mapping.scale_x)
+            most[d] = max(most[d], float(np.linalg.norm(now - start[d], axis=1).max()) / width)
+    s.close()
+    return {d: (np.array(v)[[49, 99, 149, 249, 499]], most[d]) for d, v in drift.items()}
+
+
+def project_photo_fits() -> dict[str, BodyFit]:
+    """The built-in person (whole), the astronaut and the camera man, fitted."""
+    fits = {"demo": fit_body(demo_person(512)[1])}
+    for name in ("astronaut", "camera"):
+        kp, conf = parse_pose(json.loads((DATA / f"{name}_coco17.json").read_text()))
+        fits[name] = fit_body(kp, conf)
+    return fits
+
+
+def policy_hold(fit: BodyFit, policy, kw: dict, seconds: int = 10) -> np.ndarray:
+    """Keypoints (photo px) of the Reach policy alone holding the wrists where they start, in
+    one episode from the photo's fitted body."""
+    from puba_render.transfer import BoneTransfer
+    steps = 50 * seconds
+    env = gym.make(ENV, max_episode_steps=steps, horizon=steps, **kw)
+    obs, info = env.reset(seed=0, options={"keypoints": fit.canonical, "qpos": fit.qpos,
+                                           "targets": fit.canonical[list(WRISTS)]})
+    xs = [info["keypoints"]]
+    for _ in range(steps):
+        obs, *_, info = env.step(policy.predict(obs, deterministic=True)[0])
+        xs.append(info["keypoints"])
+    env.close()
+    return BoneTransfer(fit.photo_keypoints, fit.canonical).sequence(np.asarray(xs, np.float64))
+
+
+def photo_holds(policy, learned: dict, model_path: str | None) -> None:
+    print("\n| hold still 10 s | dynamics | as animated: drift, first step | posture feedback "
+          "alone | Reach policy alone |\n|---|---|---|---|---|")
+    for name, fit in project_photo_fits().items():
+        width = probes.shoulder_width(fit)
+        for dyn, kw in (("learned", learned), ("mujoco", {"dynamics": "mujoco"})):
+            extra = {"model_path": model_path} if dyn == "learned" and model_path else {}
+            runs = [probes.run(fit, [Segment("reach", 500, fit.photo_keypoints[list(WRISTS)])],
+                               policy, dyn, hold=mode, **extra)[1] for mode in ("still", "posture")]
+            runs.append(policy_hold(fit, policy, kw))
+            cells = " | ".join(f"{probes.largest_motion(t) / width:.3f} S, {probes.first_step(t):.2f} px"
+                               for t in runs)
+            print(f"| {name} (S = {width:.0f} px) | {dyn} | {cells} |")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model-path", default=None, help="dynamics checkpoint (default: shipped)")
+    ap.add_argument("--photos-only", action="store_true",
+                    help="only the studio left alone and the photos held still")
     args = ap.parse_args()
     learned = {} if args.model_path is None else {"model_path": args.model_path}
     mujoco = {"dynamics": "mujoco"}
+    if args.photos_only:
+        report_idle_and_holds(pretrained(ENV), learned, args.model_path)
+        return
     print("| let go (zero torque) | first step, learned / physics (photo px) | "
           "off physics after 1 / 10 / 50 steps (canonical px) |\n|---|---|---|")
     for name, fit in photo_fits().items():
@@ -240,10 +304,16 @@ def main() -> None:
         (xl, sl), (xm, sm) = reach_from(fit, policy, learned), reach_from(fit, policy, mujoco)
         print(f"| {name} | {sl.mean():.1%} / {sm.mean():.1%} | "
               f"{np.linalg.norm(xl - xm, axis=-1).mean():.2f} px |")
-    idle = studio_idle(policy, args.model_path)
-    print("studio, the demo person left alone, wrist drift at 1 / 2 / 3 / 5 s: "
-          + "; ".join(f"{d} " + " / ".join(f"{v:.1f}" for v in idle[d]) + " px"
+    report_idle_and_holds(policy, learned, args.model_path)
+
+
+def report_idle_and_holds(policy, learned: dict, model_path: str | None) -> None:
+    idle = studio_idle(policy, model_path)
+    print("studio, the demo person left alone, wrist drift at 1 / 2 / 3 / 5 / 10 s: "
+          + "; ".join(f"{d} " + " / ".join(f"{v:.1f}" for v in idle[d][0])
+                      + f" px (largest keypoint drift {idle[d][1]:.3f} S)"
                       for d in ("learned", "mujoco")))
+    photo_holds(policy, learned, model_path)
 
 
 if __name__ == "__main__":

@@ -75,13 +75,18 @@ RELAPSE_PX = 3.0
 REACH_SHARE = 0.9
 #: A body whose keypoints all move less than this per step (canonical px, 2.5 px/s) ...
 REST_SPEED_PX = 0.05
-#: ... for this many steps in a row has settled.
+#: ... for this many steps in a row has settled ...
 SETTLE_STEPS = 10
+#: ... and a held body that settles away from its held pose is still after this many (2 s).
+LONG_SETTLE_STEPS = 100
 #: Letting go fades the released joints' torques to zero over this many steps (0.2 s).
 RELAX_STEPS = 10
 #: A held body that settles this close (photo px, every keypoint) to its held pose is put
 #: back exactly on it.
-SNAP_PHOTO_PX = 0.5
+SNAP_PHOTO_PX = 1.0
+#: The posture feedback integrates its error (the learned model's bias) only while nothing
+#: pushes the body and every joint is this close (rad) to its posture: a push is not a bias.
+INTEGRAL_ZONE = 0.05
 
 
 @dataclass
@@ -229,6 +234,8 @@ class Animator:
         self._release_from = self._last_action.copy()
         self._release_step = RELAX_STEPS
         self._ref_q = self.fit.qpos.copy()  # the posture the trunk keeps while let go
+        self._integral = np.zeros(len(self.fit.qpos))  # of the posture error, rad·s
+        self._pushed_now = False
         self._now_targets: np.ndarray | None = None  # the wrists' canonical targets now
         self._box: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -417,6 +424,7 @@ class Animator:
         self._hold = None
         self._slow = 0
         self._approach, self._best = [], None
+        self._integral[:] = 0.0
         if seg.kind == "passive":
             self._release_from = self._last_action.copy()
             self._release_step = 0
@@ -443,11 +451,13 @@ class Animator:
         if (self._rest is not None and err <= HOLD_TOL_PX) or (
                 len(a) > SETTLE_STEPS and err <= REACHED_PX and a[-SETTLE_STEPS - 1] - err <= STALL_PX):
             self._hold = _Hold(x.copy(), self._body_state()[0], asked.copy(), targets.copy())
+            self._integral[:] = 0.0
         elif self._best is not None and self._best[0] <= 0.5 * a[0] and err > self._best[0] + RELAPSE_PX:
             _, bx, bq = self._best
             if bq is None:
                 bq = self._fit_pose(bx)
             self._hold = _Hold(bx.copy(), bq, asked.copy(), targets.copy())
+            self._integral[:] = 0.0
         elif self._best is None or err < self._best[0]:
             self._best = (err, x.copy(), self._exact_pose())
         return targets
@@ -475,17 +485,28 @@ class Animator:
             return False
         at_rest = self._rest is not None or self._slow >= SETTLE_STEPS
         if seg.kind == "reach":
-            return self._hold is not None and at_rest
+            h = self._hold
+            if h is None or not at_rest:
+                return False
+            # A held body stops where it holds, once back: a slow creep back is still coming
+            # back (the posture feedback's last, integral, part is slow), unless it lasts.
+            return (self._rest is not None or self._slow >= LONG_SETTLE_STEPS
+                    or self._near_hold(self._canonical[-1]))
         if seg.kind == "passive":
             return self._release_step >= RELAX_STEPS and at_rest
         return False
+
+    def _near_hold(self, x: np.ndarray) -> bool:
+        """Whether keypoints x lie within `SNAP_PHOTO_PX` of the held pose's."""
+        h = self._hold
+        return h is not None and np.abs(x - h.x).max() <= SNAP_PHOTO_PX * self.fit.mapping.scale_x
 
     def _stay(self, seg: Segment) -> None:
         """One step of a body that stays where it is: the dynamics are not stepped."""
         if self._rest is None:
             x = self._canonical[-1]
             h = self._hold
-            if h is not None and np.abs(x - h.x).max() <= SNAP_PHOTO_PX * self.fit.mapping.scale_x:
+            if self._near_hold(x):
                 self._rest = (h.x.copy(), h.q.copy())  # back exactly on the held pose
             else:
                 self._rest = (x.copy(), self._body_state()[0])
@@ -508,15 +529,18 @@ class Animator:
             action, _ = self.policy_for(seg.kind).predict(self._obs, deterministic=True)
             return np.asarray(action, np.float64).reshape(-1)
         q, qvel = self._body_state()
+        ref = self._hold.q if seg.kind == "reach" else self._ref_q
+        if not self._pushed_now and np.abs(ref - q).max() < INTEGRAL_ZONE:
+            self._integral += (ref - q) * self._agent.dt
         if seg.kind == "reach":  # holding the pose
-            return self._posture.action(q, qvel, self._hold.q)
+            return self._posture.action(q, qvel, ref, integral=self._integral)
         # Let go: the released joints' torques fade from what they were to zero.
         k = min(1.0, (self._release_step + 1) / RELAX_STEPS)
         w = 0.5 * (1.0 + np.cos(np.pi * k))
         released = np.zeros(len(q))
         if seg.relax == "arms":
             trunk = self._posture.trunk
-            released[trunk] = self._posture.action(q, qvel, self._ref_q, trunk)[trunk]
+            released[trunk] = self._posture.action(q, qvel, ref, trunk, self._integral)[trunk]
         return w * self._release_from + (1.0 - w) * released
 
     def _advance(self, seg: Segment) -> None:
@@ -561,7 +585,7 @@ class Animator:
             self._mode = mode
         t = len(self._canonical) - 1
         x = self._canonical[-1]
-        pushed = self._pushed(t)
+        pushed = self._pushed_now = self._pushed(t)
         if pushed:
             self._slow = 0  # a pushed body has not settled, however slowly it moves
         if seg.kind == "reach":

@@ -6,13 +6,15 @@ left to hold a pose it drifts (the head by a third of a shoulder width in 10 s o
 Holding is a posture controller's job instead: computed-torque feedback towards a reference
 pose ``q_ref``, with the desired joint accelerations
 
-    qacc = omega² (q_ref - q) - 2 zeta omega qvel        (critically damped for zeta = 1)
+    qacc = omega² (q_ref - q) - 2 zeta omega qvel + omega³ / 4 * integral
 
 turned into torques by the proxy body's exact discrete inverse dynamics (gravity, the passive
 springs and damping, and the coupling between joints included). On MuJoCo physics the joints
 then return to ``q_ref`` as a critically damped spring of ``omega`` rad/s (8: within 1 % of a
 disturbance in 0.8 s); on the learned model, whose dynamics approximate the same body, the
-feedback corrects what the approximation misses. Joints left out of ``joints`` get no
+feedback corrects what the approximation misses, and the integral of the error (``integral``,
+rad·s, kept by the caller) takes out the steady offset its bias would leave (with omega = 8
+the closed loop's poles lie at -11.4 and -2.3 ± 2.4j rad/s). Joints left out of ``joints`` get no
 feedback: their accelerations are taken as zero when the others' torques are computed.
 Torques are returned as actions, normalised by the actuators' limits and clipped to [-1, 1].
 """
@@ -29,9 +31,11 @@ if TYPE_CHECKING:
 #: What letting go relaxes: the arms only (the trunk and neck keep their posture), or every
 #: joint (a ragdoll).
 RELAX_MODES = ("arms", "all")
-#: Natural frequency (rad/s) and damping ratio of the posture feedback.
+#: Natural frequency (rad/s) and damping ratio of the posture feedback, and its integral
+#: gain over omega cubed.
 OMEGA = 8.0
 ZETA = 1.0
+INTEGRAL_SHARE = 0.25
 
 
 def joint_groups(agent: ProxyAgent) -> tuple[np.ndarray, np.ndarray]:
@@ -75,9 +79,11 @@ class Posture:
         return self._action(self._inverse(q, np.zeros_like(q), np.zeros_like(q)))
 
     def action(self, q: np.ndarray, qvel: np.ndarray, q_ref: np.ndarray,
-               joints: np.ndarray | None = None) -> np.ndarray:
+               joints: np.ndarray | None = None, integral: np.ndarray | None = None
+               ) -> np.ndarray:
         """The action that brings ``joints`` (default: all) of a body at ``q``, ``qvel`` back
-        to ``q_ref``; the other entries are what holds them unaccelerated (callers replace
+        to ``q_ref``, with ``integral`` the time integral of ``q_ref - q`` so far (rad·s;
+        None: zero); the other entries are what holds them unaccelerated (callers replace
         them)."""
         q = np.asarray(q, np.float64)
         qvel = np.asarray(qvel, np.float64)
@@ -88,6 +94,8 @@ class Posture:
                                  f"shape {v.shape}")
         w = self.omega
         acc = w * w * (q_ref - q) - 2.0 * self.zeta * w * qvel
+        if integral is not None:
+            acc = acc + INTEGRAL_SHARE * w ** 3 * np.asarray(integral, np.float64)
         if joints is not None:
             keep = np.zeros(len(q), bool)
             keep[np.asarray(joints)] = True

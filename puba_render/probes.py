@@ -62,13 +62,15 @@ def let_go(fit: BodyFit, dynamics: str = "learned", relax: str = "arms",
 
 
 def reach(fit: BodyFit, targets: np.ndarray, policy: Any, dynamics: str = "learned",
-          seconds: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
-    """A reach for wrist ``targets`` (2, 2) photo px, reachable or not: the keypoints (photo px)
-    and the targets the wrists went for at the end (the nearest reachable ones, photo px)."""
+          seconds: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A reach for wrist ``targets`` (2, 2) photo px, reachable or not: the keypoints (photo
+    px), the targets the wrists went for at the end (the nearest reachable ones, photo px),
+    and how far (canonical px) each of the proxy body's wrists ended from its own."""
     steps = int(round(seconds * FPS))
     anim, traj = run(fit, [Segment("reach", steps, np.asarray(targets, np.float64))], policy,
                      dynamics)
-    return traj, anim.to_photo_targets(anim.current_targets)
+    miss = np.linalg.norm(anim.canonical[-1][list(WRISTS)] - anim.current_targets, axis=1)
+    return traj, anim.to_photo_targets(anim.current_targets), miss
 
 
 def largest_motion(traj: np.ndarray, keypoints: tuple[int, ...] | None = None) -> float:

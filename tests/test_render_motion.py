@@ -135,6 +135,7 @@ def test_a_drag_moves_the_point_about_as_far_and_it_comes_back_within_1_s(
         assert 0.5 <= r.ratio <= 1.5
         assert r.back_s <= 1.0
         assert r.in_frame and r.neck_stretch <= 1.1
+        assert r.wrists_end <= 0.02  # the hands are back where they held
 
 
 def test_an_80_px_thorax_drag_moves_the_demo_thorax_40_to_120_px(photos, policy):
@@ -178,7 +179,7 @@ def test_a_target_out_of_reach_is_reached_as_far_as_the_arm_goes(fits, policy, n
     """The photo's top corners: the arms rise towards them and stay up, pointing at them."""
     fit = fits[name]
     asked = np.array([[0.0, 0.0], [511.0, 0.0]])
-    traj, reach = probes.reach(fit, asked, policy, dynamics, seconds=2)
+    traj, reach, miss = probes.reach(fit, asked, policy, dynamics, seconds=2)
     err = probes.pointing_error_deg(traj, asked)
     print(name, dynamics, "pointing off by", err.round(1), "deg")
     assert np.all(err <= 30.0)

@@ -68,8 +68,10 @@ class Drag:
     place before the push at every step (``offsets``, photo px; the release after
     ``hold_steps``), the largest while held (``peak``), how long after the release it took to
     come back within ``BACK_SHARE`` shoulder widths and stay there (``back_s``, inf if it did
-    not), whether the pushed keypoint stayed in the photo, the neck's largest stretch (nose to thorax over its
-    length at rest), and how far (shoulder widths) the wrists moved against their shoulders."""
+    not), whether the pushed keypoint stayed in the photo, the neck's largest stretch (nose to
+    thorax over its length at rest), how far (shoulder widths) the wrists moved against their
+    shoulders in the trunk's frame (the arms' posture: a trunk that leans carries the arms
+    with it) and how far they were from where they started at the end."""
 
     d: float
     offsets: np.ndarray
@@ -79,6 +81,7 @@ class Drag:
     in_frame: bool
     neck_stretch: float
     arm_shift: float
+    wrists_end: float
 
     @property
     def ratio(self) -> float:
@@ -110,7 +113,7 @@ def drag(photo: np.ndarray, keypoints: np.ndarray, policy: Any, keypoint: str, v
                              f"is nearest)")
         arms = [(KEYPOINT_INDEX["r_wrist"], KEYPOINT_INDEX["r_shoulder"]),
                 (KEYPOINT_INDEX["l_wrist"], KEYPOINT_INDEX["l_shoulder"])]
-        nose, thorax = KEYPOINT_INDEX["nose"], KEYPOINT_INDEX["thorax"]
+        nose, thorax, spine = (KEYPOINT_INDEX[n] for n in ("nose", "thorax", "spine"))
         seen: dict[str, list[np.ndarray]] = {d: [] for d in s.animators}
         for i in range(hold_steps + after_steps):
             if i < hold_steps:
@@ -131,14 +134,23 @@ def drag(photo: np.ndarray, keypoints: np.ndarray, policy: Any, keypoint: str, v
             back = 0.0 if out_of.size == 0 else ((out_of[-1] + 1) / FPS
                                                  if out_of[-1] + 1 < len(after) else np.inf)
             neck0 = np.linalg.norm(r[nose] - r[thorax])
-            shift = max(float(np.linalg.norm((xs[:, w] - xs[:, sh]) - (r[w] - r[sh]), axis=1).max())
-                        for w, sh in arms)
+            # The trunk's turn in the image (spine to thorax), to see the arms in its frame.
+            trunk = xs[:, thorax] - xs[:, spine]
+            turn = np.arctan2(trunk[:, 1], trunk[:, 0]) - np.arctan2(*(r[thorax] - r[spine])[::-1])
+            c, sn = np.cos(-turn), np.sin(-turn)
+            shift = 0.0
+            for w, sh in arms:
+                v = xs[:, w] - xs[:, sh]
+                v = np.stack([c * v[:, 0] - sn * v[:, 1], sn * v[:, 0] + c * v[:, 1]], axis=1)
+                shift = max(shift, float(np.linalg.norm(v - (r[w] - r[sh]), axis=1).max()))
+            wr = [w for w, _ in arms]
             out[d] = Drag(d=float(np.linalg.norm(vec)), offsets=off, hold_steps=hold_steps,
                           peak=float(off[:hold_steps].max()), back_s=float(back),
                           in_frame=bool(np.all((xs[:, k] >= 0) & (xs[:, k] <= [s.width - 1, s.height - 1]))),
                           neck_stretch=float((np.linalg.norm(xs[:, nose] - xs[:, thorax], axis=1)
                                               / neck0).max()),
-                          arm_shift=shift / width)
+                          arm_shift=shift / width,
+                          wrists_end=float(np.linalg.norm(xs[-1, wr] - r[wr], axis=1).max()) / width)
     finally:
         s.close()
     return out
