@@ -103,6 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--min-confidence", type=float, default=0.3,
                      help="joints scored below this count as missing and are filled from the "
                           "fitted body (default 0.3)")
+    src.add_argument("--mask", type=Path, metavar="PNG",
+                     help="a person mask of the photo's size (white, > 127, is the person) to use "
+                          "instead of the automatic segmentation")
     src.add_argument("--save-keypoints", type=Path,
                      help="also write the keypoints as puba-13 JSON: the photo's (filled) and the "
                           "animated photo-space trajectory (T x 13 x 2) under 'trajectory'")
@@ -384,15 +387,43 @@ def _animate(animator, args, out: Path, names: list[str]) -> tuple[Path, int, np
     return path, len(keypoints), np.asarray(keypoints)
 
 
+def load_mask(path: Path, size: tuple[int, int]) -> np.ndarray:
+    """A person mask (H, W) bool from an image file: white (> 127) is the person."""
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such mask file")
+    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if m is None:
+        raise ValueError(f"{path}: not an image OpenCV can read")
+    if (m.shape[1], m.shape[0]) != size and m.shape[1] > size[0] and \
+            abs(m.shape[1] / m.shape[0] - size[0] / size[1]) < 0.005 * size[0] / size[1]:
+        # The photo was scaled down to MAX_PHOTO_SIDE: its mask goes with it.
+        m = cv2.resize(m, size, interpolation=cv2.INTER_AREA)
+    if (m.shape[1], m.shape[0]) != size:
+        raise ValueError(f"{path}: the mask is {m.shape[1]}x{m.shape[0]} px, the photo {size[0]}x{size[1]}: "
+                         "they must be the same size")
+    if not (m > 127).any():
+        raise ValueError(f"{path}: the mask has no person (no pixel above 127)")
+    return m > 127
+
+
+def _renderer(args, photo: np.ndarray, fit):
+    """The photo's renderer for the fitted body, with the user's --mask if given."""
+    from puba_render.photo import PhotoAnimator, layer_depth
+    mask = None
+    if getattr(args, "mask", None) is not None:
+        mask = load_mask(args.mask, (photo.shape[1], photo.shape[0]))
+    return PhotoAnimator(photo, fit.photo_keypoints, textured=fit.given, mask=mask,
+                         layer_depth=layer_depth(fit.depth))
+
+
 def _demo(args, photo, kp, conf, names) -> int:
     from puba_render.animator import Animator
     from puba_render.demo_scenes import PUSH_END, PUSH_START, demo_scenes
     from puba_render.fit import fit_body
-    from puba_render.photo import PhotoAnimator
     out_dir = args.out if args.out is not None else Path("puba_demo")
     out_dir.mkdir(parents=True, exist_ok=True)
     fit = fit_body(kp, conf, args.min_confidence)
-    renderer = PhotoAnimator(photo, fit.photo_keypoints, textured=fit.given)
+    renderer = _renderer(args, photo, fit)
     K = KEYPOINT_INDEX
     for scene in demo_scenes(fit.photo_keypoints, photo.shape[1], _steps(args)):
         anim = Animator(photo, kp, scene.plan, fit=fit, renderer=renderer, pushes=scene.pushes,
@@ -465,7 +496,9 @@ def _main(argv: list[str] | None) -> int:
             path, n, traj, photo_kp = _replay(args, photo, kp, conf, out, names)
         else:
             plan = _plan(args, size, steps)
-            animator = Animator(photo, kp, plan, confidence=conf, min_confidence=args.min_confidence,
+            from puba_render.fit import fit_body
+            fit = fit_body(kp, conf, args.min_confidence)
+            animator = Animator(photo, kp, plan, fit=fit, renderer=_renderer(args, photo, fit),
                                 pushes=pushes, policy=args.policy, model_path=args.dynamics_model,
                                 smooth=not args.no_smooth, trust_pickle=args.trust_pickle)
             path, n, traj = _animate(animator, args, out, names)
@@ -487,7 +520,6 @@ def _replay(args, photo, kp, conf, out, names):
     from puba_render.animator import Frame, Segment
     from puba_render.fit import fit_body
     from puba_render.mapping import retarget
-    from puba_render.photo import PhotoAnimator
     from puba_render.smoothing import PAPER_WINDOW, smooth_keypoints
     from puba_render.transfer import BoneTransfer
     from puba_env.skeleton import FIXED_KEYPOINTS
@@ -497,7 +529,7 @@ def _replay(args, photo, kp, conf, out, names):
     if not args.no_smooth and len(seq) > 2:
         seq = smooth_keypoints(seq, PAPER_WINDOW, fixed=FIXED_KEYPOINTS)
     transfer = BoneTransfer(fit.photo_keypoints, fit.canonical)
-    renderer = PhotoAnimator(photo, fit.photo_keypoints, textured=fit.given)
+    renderer = _renderer(args, photo, fit)
     seg = Segment("passive", max(1, len(seq) - 1), None, label="motion")
     traj = [transfer(c) for c in seq]
     decorate = _decorator(args, names)

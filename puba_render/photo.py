@@ -115,6 +115,17 @@ def _extend_colours(img: np.ndarray, region: np.ndarray) -> np.ndarray:
     return src[idx]
 
 
+def layer_depth(depth: np.ndarray) -> dict[str, float]:
+    """Camera distance (m) of each layer from the depths (13,) of a pose's keypoints (a fitted
+    body's `BodyFit.depth`): the arms by elbow and wrist, the head by nose and crown, the
+    trunk by thorax and shoulders. `PhotoAnimator` draws the nearest last."""
+    d = np.asarray(depth, np.float64)
+    out = {side: float(np.mean(d[[_K[f"{side}_elbow"], _K[f"{side}_wrist"]]])) for side in "lr"}
+    out["head"] = float(np.mean(d[[_K["nose"], _K["head"]]]))
+    out["torso"] = float(np.mean(d[[_K["thorax"], _K["l_shoulder"], _K["r_shoulder"]]]))
+    return out
+
+
 @dataclass
 class _Layer:
     """One part's texture (RGBA, top-left at ``origin`` in rest photo px), its mesh and how

@@ -121,3 +121,29 @@ def test_reach_with_the_shipped_policy(tmp_path, person):
                  "--fps", "25"]) == 0
     frames, fps = read_video(out)
     assert frames.shape[0] == 21 and fps == 25
+
+
+def test_a_user_mask_decides_what_moves(tmp_path, person, capsys):
+    """--mask: a mask that leaves out the right hand keeps the hand where it is in the photo,
+    while the arm reaches; a mask of another size is refused with both sizes."""
+    import cv2
+
+    from puba_env.skeleton import KEYPOINT_INDEX as K
+    photo, kpf, kp = person
+    img = cv2.imread(str(photo))
+    mask = np.full(img.shape[:2], 255, np.uint8)
+    hand = kp[K["r_wrist"]].round().astype(int)
+    cv2.circle(mask, tuple(int(v) for v in hand), 12, 0, -1)
+    cv2.imwrite(str(tmp_path / "mask.png"), mask)
+    out = tmp_path / "m.mp4"
+    reach = [f"{hand[0] - 40},{hand[1] - 60}", f"{int(kp[K['l_wrist']][0])},{int(kp[K['l_wrist']][1])}"]
+    assert main([str(photo), "--keypoints", str(kpf), "--mask", str(tmp_path / "mask.png"),
+                 "--reach", *reach, "--steps", "25", "-o", str(out)]) == 0
+    frames, _ = read_video(out)
+    y, x = hand[1], hand[0]
+    still = np.abs(frames[-1][y - 3:y + 4, x - 3:x + 4].astype(int) - frames[0][y - 3:y + 4, x - 3:x + 4].astype(int))
+    assert still.mean() < 12  # the masked-out hand stayed (video coding aside)
+    cv2.imwrite(str(tmp_path / "small.png"), mask[:-7])
+    assert main([str(photo), "--keypoints", str(kpf), "--mask", str(tmp_path / "small.png"),
+                 "--reach", *reach, "-o", str(out)]) == 2
+    assert "must be the same size" in capsys.readouterr().err
