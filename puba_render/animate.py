@@ -3,8 +3,8 @@
 `run_task` is the canonical-space front end of `puba_render.animator.Animator` (which does the
 stepping for photos as well): from canonical start keypoints, a goal-conditioned policy drives
 the dynamics towards wrist targets or along trajectories, pushes are added to its torque, and
-from `passive_from` on the person is let go (zero torque). `parse_push` reads the command
-line's push specification.
+from `passive_from` on the person is let go (the arms relax, the trunk and neck keep their
+posture: `puba_render.animator`). `parse_push` reads the command line's push specification.
 """
 
 from __future__ import annotations
@@ -67,7 +67,8 @@ def run_task(start: np.ndarray, task: str, targets: np.ndarray | None = None,
 
     `targets`: Reach (2, 2) wrist targets, Track (steps or steps + 1, 2, 2) trajectory, both in
     canonical pixels (None: keep the wrists where they start). From step `passive_from` on the
-    person is let go: zero policy torque. Letting go after a controlled phase restarts the
+    person is let go: the arms relax (zero torque, faded in over 0.2 s) while the trunk and
+    neck keep their posture. Letting go after a controlled phase restarts the
     dynamics from the pose reached, at rest: a held arm is released with no velocity, and the
     learned model's memory of the control phase would otherwise damp the fall
     (`benchmarks/let_go_fall.py`). Episodes longer than the policies' 50-step horizon are

@@ -1,9 +1,9 @@
 """The four scenes of ``puba-animate --demo``, defined relative to the person's own pose.
 
 Reach (one hand up and out, the other to the chest), track (both hands along mirrored half
-circles), push (the policy holds the wrists while the waist is pushed sideways, then
-recovers) and let go (arms held out, then zero torque). Distances are in pixels of a 256-px
-picture and scale with the photo.
+circles), push (the person holds still while the waist is pushed sideways, then comes
+back) and let go (arms held out, then they relax and drop). Distances are in pixels of a
+256-px picture and scale with the photo.
 """
 
 from __future__ import annotations
@@ -17,8 +17,9 @@ from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_render.animator import Segment
 
 FPS = 50
-#: The push: a lateral waist bend (N·m) from step 20 to 30 while the policy holds still. The
-#: paper's 150 N·m is mostly cancelled by the policy and barely shows.
+#: The push: a lateral waist bend (N·m) from step 20 to 30 while the person holds still: it
+#: moves the thorax about 31 px of a 256-px picture against the posture hold (the paper's
+#: 150 N·m, 16 px), and 1 s later the person is back.
 PUSH_TORQUE = -300.0
 PUSH_START, PUSH_END = 20, 30
 

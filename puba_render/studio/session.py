@@ -14,17 +14,20 @@ drag point is the grabbed keypoint's place at the grab plus the drag vector (at 
 `MAX_DRAG_PX` canonical px long, and inside the photo). The push is a damped spring from the
 keypoint to the drag point,
 
-    F = PUSH_STIFFNESS * gap - PUSH_DAMPING * speed      (newtons, at most MAX_PUSH_N)
+    F = s * (PUSH_STIFFNESS * gap - PUSH_DAMPING * speed)      (newtons, |F| <= MAX_PUSH_N)
 
-where ``gap`` is the vector from the keypoint's current place to the drag point and ``speed``
-the keypoint's motion over the last step, both measured where the user sees them (photo px of
-the animated person) and turned into canonical px by the photo's scale. The force acts on the
-keypoint (`puba_env.wrappers.ImageSpacePush`: torques through the proxy body's Jacobian), so
-the pushed point follows the drag and stops near the drag point, however weak or strong the
-body is there (a neck is 50 times softer than a waist): a drag of d px moves it by about d,
-less where the body's joints end first. The spring is stiff against the body's posture hold
-(the body resists with about 10 N per canonical px at the thorax, 3 at the head) and damped so that it does not
-overshoot. On release the force is gone and the person comes back to the pose it held.
+with ``gap`` the vector from the keypoint's current place to the drag point and ``speed`` the
+keypoint's motion over the last step, both in photo px where the user sees them (the animated
+person's keypoints) and ``s`` the photo's scale (photo px to canonical px). The force acts
+on the keypoint (`puba_env.wrappers.ImageSpacePush`: torques through the proxy body's
+Jacobian), so the pushed point follows the drag and stops short of the drag point by what
+the body's posture hold takes (it resists with about 10 N per canonical px at the thorax and
+3 at the head: a force proportional to the drag alone threw the neck, on its own an order of
+magnitude softer than the waist, to its limit), or where the body's joints end. The damping keeps it from overshooting.
+Sideways drags of a quarter to a whole shoulder width move the thorax by 0.62-0.83 times the
+drag and the head by 0.56-0.95 times on the built-in person, the astronaut and the camera man,
+on both dynamics, and on release the person comes back (within a tenth of a shoulder width
+0.12-0.50 s after it) to the pose it held (`benchmarks/studio_push.py`).
 """
 
 from __future__ import annotations
@@ -322,9 +325,11 @@ class StudioSession:
         a = self.animators[dynamics]
         v = self.push.vector
         longest = MAX_DRAG_PX / a.fit.mapping.scale_x
-        n = float(np.linalg.norm(v))
-        if n > longest:
-            v = v * (longest / n)
+        big = float(np.abs(v).max())
+        if big > 0.0:
+            u = v / big  # (a drag of 1e308 px has a direction; its length overflows)
+            if big * float(np.linalg.norm(u)) > longest:
+                v = u / float(np.linalg.norm(u)) * longest
         grab = self.push.grab.get(dynamics)
         if grab is None:  # a panel shown after the grab
             grab = self.keypoints(dynamics)[K[self.push.keypoint]]
