@@ -102,8 +102,17 @@ def build_pool(ds: Dataset, n_starts: int = 4096, n_targets: int = 4096, n_track
 
 
 def load_pool(path: str | Path | None = None) -> StartPool:
-    """Load a pool file (default: the shipped one); errors name the file and the problem."""
-    path = Path(path) if path is not None else default_pool_path()
+    """Load a pool file (default: the shipped one); errors name the file and the problem.
+
+    Every caller in a process gets the same pool of read-only arrays for one file
+    (`puba_env.shared`): the envs only draw from it."""
+    from puba_env.shared import shared
+    return shared(read_pool, Path(path) if path is not None else default_pool_path())
+
+
+def read_pool(path: str | Path) -> StartPool:
+    """A pool file's contents, read afresh (`load_pool` shares them)."""
+    path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"start-pose pool {path} not found; make one with "
                                 f"`puba-data pool --data DIR --out {path}`")

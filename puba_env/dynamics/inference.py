@@ -29,6 +29,7 @@ pixels, flattened to (B, 4K).
 
 from __future__ import annotations
 
+import copy
 import os
 import threading
 from importlib import resources
@@ -228,6 +229,21 @@ class DynamicsModel:
                     f"`puba-dynamics train` and pass its checkpoint path")
         return cls(load_weights(path), dtype=dtype, backend=backend,
                    num_threads=num_threads)
+
+    @classmethod
+    def shared(cls, path: str | Path | None = None,
+               num_threads: int | None = None) -> "DynamicsModel":
+        """`load(path)` (float32, backend "auto") whose weights are shared, read-only, with
+        every other model of the same file this process made so (`puba_env.shared`): the
+        envs' way to load, since each env holds one model. Each model keeps its own scratch
+        buffers, caches and thread setting, so models stay independent of each other."""
+        from puba_env.shared import shared
+        model = copy.copy(shared(_load_read_only,
+                                 default_weights_path() if path is None else path))
+        model.num_threads = num_threads
+        model._blas = None if num_threads is None else BlasThreads(num_threads)
+        model._scratch, model._hold_cache, model._torch_net = {}, {}, None
+        return model
 
     # ----------------------------------------------------------------------------------------
     def _as(self, a: np.ndarray, shape_tail: tuple[int, ...], name: str) -> np.ndarray:
@@ -485,6 +501,14 @@ class DynamicsModel:
         return (f"DynamicsModel({self.arch}, hidden={self.hidden_size}, layers={self.num_layers}"
                 f", keypoints={self.num_keypoints}, dofs={self.num_dofs}, dtype={self.dtype}, "
                 f"path={str(self.path)!r})")
+
+
+def _load_read_only(path: Path) -> DynamicsModel:
+    """The model of `path` with every array it holds read-only (`DynamicsModel.shared`)."""
+    from puba_env.shared import read_only
+    model = DynamicsModel.load(path)
+    read_only(vars(model))
+    return model
 
 
 __all__ = ["DynamicsModel", "default_weights_path", "default_num_threads", "available_cores",

@@ -315,8 +315,11 @@ class JointSpaceModel:
                  num_threads: int | None = None) -> None:
         from puba_env.dynamics.inference import BlasThreads
         self._blas = BlasThreads(num_threads) if num_threads is not None else None
+        from puba_env.shared import shared
         self.agent = agent or ProxyAgent()
-        arrays, self.info = read_file(path)
+        # One read-only copy of a file's weights for every model of the process.
+        arrays, info = shared(read_file, path)
+        self.info = dict(info)
         self.path = Path(path)
         n = num_layers(arrays)
         D = self.agent.num_dofs

@@ -101,7 +101,7 @@ class LearnedBackend:
                  bone_limits: bool = True,
                  keypoint_range: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         from puba_env.dynamics.inference import DynamicsModel
-        self.model = DynamicsModel.load(model_path, num_threads=num_threads)
+        self.model = DynamicsModel.shared(model_path, num_threads=num_threads)
         self.reads_pose = self.model.reads_pose
         self.h: np.ndarray | None = None
         self._dx: np.ndarray | None = None
@@ -197,13 +197,15 @@ class MujocoBackend:
 def make_backend(dynamics: str,
                  model_path: str | Path | Sequence[str | Path] | None = None,
                  num_threads: int = 1, bone_limits: bool = True,
-                 keypoint_range: tuple[np.ndarray, np.ndarray] | None = None) -> Backend:
+                 keypoint_range: tuple[np.ndarray, np.ndarray] | None = None,
+                 agent: ProxyAgent | None = None) -> Backend:
     """The backend by name; `model_path`: one model file, or a list of several 2D models
     for an ensemble (`puba_env.envs.ensemble`); a joint-space model (`*.joint.npz`,
     `puba_env.envs.joint_backend`; None: the shipped one) runs the joints' learned
     dynamics, a 2D checkpoint the GRU over keypoints; `num_threads`: BLAS threads of the
     learned model's batched products, or MuJoCo's simulation threads; `bone_limits` and
-    `keypoint_range`: see `LearnedBackend`."""
+    `keypoint_range`: see `LearnedBackend`; `agent`: a body the joint-space backend may
+    share (the env core's), instead of making its own."""
     if dynamics == "learned":
         from puba_env.dynamics.config import is_joint_space_file
         if isinstance(model_path, (list, tuple)):
@@ -217,7 +219,8 @@ def make_backend(dynamics: str,
             from puba_env.dynamics.joint_inference import default_path
             from puba_env.envs.joint_backend import JointSpaceBackend
             return JointSpaceBackend(model_path or default_path(), num_threads,
-                                     bone_limits=bone_limits, keypoint_range=keypoint_range)
+                                     bone_limits=bone_limits, keypoint_range=keypoint_range,
+                                     agent=agent)
         return LearnedBackend(model_path, num_threads, bone_limits=bone_limits,
                               keypoint_range=keypoint_range)
     if dynamics == "mujoco":

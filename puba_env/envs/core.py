@@ -246,7 +246,8 @@ class PubaCore:
         self.num_threads = config.num_threads or default_num_threads()
         self.backend = make_backend(config.dynamics, config.model_path,
                                     min(self.num_threads, B), bone_limits=config.bone_limits,
-                                    keypoint_range=(self.kp_min, self.kp_max))
+                                    keypoint_range=(self.kp_min, self.kp_max),
+                                    agent=self.agent)
         self.backend.allocate(B)
         rest = self.agent.keypoints(self.agent.rest_qpos())
         self.h_neck, self.h_head = float(rest[NECK, 1]), float(rest[HEAD, 1])

@@ -50,9 +50,12 @@ class JointSpaceBackend:
     OFFSET_TOL_PX = 1e-3
 
     def __init__(self, model_path: str | Path, num_threads: int = 1, bone_limits: bool = True,
-                 keypoint_range: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                 keypoint_range: tuple[np.ndarray, np.ndarray] | None = None,
+                 agent: ProxyAgent | None = None) -> None:
+        """`agent`: the body to use, e.g. the env core's own (one MuJoCo model and its data,
+        about 0.6 MB, fewer per env); None makes one."""
         from puba_env.dynamics.joint_inference import JointSpaceModel
-        self.agent = ProxyAgent()
+        self.agent = agent if agent is not None else ProxyAgent()
         self.model = JointSpaceModel(model_path, self.agent, num_threads=num_threads)
         self._ik = None
         self._project, self.bone_counts = bone_projection(bone_limits, keypoint_range)
