@@ -2,7 +2,7 @@
 40 at 512x512).
 
 Animates the built-in demo person through a 50-frame motion that moves both arms, the torso
-and the head (so every frame pays for the torso warp and the skinned arm and head layers),
+and the head (so every frame pays for the trunk, arm and head layers),
 and, if scikit-image is installed, its real photographs `camera()` and `astronaut()`
 (512x512, keypoints from tests/data) through the same motion. Prints the median over several runs next to the
 target. Usage:

@@ -272,13 +272,23 @@ class PhotoAnimator:
         rgba[..., :3] = _extend_colours(colour[y0:y1, x0:x1], reg)
         rgba[..., 3] = np.round(alpha * 255).astype(np.uint8)
         # A part cut by the photo's border (hair above a portrait's top) continues the
-        # border's pixels beyond it, so moving inwards it shows no hard edge.
-        b = int(np.ceil(0.3 * geo.scale))
+        # border's pixels a little beyond it, fading out, so moving inwards it shows no hard
+        # edge (and no long streak of repeated rows).
+        # Hair continues well; a limb's unseen rest is better faded out soon.
+        b = int(np.ceil((0.12 if name == "head" else 0.05) * geo.scale))
         cut = [b * bool(np.any(rgba[0 if i == 0 else -1, :, 3])) if i < 2 else
                b * bool(np.any(rgba[:, 0 if i == 2 else -1, 3])) for i in range(4)]
         cut = [c if edge else 0 for c, edge in zip(cut, (y0 == 0, y1 == H, x0 == 0, x1 == W))]
         if any(cut):
+            h0, w0 = rgba.shape[:2]
+            cut = [2 * c for c in cut]
             rgba = cv2.copyMakeBorder(rgba, cut[0], cut[1], cut[2], cut[3], cv2.BORDER_REPLICATE)
+            yy = np.arange(rgba.shape[0], dtype=np.float32)[:, None]
+            xx = np.arange(rgba.shape[1], dtype=np.float32)[None, :]
+            out_y = np.maximum(cut[0] - yy, yy - (cut[0] + h0 - 1)).clip(0)
+            out_x = np.maximum(cut[2] - xx, xx - (cut[2] + w0 - 1)).clip(0)
+            fade = np.clip(2.0 - np.maximum(out_y, out_x) / (b + 0.5), 0.0, 1.0)
+            rgba[..., 3] = np.round(rgba[..., 3] * fade).astype(np.uint8)
             x0, y0 = x0 - cut[2], y0 - cut[0]
         mesh = grid_mesh(rgba[..., 3] > 0, self.grid_step, (x0, y0))
         weights = None if name == "torso" else self._weights(name, bones, mesh.rest)
