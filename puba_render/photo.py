@@ -34,7 +34,7 @@ import numpy as np
 
 from puba_env.skeleton import KEYPOINT_INDEX, NUM_KEYPOINTS
 from puba_render.mesh import Mesh, grid_mesh, rasterise
-from puba_render.plate import clean_plate, fill_from
+from puba_render.plate import clean_plate
 from puba_render.segment import PART_LABEL, BodyGeometry, Segmentation, segment_person, segment_distance
 
 _K = KEYPOINT_INDEX
@@ -251,7 +251,8 @@ class PhotoAnimator:
             # trunk mix both, and a fill spreads whatever colour it starts from.
             edge = max(2, int(round(0.02 * geo.scale)))
             near = cv2.dilate((person & ~own).astype(np.uint8), np.ones((2 * edge + 1, 2 * edge + 1), np.uint8)) > 0
-            colour = fill_from(self.photo, own & ~near, region, max(3.0, 0.06 * geo.scale))
+            src = own & ~near
+            colour = clean_plate(self.photo, region & ~src, ~src) if src.any() else self.photo
         f = self.feather
         pad = int(np.ceil(2 * f)) + 2
         ys, xs = np.nonzero(region)

@@ -9,9 +9,9 @@ When a limb moves, the photo shows what it covered. Two fills are made once per 
   `PLATE_BUDGET` pixels (its cost grows with the hole's area), then upsampled; outside the
   hole the plate is the photo itself.
 * **The trunk behind the arms and chin**: where an arm (or the neck) covers the trunk's hull,
-  the trunk layer is filled from the trunk's own pixels (Telea at reduced resolution over a
-  mask of everything that is not trunk), so that a raised arm uncovers shirt, not scenery and
-  not a copy of the arm.
+  the trunk layer is filled the same way from the trunk's own pixels alone (everything that
+  is not trunk counts as unknown), so that a raised arm uncovers shirt, not scenery and not a
+  copy of the arm.
 """
 
 from __future__ import annotations
@@ -84,28 +84,4 @@ def clean_plate(photo: np.ndarray, hole: np.ndarray, unknown: np.ndarray | None 
     up = cv2.resize(fill, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
     region = out[y0:y1, x0:x1]
     region[hcrop] = up[hcrop]
-    return out
-
-
-def fill_from(photo: np.ndarray, known: np.ndarray, region: np.ndarray, radius: float) -> np.ndarray:
-    """``photo`` with the pixels of ``region`` (bool) filled from those of ``known`` (bool)
-    only, by Telea inpainting at reduced resolution; a new array."""
-    out = np.array(photo, copy=True)
-    todo = region & ~known
-    if not todo.any() or not known.any():
-        return out
-    box = _box(todo | known, int(np.ceil(2 * radius)) + 2)
-    assert box is not None
-    x0, y0, x1, y1 = box
-    k = max(1, int(radius // 3))
-    w, h = max(2, (x1 - x0) // k), max(2, (y1 - y0) // k)
-    small = cv2.resize(photo[y0:y1, x0:x1], (w, h), interpolation=cv2.INTER_AREA)
-    # Everything that is not the source is unknown, so the fill draws on the source alone.
-    unknown = cv2.resize((~known[y0:y1, x0:x1]).astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0
-    if unknown.all():
-        return out
-    filled = cv2.inpaint(small, unknown.astype(np.uint8), max(1.0, radius / k), cv2.INPAINT_TELEA)
-    up = cv2.resize(filled, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
-    sub = todo[y0:y1, x0:x1]
-    out[y0:y1, x0:x1][sub] = up[sub]
     return out
