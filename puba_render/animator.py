@@ -16,8 +16,10 @@ What drives the body:
 - **Reach and track**: the policy, towards wrist targets moved within the body's reach
   (`puba_render.reach`: a target out of reach becomes the nearest point towards it).
 - **Holding still.** A reach whose targets lie at the wrists of a body at rest (within
-  `HOLD_TOL_PX`), or one whose wrists have settled near their targets, holds the pose: a
-  posture controller (`puba_render.posture`) keeps every joint there, and while nothing
+  `HOLD_TOL_PX`), or one that has got as close to its targets as it gets (`REACHED_PX`,
+  `RELAPSE_PX`), holds the pose: the Reach policy, left to hold, drifts (a third of a
+  shoulder width in 10 s on a portrait), so a posture controller (`puba_render.posture`)
+  keeps every joint there instead, and while nothing
   pushes the body and it is at rest, the dynamics are not stepped at all. A body at rest that
   nothing acts on does not move, so its frames are the photo's own pose exactly; a push (or a
   target moved) starts the dynamics again from that pose at rest, and once the body has come
@@ -186,8 +188,7 @@ class Animator:
         self.fit = fit if fit is not None else fit_body(keypoints, confidence, min_confidence)
         self.transfer = BoneTransfer(self.fit.photo_keypoints, self.fit.canonical)
         if renderer is None and self.photo is not None:
-            renderer = PhotoAnimator(self.photo, self.fit.photo_keypoints, textured=self.fit.given,
-                                     layer_depth=self._layer_depth())
+            renderer = PhotoAnimator.for_fit(self.photo, self.fit, confidence)
         self.renderer = renderer
         self.pushes = list(pushes)
         self.policy_spec = policy
@@ -240,14 +241,6 @@ class Animator:
         self._box: tuple[np.ndarray, np.ndarray] | None = None
 
     # -- set-up helpers ------------------------------------------------------------------
-    def _layer_depth(self) -> dict[str, float]:
-        """Camera distance of each arm and of the head in the fitted pose: the renderer draws
-        the nearest last."""
-        d = self.fit.depth
-        out = {side: float(np.mean(d[[K[f"{side}_elbow"], K[f"{side}_wrist"]]])) for side in "lr"}
-        out["head"] = float(np.mean(d[[K["nose"], K["head"]]]))
-        return out
-
     def _arm_ratio(self) -> np.ndarray:
         """Per wrist, canonical px of target offset per photo px (see `to_canonical_targets`)."""
         s = self.fit.mapping.scale_x
@@ -444,8 +437,10 @@ class Animator:
                 or pushed:
             self._approach, self._best = [], None  # a new approach
         err = float(np.linalg.norm(x[list(WRISTS)] - targets, axis=1).max())
-        self._approach.append(err)
         a = self._approach
+        a.append(err)
+        if len(a) > SETTLE_STEPS + 2:  # the first error and the last few are all it needs
+            del a[1:-(SETTLE_STEPS + 1)]
         if pushed:
             return targets
         if (self._rest is not None and err <= HOLD_TOL_PX) or (
