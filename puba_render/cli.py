@@ -406,14 +406,13 @@ def load_mask(path: Path, size: tuple[int, int]) -> np.ndarray:
     return m > 127
 
 
-def _renderer(args, photo: np.ndarray, fit):
+def _renderer(args, photo: np.ndarray, fit, conf: np.ndarray | None):
     """The photo's renderer for the fitted body, with the user's --mask if given."""
-    from puba_render.photo import PhotoAnimator, layer_depth
+    from puba_render.photo import PhotoAnimator
     mask = None
     if getattr(args, "mask", None) is not None:
         mask = load_mask(args.mask, (photo.shape[1], photo.shape[0]))
-    return PhotoAnimator(photo, fit.photo_keypoints, textured=fit.given, mask=mask,
-                         layer_depth=layer_depth(fit.depth))
+    return PhotoAnimator.for_fit(photo, fit, conf, mask)
 
 
 def _demo(args, photo, kp, conf, names) -> int:
@@ -423,7 +422,7 @@ def _demo(args, photo, kp, conf, names) -> int:
     out_dir = args.out if args.out is not None else Path("puba_demo")
     out_dir.mkdir(parents=True, exist_ok=True)
     fit = fit_body(kp, conf, args.min_confidence)
-    renderer = _renderer(args, photo, fit)
+    renderer = _renderer(args, photo, fit, conf)
     K = KEYPOINT_INDEX
     for scene in demo_scenes(fit.photo_keypoints, photo.shape[1], _steps(args)):
         anim = Animator(photo, kp, scene.plan, fit=fit, renderer=renderer, pushes=scene.pushes,
@@ -498,7 +497,7 @@ def _main(argv: list[str] | None) -> int:
             plan = _plan(args, size, steps)
             from puba_render.fit import fit_body
             fit = fit_body(kp, conf, args.min_confidence)
-            animator = Animator(photo, kp, plan, fit=fit, renderer=_renderer(args, photo, fit),
+            animator = Animator(photo, kp, plan, fit=fit, renderer=_renderer(args, photo, fit, conf),
                                 pushes=pushes, policy=args.policy, model_path=args.dynamics_model,
                                 smooth=not args.no_smooth, trust_pickle=args.trust_pickle)
             path, n, traj = _animate(animator, args, out, names)
@@ -529,7 +528,7 @@ def _replay(args, photo, kp, conf, out, names):
     if not args.no_smooth and len(seq) > 2:
         seq = smooth_keypoints(seq, PAPER_WINDOW, fixed=FIXED_KEYPOINTS)
     transfer = BoneTransfer(fit.photo_keypoints, fit.canonical)
-    renderer = _renderer(args, photo, fit)
+    renderer = _renderer(args, photo, fit, conf)
     seg = Segment("passive", max(1, len(seq) - 1), None, label="motion")
     traj = [transfer(c) for c in seq]
     decorate = _decorator(args, names)

@@ -28,6 +28,7 @@ rasterisation and a small remap per moved layer (`benchmarks/photo_quality.py` p
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -36,6 +37,9 @@ from puba_env.skeleton import KEYPOINT_INDEX, NUM_KEYPOINTS
 from puba_render.mesh import Mesh, grid_mesh, rasterise
 from puba_render.plate import clean_plate
 from puba_render.segment import PART_LABEL, BodyGeometry, Segmentation, segment_person, segment_distance
+
+if TYPE_CHECKING:
+    from puba_render.fit import BodyFit
 
 _K = KEYPOINT_INDEX
 
@@ -49,6 +53,7 @@ HEAD_BLEND = (-1.0, -0.7)
 #: The largest ratio of a bone map's stretch along the bone to its stretch across it.
 MAX_ANISOTROPY = 1.3
 MOVED_PX = 0.05  # a layer whose vertices all moved less than this is drawn as it was
+SURE_LIMB = 0.6  # the score an elbow or a wrist needs for its limb's layer to move
 
 
 @dataclass(frozen=True)
@@ -137,6 +142,15 @@ class _Layer:
     origin: tuple[int, int]
     bones: tuple[Bone, ...]
     weights: np.ndarray | None  # (V, bones) skinning weights; None: the trunk's spline
+    # Each texel's 3x3 neighbourhood's least and greatest colour: cubic sampling is sharp
+    # but rings past its neighbours at an edge, and is clamped back between them.
+    low: np.ndarray | None = None
+    high: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        k = np.ones((3, 3), np.uint8)
+        self.low = cv2.erode(np.ascontiguousarray(self.rgba[..., :3]), k)
+        self.high = cv2.dilate(np.ascontiguousarray(self.rgba[..., :3]), k)
 
     @property
     def box(self) -> tuple[int, int, int, int]:
@@ -220,6 +234,21 @@ class PhotoAnimator:
             layer = self._build_layer(name, labels, person)
             if layer is not None:
                 self._layers.append(layer)
+
+    @classmethod
+    def for_fit(cls, photo: np.ndarray, fit: "BodyFit", confidence: np.ndarray | None = None,
+                mask: np.ndarray | None = None) -> "PhotoAnimator":
+        """The renderer of ``photo`` for a fitted body (`puba_render.fit.BodyFit`): its filled
+        keypoints, layers in the fitted pose's depth order, and parts moved only where the
+        photo shows them: a joint the fit filled in is hidden, and so is an elbow or a wrist
+        scored below `SURE_LIMB` in ``confidence`` (a detector's guess at an occluded limb,
+        whose layer would tear what covers it, a held helmet say)."""
+        shown = np.asarray(fit.given, bool).copy()
+        if confidence is not None:
+            c = np.nan_to_num(np.asarray(confidence, np.float64), nan=0.0)
+            for name in ("l_elbow", "r_elbow", "l_wrist", "r_wrist"):
+                shown[_K[name]] &= bool(c[_K[name]] >= SURE_LIMB)
+        return cls(photo, fit.photo_keypoints, textured=shown, mask=mask, layer_depth=layer_depth(fit.depth))
 
     # ------------------------------------------------------------------ set-up
     def _build_layer(self, name: str, labels: np.ndarray, person: np.ndarray) -> _Layer | None:
@@ -443,7 +472,9 @@ class PhotoAnimator:
             warped = cv2.remap(layer.rgba, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT,
                                borderValue=(0, 0, 0, 0))
             alpha = warped[..., 3].astype(np.float32) * (cover.astype(np.float32) / 255.0)
-            rgb = np.ascontiguousarray(warped[..., :3])
+            lo = cv2.remap(layer.low, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+            hi = cv2.remap(layer.high, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+            rgb = np.minimum(np.maximum(warped[..., :3], lo), hi)
         sub = comp[y0 - by0:y1 - by0, x0 - bx0:x1 - bx0]
         sub[...] = cv2.blendLinear(rgb, sub, alpha, 1.0 - alpha)
         full = np.zeros(comp.shape[:2], np.float32)

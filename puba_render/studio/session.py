@@ -174,6 +174,7 @@ class StudioSession:
         self.height, self.width = self.photo.shape[:2]
         self.policy = policy
         self.model_path = model_path
+        self.confidence = confidence
         self.fit = fit_body(np.asarray(keypoints, np.float64), confidence)
         self._renderer: PhotoAnimator | None = None
         self.side_by_side = False
@@ -184,8 +185,7 @@ class StudioSession:
         self.reset()
 
     def _make_renderer(self) -> PhotoAnimator:
-        return PhotoAnimator(self.photo, self.fit.photo_keypoints, textured=self.fit.given,
-                             mask=self.mask)
+        return PhotoAnimator.for_fit(self.photo, self.fit, self.confidence, self.mask)
 
     @property
     def renderer(self) -> PhotoAnimator:
