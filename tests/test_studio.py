@@ -428,3 +428,117 @@ def test_a_pushed_person_recovers_on_the_learned_model(pushed):
     peak, after = pushed["learned"]
     assert peak > 30.0
     assert recovers(peak, after), (peak, after[::10].round(1))
+
+
+# -- the pictures and pushes a person would believe (in the browser) -------------------------
+def frame_image(page) -> np.ndarray:
+    """The picture the page shows (its frame canvas, without the handles drawn over it)."""
+    import base64
+    url = page.evaluate("document.getElementById('frame').toDataURL('image/png')")
+    png = base64.b64decode(url.split(",", 1)[1])
+    return cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def arm_capsule(page_kp: dict, radius: float) -> np.ndarray:
+    """Pixels (512, 512 bool) within ``radius`` of the right arm's bones and hand."""
+    m = np.zeros((512, 512), np.uint8)
+    sh, el, wr = (np.asarray(page_kp[n], float) for n in ("r_shoulder", "r_elbow", "r_wrist"))
+    for a, b in ((sh, el), (el, wr + 0.5 * (wr - el))):
+        cv2.line(m, tuple(int(v) for v in a.round()), tuple(int(v) for v in b.round()), 1, int(2 * radius))
+    return m > 0
+
+
+def shoulder_width(page) -> float:
+    return float(np.linalg.norm(kp(page, "l_shoulder") - kp(page, "r_shoulder")))
+
+
+@pytest.mark.browser
+def test_a_wrist_dragged_beyond_reach_points_the_arm_at_the_handle(studio, browser):
+    page = open_page(browser, studio[0])
+    shoulder, start = kp(page, "r_shoulder"), kp(page, "r_wrist")
+    handle = np.array([5.0, 5.0])  # the far corner: no arm reaches it
+    drag(page, start, handle, steps=8)
+    time.sleep(1.5)
+    arm = kp(page, "r_wrist") - shoulder
+    want = handle - shoulder
+    angle = np.degrees(np.arccos(arm @ want / (np.linalg.norm(arm) * np.linalg.norm(want))))
+    assert angle < 35.0, f"the arm points {angle:.0f} degrees off the handle"
+    assert kp(page, "r_wrist")[1] < start[1] - 20  # raised, not dropped to the hip
+    ring = page.evaluate("window.studio.state.reach_targets")
+    assert ring is not None and np.linalg.norm(np.asarray(ring[0]) - handle) > 5  # the reachable point is shown
+    page.close()
+
+
+@pytest.mark.browser
+def test_an_80_px_thorax_drag_moves_it_40_to_120_px_and_it_comes_back(studio, browser):
+    page = open_page(browser, studio[0])
+    time.sleep(0.3)
+    rest = kp(page, "thorax")
+    box = page.locator("#overlay").bounding_box()
+    page.mouse.move(box["x"] + rest[0], box["y"] + rest[1])
+    page.mouse.down()
+    page.mouse.move(box["x"] + rest[0] + 80, box["y"] + rest[1], steps=4)
+    peak, t0 = 0.0, time.monotonic()
+    while time.monotonic() - t0 < 1.0:
+        peak = max(peak, float(np.linalg.norm(kp(page, "thorax") - rest)))
+        time.sleep(0.03)
+    page.mouse.up()
+    assert 40.0 <= peak <= 120.0, f"an 80 px drag moved the thorax {peak:.0f} px"
+    back = eventually(lambda: float(np.linalg.norm(kp(page, "thorax") - rest)), lambda d: d < 0.1 * shoulder_width(page),
+                      timeout=3.0)
+    assert back < 0.1 * shoulder_width(page), f"the thorax is still {back:.1f} px away"
+    page.close()
+
+
+@pytest.mark.browser
+def test_a_moving_arm_leaves_no_streaks_on_the_illustrated_person(studio, browser):
+    page = open_page(browser, studio[0])
+    time.sleep(0.3)
+    before = frame_image(page)
+    rest = {n: kp(page, n).tolist() for n in ("r_shoulder", "r_elbow", "r_wrist")}
+    start = kp(page, "r_wrist")
+    radius = 0.2 * shoulder_width(page) + 4  # the arm (sleeve 0.15 S) and its soft edge
+    # The trunk sways a pixel or two as the arm reaches: a pixel that matches the photo
+    # within 3 px of where it was is that sway, one that matches nothing near it a streak.
+    k = np.ones((7, 7), np.uint8)
+    low, high = cv2.erode(before, k).astype(int) - 40, cv2.dilate(before, k).astype(int) + 40
+    drag(page, start, start + np.array([-70.0, -120.0]), steps=6)
+    worst = 0.0
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 1.2:
+        now = frame_image(page).astype(int)
+        pose = {n: kp(page, n).tolist() for n in ("r_shoulder", "r_elbow", "r_wrist")}
+        outside = ~(arm_capsule(rest, radius) | arm_capsule(pose, radius))
+        streak = ((now < low) | (now > high)).any(axis=2)[outside]
+        worst = max(worst, float(streak.mean()))
+        time.sleep(0.1)
+    assert np.linalg.norm(kp(page, "r_wrist") - start) > 30  # the arm did move
+    assert worst < 0.001, f"{worst:.2%} of the pixels away from the arm are streaks"
+    page.close()
+
+
+@pytest.mark.browser
+def test_a_head_push_keeps_the_head_on_its_neck(studio, browser):
+    page = open_page(browser, studio[0])
+    time.sleep(0.3)
+    nose, thorax = kp(page, "nose"), kp(page, "thorax")
+    neck0 = float(np.linalg.norm(nose - thorax))
+    box = page.locator("#overlay").bounding_box()
+    page.mouse.move(box["x"] + nose[0], box["y"] + nose[1])
+    page.mouse.down()
+    page.mouse.move(box["x"] + nose[0] + 120, box["y"] + nose[1], steps=4)
+    t0, ratios = time.monotonic(), []
+    while time.monotonic() - t0 < 1.0:
+        n, t = kp(page, "nose"), kp(page, "thorax")
+        ratios.append(float(np.linalg.norm(n - t)) / neck0)
+        assert 0 <= n[0] < 512 and 0 <= n[1] < 512, "the head left the frame"
+        time.sleep(0.05)
+    img = frame_image(page)
+    page.mouse.up()
+    assert max(ratios) <= 1.15 and min(ratios) >= 0.75, (min(ratios), max(ratios))
+    # The neck's middle shows the person (skin, hair or shirt), not the backdrop behind.
+    mid = (0.5 * (kp(page, "nose") + kp(page, "thorax"))).round().astype(int)
+    r, g, b = img[mid[1] - 1:mid[1] + 2, mid[0] - 1:mid[0] + 2].reshape(-1, 3).mean(0)
+    backdrop = img[5:25, 5:25].reshape(-1, 3).mean(0)
+    assert np.abs(np.array([r, g, b]) - backdrop).sum() > 40
+    page.close()
