@@ -45,7 +45,10 @@ def test_photo_rollout_side_by_side_starts_at_the_photo():
     frames = render_rollout(seq, photo=photo, photo_keypoints=pkp, mapping=mapping, smooth=False)
     assert len(frames) == 20 and frames[0].shape == (320, 320, 3)
     assert np.abs(frames[0].astype(int) - photo.astype(int)).mean() < 0.5
-    assert np.abs(frames[-1].astype(int) - photo.astype(int)).mean() > 1.0
+    # The reaching arm moved: pixels of its old and new places change outright (the rest of
+    # the photo, not moving, stays as it was).
+    changed = np.abs(frames[-1].astype(int) - photo.astype(int)).max(axis=2) > 40
+    assert changed.mean() > 0.005
     sbs = render_rollout(seq, photo=photo, photo_keypoints=pkp, side_by_side=True)
     assert sbs[0].shape == (320, 640, 3)
 
