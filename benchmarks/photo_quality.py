@@ -109,7 +109,9 @@ def per_photo(name: str, photo: np.ndarray, kp: np.ndarray, shown: np.ndarray, s
     worst_bg = max(background_change(f, photo, far_from_bones(kp, pose, photo.shape[:2]))
                    for f, pose in zip(frames, seq))
     side = "r" if shown[K["r_wrist"]] else "l"
-    sharp = forearm_sharpness(anim, frames[-1], seq[-1], side)
+    # At the end, or at the last frame the forearm was still (mostly) inside the photo.
+    sharp = next((v for v in (forearm_sharpness(anim, frames[t], seq[t], side) for t in range(len(seq) - 1, 0, -5))
+                  if np.isfinite(v)), float("nan"))
     # Seams: a 3 px band just outside the moved arm's new footprint, where no other layer is
     # drawn, against the clean plate (what should be seen there).
     alphas = anim.layer_alphas(seq[-1])

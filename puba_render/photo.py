@@ -27,6 +27,7 @@ rasterisation and a small remap per moved layer (`benchmarks/photo_quality.py` p
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -222,18 +223,21 @@ class PhotoAnimator:
             deep = max(1, int(round(0.12 * geo.scale)))
             hole &= ~(cv2.erode(trunk.astype(np.uint8), cv2.getStructuringElement(
                 cv2.MORPH_ELLIPSE, (2 * deep + 1, 2 * deep + 1))) > 0)
-        #: The scene without the person (the photo outside the person's footprint).
-        self.plate = clean_plate(self.photo, hole)
-
         depth = {"torso": 1e9, "head": 0.0, "l": -1.0, "r": -1.0}
         if layer_depth is not None:
             depth.update({k: float(v) for k, v in layer_depth.items()})
             depth.setdefault("torso", 1e9)
         self._layers: list[_Layer] = []
-        for name in sorted(("torso", "head", "r", "l"), key=lambda n: -depth[n]):  # farthest first
-            layer = self._build_layer(name, labels, person)
-            if layer is not None:
-                self._layers.append(layer)
+        # The plate's texture synthesis runs beside the layers' (the trunk's fill): OpenCV
+        # releases the GIL, so the two take one's time on two cores.
+        with ThreadPoolExecutor(1) as pool:
+            plate = pool.submit(clean_plate, self.photo, hole)
+            for name in sorted(("torso", "head", "r", "l"), key=lambda n: -depth[n]):  # farthest first
+                layer = self._build_layer(name, labels, person)
+                if layer is not None:
+                    self._layers.append(layer)
+            #: The scene without the person (the photo outside the person's footprint).
+            self.plate: np.ndarray = plate.result()
 
     @classmethod
     def for_fit(cls, photo: np.ndarray, fit: "BodyFit", confidence: np.ndarray | None = None,

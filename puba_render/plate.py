@@ -19,7 +19,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-PLATE_BUDGET = 6000  # hole pixels the texture synthesis works on
+PLATE_BUDGET = 4000  # hole pixels the texture synthesis works on (about 0.9 s on one core)
 
 
 def _box(mask: np.ndarray, pad: int) -> tuple[int, int, int, int] | None:
