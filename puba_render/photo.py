@@ -215,14 +215,15 @@ class PhotoAnimator:
         grow = max(1, int(np.ceil(self.feather + 1)))
         hole = cv2.dilate(person.astype(np.uint8), cv2.getStructuringElement(
             cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))) > 0
-        # Deep inside the trunk its own layer always covers the plate: leaving that out of
-        # the hole keeps the hole small, and the texture synthesis sharp and sane (in a hole
-        # as large as a chest-up portrait's whole suit it invents glare).
+        # Deep inside the trunk its own layer always covers the plate: that core is filled
+        # smoothly, the rest of the person's footprint by texture synthesis.
         trunk = labels == PART_LABEL["torso"]
+        core = np.zeros_like(hole)
         if trunk.any():
             deep = max(1, int(round(0.12 * geo.scale)))
-            hole &= ~(cv2.erode(trunk.astype(np.uint8), cv2.getStructuringElement(
-                cv2.MORPH_ELLIPSE, (2 * deep + 1, 2 * deep + 1))) > 0)
+            core = cv2.erode(trunk.astype(np.uint8), cv2.getStructuringElement(
+                cv2.MORPH_ELLIPSE, (2 * deep + 1, 2 * deep + 1))) > 0
+            hole &= ~core
         depth = {"torso": 1e9, "head": 0.0, "l": -1.0, "r": -1.0}
         if layer_depth is not None:
             depth.update({k: float(v) for k, v in layer_depth.items()})
@@ -231,7 +232,7 @@ class PhotoAnimator:
         # The plate's texture synthesis runs beside the layers' (the trunk's fill): OpenCV
         # releases the GIL, so the two take one's time on two cores.
         with ThreadPoolExecutor(1) as pool:
-            plate = pool.submit(clean_plate, self.photo, hole)
+            plate = pool.submit(clean_plate, self.photo, hole, core)
             for name in sorted(("torso", "head", "r", "l"), key=lambda n: -depth[n]):  # farthest first
                 layer = self._build_layer(name, labels, person)
                 if layer is not None:

@@ -31,35 +31,42 @@ def _box(mask: np.ndarray, pad: int) -> tuple[int, int, int, int] | None:
             min(xs.max() + pad + 1, W), min(ys.max() + pad + 1, H))
 
 
-def _slices(box: tuple[int, int, int, int] | None) -> tuple[slice, slice]:
-    assert box is not None
-    x0, y0, x1, y1 = box
-    return slice(y0, y1), slice(x0, x1)
-
-
-def clean_plate(photo: np.ndarray, hole: np.ndarray, unknown: np.ndarray | None = None) -> np.ndarray:
+def clean_plate(photo: np.ndarray, hole: np.ndarray, core: np.ndarray | None = None) -> np.ndarray:
     """``photo`` (H, W, 3 uint8) with ``hole`` (H, W bool) filled by texture synthesis from
-    the pixels outside ``unknown`` (default: the hole; pass the whole person, so that a part
-    of them that stays, legs or a held object, is not continued into the scene); a new
-    array, equal to the photo outside the hole."""
+    the scene around it; a new array, equal to the photo outside the hole and ``core``.
+
+    ``core`` (bool) marks pixels that are not the scene either but that nothing will ever
+    reveal (deep inside a layer that always covers them). They are filled smoothly first
+    (Telea), so that the synthesis neither continues what they show (a mark on a shirt would
+    be copied across the scene) nor faces one hole as large as the person (where it invents
+    glare)."""
     out = np.array(photo, copy=True)
     if not hole.any():
         return out
-    unknown = hole if unknown is None else (unknown | hole)
-    if unknown.all():
-        unknown = hole
-    area = int(unknown[_slices(_box(hole, 0))].sum())
+    core = np.zeros_like(hole) if core is None else (core & ~hole)
+    unknown = hole | core
+    area = int(hole.sum())
     k = max(1.0, float(np.sqrt(area / PLATE_BUDGET)))
-    box = _box(hole, int(np.ceil(6 * k)))
+    box = _box(unknown, int(np.ceil(6 * k)))
     assert box is not None
     x0, y0, x1, y1 = box
     crop, hcrop = photo[y0:y1, x0:x1], hole[y0:y1, x0:x1]
     w, h = max(2, int(round((x1 - x0) / k))), max(2, int(round((y1 - y0) / k)))
     small = cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA)
-    # A small pixel is unknown when any of its full-resolution pixels is: the person's edge
-    # never leaks into the known part.
-    small_hole = cv2.resize(unknown[y0:y1, x0:x1].astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0
-    small_hole = cv2.dilate(small_hole.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+
+    def shrink(mask: np.ndarray) -> np.ndarray:
+        # A small pixel is in the mask when any of its full-resolution pixels is: the
+        # person's edge never leaks into the known part.
+        m = cv2.resize(mask[y0:y1, x0:x1].astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0
+        return cv2.dilate(m.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+
+    small_unknown = shrink(unknown)
+    small_hole = small_unknown & ~(shrink(core) & ~shrink(hole))
+    if small_unknown.all():
+        small_hole = small_unknown
+    elif core.any():
+        smooth = cv2.inpaint(small, small_unknown.astype(np.uint8), 3, cv2.INPAINT_TELEA)
+        small = np.where((small_unknown & ~small_hole)[..., None], smooth, small)
     if small_hole.all():
         fill = np.broadcast_to(np.median(photo[~hole], axis=0) if (~hole).any() else 128,
                                small.shape).astype(np.uint8)
@@ -83,5 +90,6 @@ def clean_plate(photo: np.ndarray, hole: np.ndarray, unknown: np.ndarray | None 
         fill = np.clip(fill, known.min(axis=0), known.max(axis=0)).astype(np.uint8)
     up = cv2.resize(fill, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
     region = out[y0:y1, x0:x1]
-    region[hcrop] = up[hcrop]
+    filled = hcrop | core[y0:y1, x0:x1]
+    region[filled] = up[filled]
     return out
