@@ -36,6 +36,7 @@ What drives the body:
 
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -166,7 +167,8 @@ class Animator:
     ``pushes``: `Push`es with global step numbers. ``policy``: "pretrained", a path, or an
     object with ``predict`` (used for every policy-driven segment); ``model_path`` picks the
     dynamics checkpoint; ``dynamics`` "learned" or "mujoco". ``renderer``: a ready
-    `PhotoAnimator` for the fitted keypoints (else one is built). ``photo=None`` simulates
+    `PhotoAnimator` for the fitted keypoints (else one is built, with the person ``mask``
+    if given, in the background). ``photo=None`` simulates
     only (`simulate`, no frames); with `BodyFit.identity` as ``fit`` the keypoints are then
     canonical ones, used as the start as they are. ``hold``: one of `HOLD_MODES`.
     """
@@ -177,7 +179,7 @@ class Animator:
                  model_path: str | Path | None = None, dynamics: str = "learned",
                  replan_steps: int = REPLAN_STEPS, seed: int = 0, smooth: bool = True,
                  fit: BodyFit | None = None, renderer: PhotoAnimator | None = None,
-                 trust_pickle: bool = False, hold: str = "still") -> None:
+                 trust_pickle: bool = False, hold: str = "still", mask: np.ndarray | None = None) -> None:
         self.photo = None if photo is None else np.asarray(photo)
         self.plan = list(plan)
         if not self.plan:
@@ -187,9 +189,14 @@ class Animator:
         self.hold = hold
         self.fit = fit if fit is not None else fit_body(keypoints, confidence, min_confidence)
         self.transfer = BoneTransfer(self.fit.photo_keypoints, self.fit.canonical)
+        self._renderer = renderer
+        self._renderer_job: Future | None = None
         if renderer is None and self.photo is not None:
-            renderer = PhotoAnimator.for_fit(self.photo, self.fit, confidence)
-        self.renderer = renderer
+            # The photo's set-up (mask, plate, meshes: about a second) runs in a thread while
+            # the dynamics start: OpenCV frees the GIL, so the first frame comes sooner.
+            pool = ThreadPoolExecutor(1)
+            self._renderer_job = pool.submit(PhotoAnimator.for_fit, self.photo, self.fit, confidence, mask)
+            pool.shutdown(wait=False)
         self.pushes = list(pushes)
         self.policy_spec = policy
         self.trust_pickle = bool(trust_pickle)
@@ -239,6 +246,14 @@ class Animator:
         self._pushed_now = False
         self._now_targets: np.ndarray | None = None  # the wrists' canonical targets now
         self._box: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def renderer(self) -> PhotoAnimator | None:
+        """The photo's renderer (None without a photo); waits for its set-up if need be."""
+        if self._renderer is None and self._renderer_job is not None:
+            job, self._renderer_job = self._renderer_job, None
+            self._renderer = job.result()
+        return self._renderer
 
     # -- set-up helpers ------------------------------------------------------------------
     def _arm_ratio(self) -> np.ndarray:

@@ -406,13 +406,17 @@ def load_mask(path: Path, size: tuple[int, int]) -> np.ndarray:
     return m > 127
 
 
+def _mask(args, photo: np.ndarray) -> np.ndarray | None:
+    """The user's --mask for ``photo``, or None."""
+    if getattr(args, "mask", None) is None:
+        return None
+    return load_mask(args.mask, (photo.shape[1], photo.shape[0]))
+
+
 def _renderer(args, photo: np.ndarray, fit, conf: np.ndarray | None):
     """The photo's renderer for the fitted body, with the user's --mask if given."""
     from puba_render.photo import PhotoAnimator
-    mask = None
-    if getattr(args, "mask", None) is not None:
-        mask = load_mask(args.mask, (photo.shape[1], photo.shape[0]))
-    return PhotoAnimator.for_fit(photo, fit, conf, mask)
+    return PhotoAnimator.for_fit(photo, fit, conf, _mask(args, photo))
 
 
 def _demo(args, photo, kp, conf, names) -> int:
@@ -497,7 +501,7 @@ def _main(argv: list[str] | None) -> int:
             plan = _plan(args, size, steps)
             from puba_render.fit import fit_body
             fit = fit_body(kp, conf, args.min_confidence)
-            animator = Animator(photo, kp, plan, fit=fit, renderer=_renderer(args, photo, fit, conf),
+            animator = Animator(photo, kp, plan, fit=fit, confidence=conf, mask=_mask(args, photo),
                                 pushes=pushes, policy=args.policy, model_path=args.dynamics_model,
                                 smooth=not args.no_smooth, trust_pickle=args.trust_pickle)
             path, n, traj = _animate(animator, args, out, names)
