@@ -305,7 +305,7 @@ def label_parts(photo: np.ndarray, person: np.ndarray, geo: BodyGeometry, parts:
     for part in parts:
         if part.endswith(("upper_arm", "forearm")):
             (a, b), = geo.segments(part)
-            width = (0.15 if part.endswith("upper_arm") else 0.105) * geo.scale
+            width = (0.16 if part.endswith("upper_arm") else 0.11) * geo.scale
             out[(out == trunk) & (segment_distance(gx, gy, a, b) <= width)] = PART_LABEL[part]
     for i, part in enumerate(parts):
         lab = PART_LABEL[part]
