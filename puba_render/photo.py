@@ -55,6 +55,7 @@ HEAD_BLEND = (-1.0, -0.7)
 MAX_ANISOTROPY = 1.3
 MOVED_PX = 0.05  # a layer whose vertices all moved less than this is drawn as it was
 SURE_LIMB = 0.6  # the score an elbow or a wrist needs for its limb's layer to move
+UNMIX_ALPHA = 0.25  # below this edge opacity a colour solved from the photo is mostly noise
 
 
 @dataclass(frozen=True)
@@ -239,6 +240,30 @@ class PhotoAnimator:
                     self._layers.append(layer)
             #: The scene without the person (the photo outside the person's footprint).
             self.plate: np.ndarray = plate.result()
+        for layer in self._layers:
+            self._unmix_edges(layer)
+
+    def _unmix_edges(self, layer: "_Layer") -> None:
+        """Give the layer's soft silhouette edge its own colour: where the photo mixes the
+        person with the scene, solve photo = a F + (1 - a) plate for the person's colour F,
+        so that the edge composed over the plate is the photo again, and over a new place
+        carries no rim of the old scene."""
+        x0, y0, x1, y1 = layer.box
+        cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, self.width), min(y1, self.height)
+        sub = layer.rgba[cy0 - y0:cy1 - y0, cx0 - x0:cx1 - x0]
+        a = sub[..., 3].astype(np.float32) / 255.0
+        edge = (self.segmentation.alpha[cy0:cy1, cx0:cx1] < 0.98) & (a > UNMIX_ALPHA) & (a < 1.0)
+        if not edge.any():
+            return
+        photo = self.photo[cy0:cy1, cx0:cx1][edge].astype(np.float32)
+        plate = self.plate[cy0:cy1, cx0:cx1][edge].astype(np.float32)
+        k = a[edge][:, None]
+        # Within the colours the layer has where it is opaque: the solve amplifies the
+        # plate's error by 1 / a.
+        solid = sub[..., :3][a >= 0.999]
+        lo, hi = (solid.min(axis=0), solid.max(axis=0)) if len(solid) else (0, 255)
+        sub[..., :3][edge] = np.clip((photo - (1.0 - k) * plate) / k + 0.5, lo, hi).astype(np.uint8)
+        layer.__post_init__()  # the clamp bounds follow the new colours
 
     @classmethod
     def for_fit(cls, photo: np.ndarray, fit: "BodyFit", confidence: np.ndarray | None = None,
