@@ -71,7 +71,7 @@ def test_illustrated_person_matches_its_redrawn_ground_truth():
             cv2.circle(m.view(np.uint8), tuple(int(v) for v in q.round()), 15, 1, -1)
         scores.append(psnr(anim.render(pose), truth, box_around([m], 0)))
     assert scores[0] == np.inf
-    assert min(scores) > 23.0
+    assert min(scores) > 27.0  # 28.3 dB now at 256 px (27.1 at 512 px: benchmarks/photo_quality.py)
 
 
 def camera_photo():
