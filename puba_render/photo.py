@@ -16,7 +16,8 @@ subject. With one photo and a CPU, PUBA moves the photo's own pixels, in layers:
   plus a stretch along it by the change of its projected length, the stretch across following
   within `MAX_ANISOTROPY`, so no triangle is sheared into a streak); the trunk bends by a
   thin-plate spline through its own keypoints, applied to its mesh alone. Layers have soft
-  edges and are drawn in depth order (the nearest last), over the clean plate.
+  edges, whose colour is unmixed from the scene behind them, and are drawn in depth order
+  (the nearest last), over the clean plate.
 * **A still photo where nothing moved.** Only the footprints, old and new, of the layers
   that moved are composed anew; every other pixel is the photo's own, and a pose equal to
   the photo's is the photo exactly.
@@ -150,6 +151,10 @@ class _Layer:
     high: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        self.refresh_bounds()
+
+    def refresh_bounds(self) -> None:
+        """Recompute `low` and `high` after the texture's colours changed."""
         k = np.ones((3, 3), np.uint8)
         self.low = cv2.erode(np.ascontiguousarray(self.rgba[..., :3]), k)
         self.high = cv2.dilate(np.ascontiguousarray(self.rgba[..., :3]), k)
@@ -263,7 +268,7 @@ class PhotoAnimator:
         solid = sub[..., :3][a >= 0.999]
         lo, hi = (solid.min(axis=0), solid.max(axis=0)) if len(solid) else (0, 255)
         sub[..., :3][edge] = np.clip((photo - (1.0 - k) * plate) / k + 0.5, lo, hi).astype(np.uint8)
-        layer.__post_init__()  # the clamp bounds follow the new colours
+        layer.refresh_bounds()
 
     @classmethod
     def for_fit(cls, photo: np.ndarray, fit: "BodyFit", confidence: np.ndarray | None = None,
