@@ -255,7 +255,7 @@ def mediapipe_mask(photo: np.ndarray) -> np.ndarray:
 
 def label_parts(photo: np.ndarray, person: np.ndarray, geo: BodyGeometry, parts: list[str]) -> np.ndarray:
     """Part labels (H, W) uint8 inside ``person`` by a watershed flood from each part's bones
-    over the photo's gradient, each part kept within `BodyGeometry.reach` of its bones."""
+    over the photo's gradient, each part kept where `BodyGeometry.allowed` lets it be."""
     H, W = person.shape
     labels = np.zeros((H, W), np.uint8)
     ys, xs = np.nonzero(person)
