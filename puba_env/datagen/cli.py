@@ -2,6 +2,7 @@
 
     puba-data generate --frames N --out DIR --seed S [--bvh DIR [--joint-map FILE]] [--h36m FILE]
     puba-data generate --frames 0 --bvh DIR --out DIR     # only your own clips (+ augmentation)
+    puba-data generate --frames N --out DIR --ray [--address auto|HOST:PORT]  # shards on Ray
     puba-data inspect DIR [--sheet FILE]
     puba-data pool --data DIR [--out FILE] [--seed S] [--families paper|all|LIST]
     puba-data bones [--out FILE]      # the longest 2D length of each bone under physics
@@ -23,6 +24,7 @@ from puba_env.dataset import SOURCES, SPLITS, DatasetError, load_dataset
 def _generate(args: argparse.Namespace) -> int:
     from puba_env.datagen.pipeline import GenerateConfig, generate
     from puba_env.mocap import MocapError, bvh_files, load_joint_map
+    from puba_env.ray_cluster import RayMissingError
     files: list[str] = []
     if args.bvh is not None:
         try:
@@ -51,8 +53,15 @@ def _generate(args: argparse.Namespace) -> int:
         print(f"error: --frames {args.frames}: {exc}" if args.frames <= 0 else f"error: {exc}",
               file=sys.stderr)
         return 2
+    if args.address is not None and not args.ray:
+        print("error: --address names the Ray cluster of --ray; add --ray", file=sys.stderr)
+        return 2
     try:
-        stats_path = generate(args.out, config, progress=not args.quiet)
+        stats_path = generate(args.out, config, progress=not args.quiet, ray=args.ray,
+                              address=args.address)
+    except (RayMissingError, ConnectionError) as exc:  # no Ray here, or no cluster there
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     except (DatasetError, ValueError, OSError) as exc:
         # Shards finished before the failure stay on disk and a rerun resumes after them; a
         # run that failed before its first shard has removed what it wrote.
@@ -243,6 +252,12 @@ def main(argv: list[str] | None = None) -> int:
                         "pushes; paper: the paper's mocap/noise/reach/passive mix; rest: "
                         "starts at rest under zero, holding and near-holding torques (to "
                         "add to a coverage dataset)")
+    g.add_argument("--ray", action="store_true",
+                   help="make the shards as Ray tasks (the ray extra), one CPU each; the same "
+                        "files as without it")
+    g.add_argument("--address", default=None, metavar="auto|HOST:PORT",
+                   help="with --ray: the cluster to join (auto: the one `ray start` runs "
+                        "here; default: a local one on this machine's cores)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
     i = sub.add_parser("inspect", help="counts per source and split, coverage of the joint "

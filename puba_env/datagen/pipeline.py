@@ -15,6 +15,7 @@ and an interrupted run resumes by skipping the shards already on disk.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from dataclasses import asdict, dataclass, field
@@ -26,8 +27,7 @@ import numpy as np
 from puba_env import mocap
 from puba_env.agent import FPS, ProxyAgent
 from puba_env.dataset import (SHARD_PATTERN, SOURCES, SPLITS, STATS_FILE, DatasetError,
-                              compute_stats, load_shard_arrays, shard_paths, write_json_atomic,
-                              write_npz_atomic)
+                              compute_stats, load_shard_arrays, shard_paths, write_json_atomic)
 from puba_env.datagen.motions import (FAMILIES, PAPER_FAMILIES, MotionLibrary,
                                       minimum_jerk_profile)
 from puba_env.datagen.sizes import check_counts, check_disk_space
@@ -543,7 +543,9 @@ def shard_is_complete(path: Path) -> bool:
 
 def generate(out: str | Path, config: GenerateConfig,
              load_mocap: Callable[[str], Iterable] | None = None,
-             progress: bool = True, log: Callable[[str], None] = print) -> Path:
+             progress: bool = True, log: Callable[[str], None] = print,
+             ray: bool = False, address: str | None = None,
+             num_cpus: int | None = None) -> Path:
     """Generate (or resume) a dataset in `out`; returns the stats path.
 
     `load_mocap(kind_and_path)` (returning `MocapClip`s) is injected for tests; by default
@@ -556,14 +558,33 @@ def generate(out: str | Path, config: GenerateConfig,
     (`sizes.check_disk_space`). A run that fails before its first shard is written removes
     what it wrote (its settings, clip reports, and `out` itself if it made it), so a failure
     leaves either nothing or finished shards that a rerun resumes after.
+
+    `ray=True` makes the shards as Ray tasks, one CPU each, on the cluster at `address`
+    (`puba_env.ray_cluster.cluster`; None: a local one of `num_cpus` CPUs). A shard depends
+    only on (seed, shard index), so the files are the same bytes as a local run's, and the
+    driver writes each as its task finishes: an interrupted run resumes as a local one does.
     """
     out = Path(out)
     check_disk_space(out, config.frames, config.frames_per_shard)
+    with contextlib.ExitStack() as stack:
+        ray_module = None
+        if ray:  # joined before anything is written, so that a cluster not found costs nothing
+            from puba_env.ray_cluster import cluster
+            ray_module = stack.enter_context(cluster(address, num_cpus,
+                                                     what="puba-data generate --ray"))
+        elif address is not None:
+            raise ValueError("address is the Ray cluster of ray=True; without ray the shards "
+                             "are made here")
+        return _generate_in(out, config, load_mocap, progress, log, ray_module)
+
+
+def _generate_in(out: Path, config: GenerateConfig, load_mocap, progress: bool,
+                 log: Callable[[str], None], ray_module) -> Path:
     made = not out.exists()
     before = set(out.iterdir()) if not made else set()
     out.mkdir(parents=True, exist_ok=True)
     try:
-        return _generate(out, config, load_mocap, progress, log)
+        return _generate(out, config, load_mocap, progress, log, ray_module)
     except BaseException:
         if not shard_paths(out):
             _remove_new_files(out, before, made)
@@ -580,7 +601,7 @@ def _remove_new_files(out: Path, before: set[Path], made: bool) -> None:
 
 
 def _generate(out: Path, config: GenerateConfig, load_mocap, progress: bool,
-              log: Callable[[str], None]) -> Path:
+              log: Callable[[str], None], ray_module=None) -> Path:
     agent = ProxyAgent()
     library = MotionLibrary(agent)
     sim = Simulator(agent)
@@ -603,36 +624,22 @@ def _generate(out: Path, config: GenerateConfig, load_mocap, progress: bool,
         write_json_atomic(cfg_path, {"config": asdict(config), "digest": _config_digest(config),
                                      "torque_sigma": sigma.tolist()})
 
-    jobs: list[tuple[str, object]] = [("procedural", k) for k in range(config.procedural_shards)]
-    jobs += [("bvh", f) for f in config.bvh_files]
-    if config.h36m_file:
-        jobs.append(("h36m", config.h36m_file))
-
+    jobs = shard_jobs(config)
     from tqdm import tqdm
     bar = tqdm(total=len(jobs), desc="puba-data shards", unit="shard", disable=not progress)
-    for k, (kind, arg) in enumerate(jobs):
-        path = out / SHARD_PATTERN.format(k)
-        if shard_is_complete(path):
-            bar.update(1)
-            continue
-        rng = _shard_rng(config.seed, k)
-        builder = ShardBuilder(agent, sim, config, sigma, rng)
-        mocap: list[Episode] = []
-        if kind == "procedural":
-            target = config.frames_per_shard * config.source_mix["mocap"]
-            while sum(len(e) for e in mocap) < target:
-                clip = library.sample(rng, families=config.families,
-                                      fast_prob=config.fast_prob)
-                mocap += builder.from_trajectory(clip.qpos, "mocap", DATA_FAMILIES.index(
-                    clip.family), assign_split(rng))
+    todo = [(k, kind, arg) for k, (kind, arg) in enumerate(jobs)
+            if not shard_is_complete(out / SHARD_PATTERN.format(k))]
+    bar.update(len(jobs) - len(todo))
+    try:
+        if ray_module is None:
+            parts = (agent, library, sim)
+            for k, kind, arg in todo:
+                write_shard(out, k, make_shard(k, kind, arg, config, sigma, load_mocap, parts))
+                bar.update(1)
         else:
-            _mocap_shard(builder, out, k, kind, arg, config, load_mocap, mocap)
-        episodes = mocap + builder.augment(mocap, library)
-        if episodes:  # a shard of clips that were all skipped holds nothing
-            arrays = episodes_to_arrays(agent, episodes, first_id=k * 1_000_000)
-            write_npz_atomic(path, **arrays)
-        bar.update(1)
-    bar.close()
+            _ray_shards(ray_module, out, todo, config, sigma, load_mocap, bar)
+    finally:
+        bar.close()
     reports = _gather_clip_reports(out, log)
     if not shard_paths(out):
         raise DatasetError(f"{out}: no usable frames: every clip was skipped "
@@ -652,18 +659,136 @@ def _generate(out: Path, config: GenerateConfig, load_mocap, progress: bool,
     return out / STATS_FILE
 
 
+def shard_jobs(config: GenerateConfig) -> list[tuple[str, object]]:
+    """The dataset's shards in order: (kind, argument) with kind "procedural" (argument: its
+    index), "bvh" or "h36m" (argument: the file)."""
+    jobs: list[tuple[str, object]] = [("procedural", k) for k in range(config.procedural_shards)]
+    jobs += [("bvh", f) for f in config.bvh_files]
+    if config.h36m_file:
+        jobs.append(("h36m", config.h36m_file))
+    return jobs
+
+
+@dataclass
+class ShardResult:
+    """What one shard's work made: its frame arrays (None: every clip was skipped) and, for
+    a mocap file, its clips' reports."""
+
+    arrays: dict[str, np.ndarray] | None
+    reports: list[ClipReport] | None = None
+
+
+def make_shard(k: int, kind: str, arg: object, config: GenerateConfig, sigma: np.ndarray,
+               load_mocap=None, parts: tuple[ProxyAgent, MotionLibrary, Simulator] | None = None
+               ) -> ShardResult:
+    """Make shard `k` (`shard_jobs`' k-th job) in memory. It depends only on the config,
+    `sigma` and k, never on the shards made before it in this process, which is what lets
+    any worker make it. `parts`: the (agent, motion library, simulator) to use (default:
+    this process's own, made once)."""
+    agent, library, sim = parts if parts is not None else _process_parts()
+    rng = _shard_rng(config.seed, k)
+    builder = ShardBuilder(agent, sim, config, sigma, rng)
+    episodes: list[Episode] = []
+    reports = None
+    if kind == "procedural":
+        target = config.frames_per_shard * config.source_mix["mocap"]
+        while sum(len(e) for e in episodes) < target:
+            clip = library.sample(rng, families=config.families, fast_prob=config.fast_prob)
+            episodes += builder.from_trajectory(clip.qpos, "mocap", DATA_FAMILIES.index(
+                clip.family), assign_split(rng))
+    else:
+        reports = _mocap_shard(builder, k, kind, str(arg), config, load_mocap, episodes)
+    episodes = episodes + builder.augment(episodes, library)
+    # A shard of clips that were all skipped holds nothing.
+    arrays = episodes_to_arrays(agent, episodes, first_id=k * 1_000_000) if episodes else None
+    return ShardResult(arrays, reports)
+
+
+def write_shard(out: Path, k: int, result: ShardResult) -> None:
+    """Write shard `k`: its clip reports first, then its frames (each atomically)."""
+    if result.reports is not None:
+        write_reports(out / SHARD_REPORT_PATTERN.format(k), result.reports)
+    if result.arrays is not None:
+        write_shard_npz(out / SHARD_PATTERN.format(k), result.arrays)
+
+
+def write_shard_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """`np.savez`'s file (what `np.load` reads), written atomically, with every member
+    stamped 1980-01-01 instead of the time of writing: the same shard is then the same
+    bytes whenever and wherever it is made (a local run, a rerun, a Ray worker)."""
+    import os
+    import zipfile
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        with zipfile.ZipFile(fh, mode="w", compression=zipfile.ZIP_STORED,
+                             allowZip64=True) as zf:
+            for key, value in arrays.items():
+                info = zipfile.ZipInfo(key + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+                with zf.open(info, "w", force_zip64=True) as member:
+                    np.lib.format.write_array(member, np.asanyarray(value),
+                                              allow_pickle=False)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+_PARTS: tuple[ProxyAgent, MotionLibrary, Simulator] | None = None
+
+
+def _process_parts() -> tuple[ProxyAgent, MotionLibrary, Simulator]:
+    """This process's agent, motion library and one-thread simulator, made on first use (a
+    Ray worker makes many shards; each task has one CPU)."""
+    global _PARTS
+    if _PARTS is None:
+        agent = ProxyAgent()
+        _PARTS = (agent, MotionLibrary(agent), Simulator(agent, nthread=1))
+    return _PARTS
+
+
+def _ray_shards(ray, out: Path, todo: list[tuple[int, str, object]], config: GenerateConfig,
+                sigma: np.ndarray, load_mocap, bar) -> None:
+    """Make the shards `todo` as Ray tasks (one CPU each) and write each as it arrives.
+
+    At most two tasks per cluster CPU are in flight, so that finished shards (about 0.5 kB a
+    frame) wait in the object store only briefly. A failed task stops the run with its own
+    error after the shards that finished are written; the rest are cancelled.
+    """
+    from puba_env.ray_cluster import cluster_cpus, unwrap
+    task = ray.remote(num_cpus=1, max_retries=0)(make_shard)
+    config_ref, sigma_ref = ray.put(config), ray.put(sigma)
+    window = 2 * cluster_cpus(ray)
+    pending: dict = {}
+    queue = list(todo)
+    try:
+        while queue or pending:
+            while queue and len(pending) < window:
+                k, kind, arg = queue.pop(0)
+                pending[task.remote(k, kind, arg, config_ref, sigma_ref, load_mocap)] = k
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                k = pending.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except Exception as exc:
+                    raise unwrap(exc) from None
+                write_shard(out, k, result)
+                bar.update(1)
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+
+
 def _load_mocap_file(spec: str, joint_map: dict[str, str] | None = None) -> list:
     """The `MocapClip`s of 'bvh:PATH' (with the joint map) or 'h36m:PATH'."""
     kind, path = spec.split(":", 1)
     return [mocap.load_bvh(path, joint_map)] if kind == "bvh" else mocap.load_h36m_npz(path)
 
 
-def _mocap_shard(builder: ShardBuilder, out: Path, k: int, kind: str, arg: str,
-                 config: GenerateConfig, load_mocap, episodes: list[Episode]) -> None:
-    """Append the mocap episodes of one file's clips; write their reports beside the shard.
-
-    The reports are written before the shard, so a finished shard always has its report.
-    """
+def _mocap_shard(builder: ShardBuilder, k: int, kind: str, arg: str, config: GenerateConfig,
+                 load_mocap, episodes: list[Episode]) -> list[ClipReport]:
+    """Append the mocap episodes of one file's clips; return their reports (`write_shard`
+    writes them before the shard, so a finished shard always has its report)."""
     spec = f"{kind}:{arg}"
     clips = list(load_mocap(spec) if load_mocap else _load_mocap_file(spec, config.joint_map))
     if not clips:
@@ -679,7 +804,7 @@ def _mocap_shard(builder: ShardBuilder, out: Path, k: int, kind: str, arg: str,
         report.episodes = [k * 1_000_000 + len(episodes) + i for i in range(len(eps))]
         episodes += eps
         reports.append(report)
-    write_reports(out / SHARD_REPORT_PATTERN.format(k), reports)
+    return reports
 
 
 def _gather_clip_reports(out: Path, log: Callable[[str], None]) -> list:
