@@ -9,6 +9,8 @@ that clash with the rest of the stack, so it is never a requirement: it is impor
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import importlib
 
 import numpy as np
@@ -74,7 +76,8 @@ def detect_pose(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     joints are too uncertain (`puba_render.fit.fit_body` fills them from the fitted body)."""
     coco, vis = _landmarks(image)
     from puba_render.pose_io import _coco_to_ours_partial
-    return _coco_to_ours_partial(coco, vis, 0.0)
+    # The "path" only names the source in an error message.
+    return _coco_to_ours_partial(coco, vis, 0.0, Path("<the pose detector>"))
 
 
 def detect_keypoints(image: np.ndarray, min_visibility: float = 0.3) -> np.ndarray:

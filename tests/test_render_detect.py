@@ -48,3 +48,27 @@ def test_detector_installer_dry_run_lists_the_extra(capsys):
     first, second = [line for line in out.splitlines() if line.startswith("+ ")]
     assert " -c " in first and "protobuf" in first  # the extra, with numpy held by a constraint
     assert second.endswith("--no-deps mediapipe==0.10.21")
+
+
+@pytest.mark.detector
+def test_mediapipe_segmenter_finds_the_person_in_a_real_photo():
+    """segmenter="mediapipe": the selfie segmenter that ships inside the wheel, offline."""
+    import json
+    from pathlib import Path
+
+    skimage_data = pytest.importorskip("skimage.data")
+    from puba_render.fit import fit_body
+    from puba_render.photo import PhotoAnimator
+    from puba_render.pose_io import parse_pose
+    from puba_render.segment import PART_LABEL
+
+    photo = skimage_data.astronaut()
+    kp, conf = parse_pose(json.loads((Path(__file__).parent / "data" / "astronaut_coco17.json").read_text()))
+    fit = fit_body(kp, conf)
+    anim = PhotoAnimator(photo, fit.photo_keypoints, textured=fit.given, segmenter="mediapipe")
+    labels = anim.segmentation.labels
+    face = fit.photo_keypoints[5].round().astype(int)  # the nose
+    assert labels[face[1], face[0]] == PART_LABEL["head"]
+    assert (labels == PART_LABEL["torso"]).sum() > 0.05 * labels.size
+    assert (labels[:40, :60] == 0).all()  # the flag's corner is scene
+    np.testing.assert_array_equal(anim.render(fit.photo_keypoints), photo)
