@@ -9,9 +9,8 @@ that clash with the rest of the stack, so it is never a requirement: it is impor
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import importlib
+from pathlib import Path
 
 import numpy as np
 

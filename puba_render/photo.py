@@ -173,7 +173,8 @@ class PhotoAnimator:
     ``textured`` (13,) bool says which joints the photo really shows: a part with a hidden
     joint (a forearm behind an object) is not cut out and does not move, so the object stays
     in front of it. ``mask`` (H, W; nonzero or > 127 = person) replaces the automatic
-    segmentation, ``segmenter`` picks it ("grabcut", or "mediapipe" with the detect extra).
+    segmentation, ``segmenter`` picks it ("auto": MediaPipe's with the detect extra installed,
+    else "grabcut").
     ``layer_depth`` {"torso"|"head"|"l"|"r": metres from the camera} orders the layers: the
     nearest is drawn last (default: trunk, head, then the arms). ``max_stretch`` bounds how
     much a bone's texture may lengthen (a bone may shorten to 0.25 of its length).
@@ -188,7 +189,7 @@ class PhotoAnimator:
         *,
         textured: np.ndarray | None = None,
         mask: np.ndarray | None = None,
-        segmenter: str = "grabcut",
+        segmenter: str = "auto",
         layer_depth: dict[str, float] | None = None,
         max_stretch: float = 1.5,
         grid_step: int | None = None,

@@ -10,8 +10,8 @@ it, which pixels ride on which bones. This module computes, once per photo:
   everything far from the body sure background. It runs at reduced resolution (the crop's
   long side at most `GRABCUT_SIDE` px), and its edges are refined at full resolution by a
   guided filter (opencv-contrib's ``ximgproc``) into a soft matte. A mask the user made
-  (``mask=``) replaces GrabCut; so does the MediaPipe selfie segmenter when the ``detect``
-  extra is installed and ``segmenter="mediapipe"`` is asked for.
+  (``mask=``) replaces GrabCut; so does the MediaPipe selfie segmenter, which ships inside
+  the ``detect`` extra's wheel and runs offline, whenever that extra is installed.
 * **Part labels.** A watershed flood inside the mask from markers on each part's bones,
   over the photo's gradient, so that part boundaries follow the photo's edges (a sleeve
   against the shirt) and each part is reached through the mask (a geodesic, not a straight
@@ -243,11 +243,8 @@ def refine_matte(photo: np.ndarray, mask: np.ndarray, scale: float) -> np.ndarra
 
 def mediapipe_mask(photo: np.ndarray) -> np.ndarray:
     """The person (H, W) bool by MediaPipe's selfie segmenter (the ``detect`` extra), offline."""
-    try:
-        import mediapipe as mp  # type: ignore[import-not-found]
-    except ImportError as exc:
-        raise RuntimeError("segmenter 'mediapipe' needs the detect extra: "
-                           "python -m puba_render.install_detector") from exc
+    from puba_render.detect import _import_mediapipe
+    mp = _import_mediapipe()  # a clear error with the install steps when it is missing
     with mp.solutions.selfie_segmentation.SelfieSegmentation(model_selection=0) as seg:
         res = seg.process(np.ascontiguousarray(photo))
     return np.asarray(res.segmentation_mask) > 0.5
@@ -329,12 +326,22 @@ def fill_small_holes(mask: np.ndarray, max_area: float) -> np.ndarray:
     return out
 
 
+SEGMENTERS = ("auto", "grabcut", "mediapipe")
+
+
 def segment_person(photo: np.ndarray, keypoints: np.ndarray, shown: np.ndarray | None = None, *,
-                   mask: np.ndarray | None = None, segmenter: str = "grabcut") -> Segmentation:
+                   mask: np.ndarray | None = None, segmenter: str = "auto") -> Segmentation:
     """The person's matte and part labels in ``photo`` (H, W, 3 uint8 RGB) with keypoints
     (13, 2) photo px. ``shown`` (13,) bool: joints the photo shows; a part with a hidden
     joint gets no label (its pixels stay). ``mask`` (H, W), nonzero = person, replaces the
-    segmenter; ``segmenter`` is "grabcut" (no extra dependencies) or "mediapipe"."""
+    segmenter; ``segmenter`` is "grabcut" (no extra dependencies), "mediapipe" (the detect
+    extra's selfie segmenter: cleaner silhouettes, hair included) or "auto" (MediaPipe when
+    it is installed, else GrabCut)."""
+    if segmenter not in SEGMENTERS:
+        raise ValueError(f"segmenter must be one of {', '.join(SEGMENTERS)}, got {segmenter!r}")
+    if segmenter == "auto":
+        from puba_render.detect import detector_available
+        segmenter = "mediapipe" if detector_available() else "grabcut"
     img = np.asarray(photo)
     H, W = img.shape[:2]
     geo = BodyGeometry.of(keypoints)
@@ -350,10 +357,8 @@ def segment_person(photo: np.ndarray, keypoints: np.ndarray, shown: np.ndarray |
         person = m > (127 if m.dtype == np.uint8 else 0.5)
     elif segmenter == "mediapipe":
         person = mediapipe_mask(img)
-    elif segmenter == "grabcut":
-        person = grabcut_mask(img, geo, parts)
     else:
-        raise ValueError(f"segmenter must be 'grabcut' or 'mediapipe', got {segmenter!r}")
+        person = grabcut_mask(img, geo, parts)
     # Keep the pieces connected to a bone: specks GrabCut left in the background go.
     n, comp = cv2.connectedComponents(person.astype(np.uint8), connectivity=8)
     if n > 2:
