@@ -236,6 +236,7 @@ class PhotoAnimator:
             depth.update({k: float(v) for k, v in layer_depth.items()})
             depth.setdefault("torso", 1e9)
         self._layers: list[_Layer] = []
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # the last pose and its frame
         # The plate's texture synthesis runs beside the layers' (the trunk's fill): OpenCV
         # releases the GIL, so the two take one's time on two cores.
         with ThreadPoolExecutor(1) as pool:
@@ -442,6 +443,14 @@ class PhotoAnimator:
     def render(self, keypoints: np.ndarray) -> np.ndarray:
         """The photo with the person in pose ``keypoints`` (13, 2, photo pixels); a new array."""
         kp = self._check(keypoints)
+        # A person holding still repeats a pose exactly, frame after frame.
+        if self._last is not None and np.array_equal(self._last[0], kp):
+            return self._last[1].copy()
+        out = self._compose(kp)
+        self._last = (kp.copy(), out.copy())
+        return out
+
+    def _compose(self, kp: np.ndarray) -> np.ndarray:
         posed = [self.posed_vertices(layer, kp) for layer in self._layers]
         moved = [len(p) > 0 and float(np.max(np.abs(p - layer.mesh.rest))) > MOVED_PX
                  for layer, p in zip(self._layers, posed)]
