@@ -25,11 +25,16 @@ rounds may change their own settings, e.g. more `--rounds` or other `--policy-st
 
     puba-aggregate --data datasets/coverage --out runs/agg --rounds 2 \\
         --model runs/dyn_cov/best.pt --reach runs/ppo/reach_cov --track runs/ppo/track_cov
+
+`--ray [--address auto|HOST:PORT]` collects each round's rollouts as Ray tasks, both
+policies' at once (`collect_parts`: up to three independent rollouts per policy), with the
+same data for a seed as the local collection; the rest of a round runs here as before.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -122,13 +127,9 @@ def rollouts_to_episodes(rollout, split_rng: np.random.Generator):
     return out
 
 
-def collect_release(env_id: str, policy, model_path, episodes: int, seed: int, noise: float,
-                    split_rng: np.random.Generator) -> list:
-    """True transitions of pushes of the studio's kind held and let go
-    (`closed_loop.ReleasePush`, 150-step episodes, half from rest): half the episodes the
-    policy on physics, exploring; half its actions on the learned model under the same push
-    torques, replayed on physics with them (how the body answers what the policy does where
-    the model has not let it recover)."""
+def release_rollouts(env_id: str, policy, model_path, episodes: int, seed: int,
+                     noise: float) -> list:
+    """The two MuJoCo rollouts of `collect_release`: the policy's own and the replay."""
     from puba_agents.baselines import PolicyController
     from puba_agents.closed_loop import ReleasePush, ReleasePushes
     from puba_agents.gap import NoisyPolicy, Pushed, Replay, run
@@ -143,35 +144,150 @@ def collect_release(env_id: str, policy, model_path, episodes: int, seed: int, n
                  seed=seed, dynamics="learned", model_path=model_path, **kw)
     replay = run(env_id, Pushed(Replay(closed.actions), pushes), half, seed=seed,
                  dynamics="mujoco", **kw)
-    return rollouts_to_episodes(on_mj, split_rng) + rollouts_to_episodes(replay, split_rng)
+    return [on_mj, replay]
+
+
+def collect_release(env_id: str, policy, model_path, episodes: int, seed: int, noise: float,
+                    split_rng: np.random.Generator) -> list:
+    """True transitions of pushes of the studio's kind held and let go
+    (`closed_loop.ReleasePush`, 150-step episodes, half from rest): half the episodes the
+    policy on physics, exploring; half its actions on the learned model under the same push
+    torques, replayed on physics with them (how the body answers what the policy does where
+    the model has not let it recover)."""
+    return [e for r in release_rollouts(env_id, policy, model_path, episodes, seed, noise)
+            for e in rollouts_to_episodes(r, split_rng)]
+
+
+def collect_parts(episodes: int, seed: int, noise: float, rest_share: float = 0.0,
+                  release_share: float = 0.0) -> list[dict[str, Any]]:
+    """`collect`'s rollouts as parts that depend on nothing but their own arguments, so that
+    any process can run any of them (`run_collect_part`); in the order `collect` assigns
+    their episodes' splits."""
+    n_release = int(round(release_share * episodes))
+    parts: list[dict[str, Any]] = []
+    if n_release >= 2:
+        parts.append(dict(kind="release", episodes=n_release, seed=seed + 50_000, noise=noise))
+    episodes -= n_release
+    half = episodes // 2
+    parts.append(dict(kind="physics", episodes=half, seed=seed, noise=noise,
+                      rest_share=rest_share))
+    # The policy's sampled actions on the learned model are seeded by the collection's seed.
+    parts.append(dict(kind="replay", episodes=episodes - half, seed=seed + half,
+                      sampler_seed=seed))
+    return parts
+
+
+def run_collect_part(env_id: str, policy, model_path, part: dict[str, Any]) -> list:
+    """The MuJoCo rollouts of one of `collect_parts`' parts."""
+    from puba_agents.baselines import PolicyController
+    from puba_agents.gap import NoisyPolicy, Replay, run
+    n, seed = part["episodes"], part["seed"]
+    if part["kind"] == "release":
+        return release_rollouts(env_id, policy, model_path, n, seed, part["noise"])
+    if part["kind"] == "physics":
+        # The policy on physics, exploring and pushed.
+        return [run(env_id, NoisyPolicy(policy, part["noise"], seed), n, seed=seed,
+                    dynamics="mujoco", env_kwargs={"random_push": COLLECT_PUSH},
+                    pool_split="train", rest_share=part["rest_share"])]
+    # Its actions on the learned model, replayed on physics from the same starts.
+    closed = run(env_id, PolicyController(policy, deterministic=False,
+                                          seed=(part["sampler_seed"], 2)), n,
+                 seed=seed, dynamics="learned", model_path=model_path,
+                 env_kwargs={"random_push": COLLECT_PUSH}, pool_split="train")
+    return [run(env_id, Replay(closed.actions), n, seed=seed, dynamics="mujoco",
+                env_kwargs={"random_push": COLLECT_PUSH}, pool_split="train")]
 
 
 def collect(env_id: str, policy, model_path, episodes: int, seed: int, noise: float,
-            rest_share: float = 0.0, release_share: float = 0.0) -> list:
+            rest_share: float = 0.0, release_share: float = 0.0, ray=None) -> list:
     """True transitions where the policy drives the body (see the module docstring);
     `rest_share` of the policy's own episodes on physics start at rest (`gap.run`);
-    `release_share` of the episodes are `collect_release`'s instead."""
-    from puba_agents.baselines import PolicyController
-    from puba_agents.gap import NoisyPolicy, Replay, run
-    rng = np.random.default_rng([seed, 7])
-    n_release = int(round(release_share * episodes))
-    released = collect_release(env_id, policy, model_path, n_release, seed + 50_000, noise,
-                               rng) if n_release >= 2 else []
-    episodes -= n_release
-    half = episodes // 2
-    # 1. The policy on physics, exploring and pushed.
-    on_mj = run(env_id, NoisyPolicy(policy, noise, seed), half, seed=seed, dynamics="mujoco",
-                env_kwargs={"random_push": COLLECT_PUSH}, pool_split="train",
-                rest_share=rest_share)
-    # 2. Its actions on the learned model, replayed on physics from the same starts.
-    closed = run(env_id, PolicyController(policy, deterministic=False, seed=(seed, 2)),
-                 episodes - half,
-                 seed=seed + half, dynamics="learned", model_path=model_path,
-                 env_kwargs={"random_push": COLLECT_PUSH}, pool_split="train")
-    replay = run(env_id, Replay(closed.actions), episodes - half, seed=seed + half,
-                 dynamics="mujoco", env_kwargs={"random_push": COLLECT_PUSH},
-                 pool_split="train")
-    return rollouts_to_episodes(on_mj, rng) + rollouts_to_episodes(replay, rng) + released
+    `release_share` of the episodes are `collect_release`'s instead. `ray` (the module,
+    connected): the rollouts run as Ray tasks, with the same episodes as here."""
+    return collect_many([dict(env_id=env_id, policy=policy, model_path=model_path,
+                              episodes=episodes, seed=seed, noise=noise,
+                              rest_share=rest_share, release_share=release_share)], ray)[0]
+
+
+def collect_many(jobs: list[dict[str, Any]], ray=None) -> list[list]:
+    """`collect(**job)` for each job, their rollouts run one after the other here or, with
+    `ray`, all at once as Ray tasks (one CPU each). The episodes are the same either way:
+    every rollout is seeded by its own arguments, and the splits are drawn here, in
+    `collect`'s order."""
+    tasks = []  # (job index, env id, policy, model, part)
+    for j, job in enumerate(jobs):
+        for part in collect_parts(job["episodes"], job["seed"], job["noise"],
+                                  job.get("rest_share", 0.0), job.get("release_share", 0.0)):
+            tasks.append((j, job["env_id"], job["policy"], job["model_path"], part))
+    if ray is None:
+        results = [run_collect_part(e, pol, m, part) for _, e, pol, m, part in tasks]
+    else:
+        results = _ray_collect(ray, tasks)
+    out: list[list] = []
+    for j, job in enumerate(jobs):
+        got = {t[4]["kind"]: r for t, r in zip(tasks, results) if t[0] == j}
+        rng = np.random.default_rng([job["seed"], 7])
+        # The release episodes draw their splits first, and come last.
+        released = [e for r in got.get("release", []) for e in rollouts_to_episodes(r, rng)]
+        eps = rollouts_to_episodes(got["physics"][0], rng) \
+            + rollouts_to_episodes(got["replay"][0], rng)
+        out.append(eps + released)
+    return out
+
+
+def _ray_collect(ray, tasks: list[tuple]) -> list:
+    """`run_collect_part` of every task on Ray; the results in the tasks' order."""
+    from tqdm import tqdm
+
+    from puba_env.ray_cluster import unwrap
+    remote = ray.remote(num_cpus=1, max_retries=0)(_collect_part_task)
+    shared: dict[int, Any] = {}  # each policy goes to the object store once
+    refs = []
+    for _, env_id, policy, model, part in tasks:
+        if id(policy) not in shared:
+            shared[id(policy)] = ray.put(policy)
+        refs.append(remote.remote(env_id, shared[id(policy)], model, part))
+    try:
+        with tqdm(total=len(refs), desc="rollouts on Ray", unit="part", mininterval=1.0) as bar:
+            left = list(refs)
+            while left:
+                ready, left = ray.wait(left, num_returns=1)
+                bar.update(len(ready))
+        return [ray.get(r) for r in refs]
+    except Exception as exc:
+        raise unwrap(exc) from None
+    finally:
+        for r in refs:
+            ray.cancel(r, force=True)
+
+
+def _collect_part_task(env_id: str, policy, model_path, part: dict[str, Any]) -> list:
+    """A Ray task: one part, torch on the task's one CPU."""
+    import torch
+    torch.set_num_threads(1)
+    return run_collect_part(env_id, policy, model_path, part)
+
+
+def collect_round(rdir: Path, k: int, policies: dict[str, Path], model: Path, episodes: int,
+                  seed: int, noise: float, rest_share: float = 0.0,
+                  release_share: float = 0.0, ray=None) -> dict[str, int]:
+    """Round `k`'s collection: both policies' rollouts (`collect`) written to
+    `rdir/policy_<env id>.npz`; returns the frames per env id. `ray`: on Ray, the rollouts
+    of both envs at once (the same files' data as here)."""
+    from puba_env.agent import ProxyAgent
+    from puba_env.datagen.pipeline import episodes_to_arrays
+    from puba_env.dataset import write_npz_atomic
+    jobs = [dict(env_id=env_id, policy=_load_policy(policies[env_id], env_id),
+                 model_path=str(model), episodes=episodes, seed=seed + 100_000 * k + 10_000 * j,
+                 noise=noise, rest_share=rest_share, release_share=release_share)
+            for j, env_id in enumerate(ENVS)]
+    agent = ProxyAgent()
+    info = {}
+    for j, (env_id, eps) in enumerate(zip(ENVS, collect_many(jobs, ray))):
+        arrays = episodes_to_arrays(agent, eps, first_id=(1000 + 10 * k + j) * 1_000_000)
+        write_npz_atomic(rdir / f"policy_{env_id}.npz", **arrays)
+        info[env_id] = int(arrays["episode"].shape[0])
+    return info
 
 
 def _write_round_data(base: Path, round_dirs: list[Path], dest: Path) -> Path:
@@ -204,7 +320,8 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
                report_episodes: int = 200, seed: int = 0, dyn_epochs: int = 200,
                focus_share: float = 0.4, rest_share: float = 0.0, release_share: float = 0.0,
                joint_epochs: int = 4, joint_rollout: int = 10,
-               log: Callable[[str], None] = _log) -> list[dict[str, Any]]:
+               log: Callable[[str], None] = _log, ray: bool = False,
+               address: str | None = None) -> list[dict[str, Any]]:
     """Run (or resume) `rounds` rounds; returns the per-round reports.
 
     `policy_steps`: PPO steps added per round, for both policies or per env id; with 0 a
@@ -213,11 +330,36 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
     that are pushes let go (`collect`). A joint-space `model` (`*.joint.npz`) is fine-tuned
     each round for `joint_epochs` on `joint_rollout`-step rollouts (`puba-dynamics
     joint-train --init`) at `dyn_lr`, instead of the 2D model's training for `dyn_minutes`.
+    `ray=True` collects each round's rollouts as Ray tasks on the cluster at `address`
+    (`puba_env.ray_cluster.cluster`; None: a local one), the same data as without it.
     """
+    if address is not None and not ray:
+        raise ValueError("address is the Ray cluster of ray=True")
+    with contextlib.ExitStack() as stack:
+        joined: list = []
+
+        def ray_module():
+            """Ray, joined when a round first collects (a rerun of finished rounds, or one
+            refused at the start, never waits for a cluster)."""
+            if not joined:
+                from puba_env.ray_cluster import cluster
+                joined.append(stack.enter_context(cluster(address,
+                                                          what="puba-aggregate --ray")))
+            return joined[0]
+        if ray:
+            from puba_env.ray_cluster import require_ray
+            require_ray("puba-aggregate --ray")  # before any work
+        return _run_rounds(data, out, rounds, model, policies, episodes, noise, dyn_minutes,
+                           dyn_lr, policy_steps, report_episodes, seed, dyn_epochs,
+                           focus_share, rest_share, release_share, joint_epochs,
+                           joint_rollout, log, ray_module if ray else None)
+
+
+def _run_rounds(data, out, rounds, model, policies, episodes, noise, dyn_minutes, dyn_lr,
+                policy_steps, report_episodes, seed, dyn_epochs, focus_share, rest_share,
+                release_share, joint_epochs, joint_rollout, log, ray_module
+                ) -> list[dict[str, Any]]:
     from puba_agents.gap import format_report, gap_report
-    from puba_env.agent import ProxyAgent
-    from puba_env.datagen.pipeline import episodes_to_arrays
-    from puba_env.dataset import write_npz_atomic
     from puba_env.dynamics.config import is_joint_space_file
     from puba_env.dynamics.train import TrainConfig, kept_settings, train
     data, out = Path(data), Path(out)
@@ -230,7 +372,6 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
             _policy_zip(cur_pol[e])  # fine-tuning resumes from the run's SB3 zip
     out.mkdir(parents=True, exist_ok=True)
     check_start(out, Path(model), cur_pol, data)
-    agent = ProxyAgent()
     reports: list[dict[str, Any]] = []
     cur_model = Path(model)
 
@@ -265,17 +406,13 @@ def run_rounds(data: str | Path, out: str | Path, rounds: int, model: str | Path
         t0 = time.time()
         # 1. collect
         if _done(rdir / "collect.done.json") is None:
-            info = {}
-            for j, env_id in enumerate(ENVS):
-                pol = _load_policy(cur_pol[env_id], env_id)
-                eps = collect(env_id, pol, str(cur_model), episodes, seed=seed + 100_000 * k
-                              + 10_000 * j, noise=noise, rest_share=rest_share,
-                              release_share=release_share)
-                arrays = episodes_to_arrays(agent, eps, first_id=(1000 + 10 * k + j) * 1_000_000)
-                write_npz_atomic(rdir / f"policy_{env_id}.npz", **arrays)
-                info[env_id] = int(arrays["episode"].shape[0])
-            _mark(rdir / "collect.done.json", {"frames": info, "seconds": time.time() - t0})
-            log(f"round {k}: collected {info} frames in {time.time() - t0:.0f} s")
+            info = collect_round(rdir, k, cur_pol, cur_model, episodes, seed, noise,
+                                 rest_share, release_share,
+                                 ray_module() if ray_module is not None else None)
+            _mark(rdir / "collect.done.json", {"frames": info, "seconds": time.time() - t0,
+                                                "ray": ray_module is not None})
+            log(f"round {k}: collected {info} frames in {time.time() - t0:.0f} s"
+                + (" on Ray" if ray_module is not None else ""))
         # 2. data
         round_data = _write_round_data(data, round_dirs, rdir / "data")
         # 3. dynamics
@@ -371,6 +508,7 @@ def rounds_table(reports: list[dict[str, Any]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from puba_env.ray_cluster import RayMissingError
     ap = argparse.ArgumentParser(prog="puba-aggregate", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help="the base dataset (puba-data generate)")
@@ -411,7 +549,17 @@ def main(argv: list[str] | None = None) -> int:
                          "kind held and let go, 150 steps each (closed_loop.ReleasePush)")
     ap.add_argument("--report-episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ray", action="store_true",
+                    help="collect each round's MuJoCo rollouts as Ray tasks (the ray extra), "
+                         "both policies' at once; the same data as without it")
+    ap.add_argument("--address", default=None, metavar="auto|HOST:PORT",
+                    help="with --ray: the cluster to join (auto: the one `ray start` runs "
+                         "here; default: a local one on this machine's cores)")
     args = ap.parse_args(argv)
+    if args.address is not None and not args.ray:
+        print("puba-aggregate: error: --address names the Ray cluster of --ray; add --ray",
+              file=sys.stderr)
+        return 2
     for name in ("rounds", "episodes", "report_episodes", "joint_epochs", "joint_rollout"):
         if getattr(args, name) < {"rounds": 0, "joint_epochs": 1, "joint_rollout": 1}.get(name, 2):
             print(f"puba-aggregate: error: --{name.replace('_', '-')} is too small: "
@@ -444,8 +592,8 @@ def main(argv: list[str] | None = None) -> int:
                    focus_share=args.focus_share, rest_share=args.rest_share,
                    release_share=args.release_share, report_episodes=args.report_episodes,
                    seed=args.seed, joint_epochs=args.joint_epochs,
-                   joint_rollout=args.joint_rollout)
-    except (FileNotFoundError, ValueError) as exc:
+                   joint_rollout=args.joint_rollout, ray=args.ray, address=args.address)
+    except (FileNotFoundError, ValueError, ConnectionError, RayMissingError) as exc:
         print(f"puba-aggregate: error: {exc}", file=sys.stderr)
         return 2
     return 0
