@@ -41,8 +41,8 @@ import torch
 from puba_env.dynamics.integrity import (CheckpointError, verify_checksum,  # noqa: F401
                                         with_checksum)
 from puba_env.dynamics.model import DynamicsNet, ModelConfig, build_model
-from puba_env.dynamics.weights import (DEFAULT_CHECK, FORMAT, VERSION, check_fits,  # noqa: F401
-                                      check_payload, default_dof_names)
+from puba_env.dynamics.payload import (DEFAULT_CHECK, FORMAT, VERSION, check_fits,  # noqa: F401
+                                       check_payload, default_dof_names)
 from puba_env.skeleton import KEYPOINT_NAMES
 
 
