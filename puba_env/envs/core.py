@@ -18,7 +18,7 @@ import numpy as np
 from puba_env.agent import ProxyAgent
 from puba_env.envs import kernels
 from puba_env.envs import validation as check
-from puba_env.envs.backends import make_backend
+from puba_env.envs.backend_factory import make_backend
 from puba_env.envs.tasks import back_and_forth, check_points, make_task
 from puba_env.pool import WRISTS, load_pool
 from puba_env.skeleton import HEAD, NECK, NUM_KEYPOINTS
