@@ -51,7 +51,7 @@ class Episodes:
 
 
 def _core(env_id: str, n: int, dynamics: str, model_path, pushes, env_kwargs):
-    from puba_agents.gap import ENV_TASKS as tasks
+    from puba_env import ENV_TASKS as tasks
     from puba_env.envs.core import PubaCore, make_config
     if env_id not in tasks:
         raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(tasks)}")
@@ -143,7 +143,7 @@ def load_policy(spec: str, env_id: str, trust: bool = False):
     if not trust:
         from puba_agents.policy import pickle_refusal
         raise pickle_refusal(p, "a Stable-Baselines3 model zip")
-    from puba_agents.train import vecnormalize_for
+    from puba_agents.run_files import vecnormalize_for
     try:
         vn = vecnormalize_for(p)
     except FileNotFoundError:

@@ -51,7 +51,7 @@ def export_policy(policy: NormalizedPolicy, env_id: str, dest: str | Path,
 
 def sb3_files(src: str | Path, vecnormalize: str | Path | None = None) -> tuple[Path, Path | None]:
     """(model zip, VecNormalize pickle or None) of a run folder or a model zip."""
-    from puba_agents.train import vecnormalize_for
+    from puba_agents.run_files import vecnormalize_for
     src = Path(src)
     if src.is_dir():
         src = src / "model.zip" if (src / "model.zip").exists() else src / "best_model.zip"

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import re
 import sys
 import time
 from dataclasses import dataclass
@@ -31,6 +30,7 @@ from typing import Any, Sequence
 import yaml
 
 from puba_agents.config import TrainSpec, load_config, parse_env_kwargs
+from puba_agents.run_files import vecnormalize_for  # noqa: F401  (also imported from here)
 from puba_env.envs import validation as check
 
 MONITOR_KEYS = ("task_error_px", "is_success")
@@ -75,21 +75,6 @@ def dynamics_model_file(env_kwargs: dict[str, Any]) -> Path | list[Path] | None:
         return Path(paths)
     from puba_env.dynamics.inference import default_weights_path
     return default_weights_path()
-
-
-def vecnormalize_for(checkpoint: Path) -> Path:
-    """The VecNormalize file saved next to a model zip by this trainer or CheckpointCallback."""
-    m = re.fullmatch(r"(.*)_(\d+)_steps\.zip", checkpoint.name)
-    candidates = []
-    if m:
-        candidates.append(checkpoint.with_name(f"{m.group(1)}_vecnormalize_{m.group(2)}_steps.pkl"))
-    candidates.append(checkpoint.with_name("vecnormalize.pkl"))
-    candidates.append(checkpoint.with_suffix("").with_name(checkpoint.stem + "_vecnormalize.pkl"))
-    for c in candidates:
-        if c.exists():
-            return c
-    raise FileNotFoundError(f"no VecNormalize statistics next to {checkpoint} (looked for "
-                            f"{', '.join(c.name for c in candidates)})")
 
 
 def train(env_id: str, config: str | Path | None = None, timesteps: int | None = None,
