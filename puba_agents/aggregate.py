@@ -47,12 +47,9 @@ from typing import Any, Callable
 import numpy as np
 
 from puba_agents.gap import ENV_TASKS
+from puba_agents.recording import COLLECT_PUSH
 
 ENVS = tuple(ENV_TASKS)
-#: Pushes while collecting: the waist (as the paper's perturbation) and the neck (head pushes).
-COLLECT_PUSH = {"prob": 0.5, "magnitude": [50.0, 300.0], "duration": [3, 15], "start": [2, 40],
-                "joints": ["waist_lateral", "waist_twist", "waist_flex", "neck_flex",
-                           "neck_lateral", "neck_yaw"]}
 
 
 def _log(msg: str) -> None:
