@@ -16,8 +16,8 @@ the trunk and neck keep their posture, as a person lets the arms drop; `--passiv
 zero torque on every joint (a ragdoll: the trunk slumps onto its passive springs and the head
 drops). Either way the released torques fade out over 0.2 s. The photo's own skeleton
 follows the motion bone by bone and the photo is warped with it. Keypoint files: COCO-17 (a
-list of 17 [x, y, score], or COCO's flat "keypoints"), OpenPose BODY_25 or puba-13; see the
-README. The video is clean unless `--overlay` asks for targets, trajectory, skeleton, push or
+list of 17 [x, y, score], or COCO's flat "keypoints"), OpenPose BODY_25 or puba-13; see
+docs/animate.md. The video is clean unless `--overlay` asks for targets, trajectory, skeleton, push or
 label drawings.
 """
 

@@ -10,8 +10,8 @@ Following the paper's "Dynamic Model" section, with s_0 = (x_0, dx_0):
 With `pose_input`, h_0 also reads the proxy body's joint angles and velocities
 (q_0, qd_0): a 2D start state fits many 3D poses (an arm raised towards the camera and one
 hanging foreshortened look alike) that fall in different ways, and the envs know the 3D
-start of every episode drawn from the start pool. (The shipped model is a 2D one: see the
-README for what these models gained and where they lost.)
+start of every episode drawn from the start pool. (The shipped model is a 2D one: see
+CHANGELOG.md for what these models gained and where they lost.)
 
     h_0   = tanh(W_h [x_0, dx_0, q_0, qd_0] + b_h)
 
