@@ -258,26 +258,35 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="Puba-Reach-v0", help="Puba-Reach-v0 or Puba-Track-v0")
     p.add_argument("--config", default=None, help="RL-Zoo3 style YAML (default: shipped ppo.yml)")
-    p.add_argument("--timesteps", type=float, default=None, help="total env steps")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--timesteps", type=float, default=None,
+                   help="total env steps (default: the config's); PPO rounds it up to whole "
+                   "updates of n_envs x n_steps (4096 with the shipped config)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the envs, the policy and "
+                   "the evaluations (default 0)")
     p.add_argument("--out", default=None, help="run folder (default runs/ppo_<env>_<seed>)")
     p.add_argument("--resume", default=None, help="model zip to continue from (its "
                    "VecNormalize pickle is found next to it); both are unpickled, so this "
                    "needs --trust-pickle")
     p.add_argument("--trust-pickle", action="store_true",
                    help="allow unpickling the --resume checkpoint (only for files you trust)")
-    p.add_argument("--dynamics", choices=("learned", "mujoco"), default=None)
+    p.add_argument("--dynamics", choices=("learned", "mujoco"), default=None,
+                   help="the training envs' dynamics (default learned: the shipped model)")
     p.add_argument("--model-path", nargs="+", default=None, metavar="FILE",
                    help="dynamics checkpoint (learned); several: an ensemble, each episode on "
                         "one of them")
-    p.add_argument("--n-envs", type=int, default=None)
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--n-envs", type=int, default=None,
+                   help="envs stepped together (default: the config's, 64)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads of the PPO update (default 1); the envs' BLAS and "
+                   "MuJoCo threads are their num_threads (--env-kwarg num_threads=N)")
     p.add_argument("--eval-freq", type=int, default=100_000, help="env steps between evals")
-    p.add_argument("--eval-episodes", type=int, default=200)
+    p.add_argument("--eval-episodes", type=int, default=200,
+                   help="test episodes per evaluation (default 200)")
     p.add_argument("--eval-dynamics", choices=("learned", "mujoco"), default=None,
                    help="backend of the evaluations that pick best/ (default: the training "
                    "envs'); mujoco keeps the checkpoint that did best on the body")
-    p.add_argument("--checkpoint-freq", type=int, default=500_000)
+    p.add_argument("--checkpoint-freq", type=int, default=500_000,
+                   help="env steps between checkpoints in OUT/checkpoints (default 500000)")
     p.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE",
                    help="override an env constructor argument, e.g. w_task=0.03")
     p.add_argument("--export", default=None, metavar="DIR",
@@ -289,8 +298,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--freeze-obs-stats", action="store_true",
                    help="keep the --resume checkpoint's observation statistics fixed (for "
                    "fine-tuning: the policy's layers were fitted to them)")
-    p.add_argument("--no-progress", action="store_true")
-    p.add_argument("-v", "--verbose", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("-v", "--verbose", type=int, default=0, metavar="LEVEL",
+                   help="SB3's verbosity: 0 quiet (default), 1 training logs, 2 debug")
     return p
 
 
