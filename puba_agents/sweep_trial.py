@@ -171,6 +171,9 @@ def run_trial(config: dict[str, Any]) -> None:
             shutil.copytree(d, run_dir)
         progress = json.loads((run_dir / PROGRESS_FILE).read_text())
         done, seconds = int(progress["timesteps"]), float(progress["train_seconds"])
+        resumed = progress.get("resumed_at", []) + [done]
+    else:
+        resumed = []
     run_dir.mkdir(parents=True, exist_ok=True)
     ends = segment_ends(int(trial["timesteps"]), int(trial["report_every"]), _unit(trial))
     reported = False
@@ -187,8 +190,10 @@ def run_trial(config: dict[str, Any]) -> None:
             metrics.update(score(trial, run_dir))
             metrics["done"] = 1
         done = end
+        # `resumed_at`: the steps this trial was restored at (an interrupted sweep resumed).
         (run_dir / PROGRESS_FILE).write_text(json.dumps({"timesteps": end,
-                                                         "train_seconds": seconds}))
+                                                         "train_seconds": seconds,
+                                                         "resumed_at": resumed}))
         _report(tune, run_dir, metrics, whole=last)
         reported = True
     if not reported:

@@ -752,7 +752,8 @@ def _ray_shards(ray, out: Path, todo: list[tuple[int, str, object]], config: Gen
 
     At most two tasks per cluster CPU are in flight, so that finished shards (about 0.5 kB a
     frame) wait in the object store only briefly. A failed task stops the run with its own
-    error after the shards that finished are written; the rest are cancelled.
+    error once the shards already running are finished and written (as a local run keeps
+    the shards before a failure); on an interruption the running ones are cancelled.
     """
     from puba_env.ray_cluster import cluster_cpus, unwrap
     task = ray.remote(num_cpus=1, max_retries=0)(make_shard)
@@ -760,9 +761,10 @@ def _ray_shards(ray, out: Path, todo: list[tuple[int, str, object]], config: Gen
     window = 2 * cluster_cpus(ray)
     pending: dict = {}
     queue = list(todo)
+    failure: BaseException | None = None
     try:
-        while queue or pending:
-            while queue and len(pending) < window:
+        while pending or (queue and failure is None):
+            while queue and failure is None and len(pending) < window:
                 k, kind, arg = queue.pop(0)
                 pending[task.remote(k, kind, arg, config_ref, sigma_ref, load_mocap)] = k
             ready, _ = ray.wait(list(pending), num_returns=1)
@@ -771,12 +773,15 @@ def _ray_shards(ray, out: Path, todo: list[tuple[int, str, object]], config: Gen
                 try:
                     result = ray.get(ref)
                 except Exception as exc:
-                    raise unwrap(exc) from None
+                    failure = failure or unwrap(exc)
+                    continue
                 write_shard(out, k, result)
                 bar.update(1)
     finally:
         for ref in pending:
             ray.cancel(ref, force=True)
+    if failure is not None:
+        raise failure
 
 
 def _load_mocap_file(spec: str, joint_map: dict[str, str] | None = None) -> list:
