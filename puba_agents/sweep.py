@@ -27,6 +27,7 @@ each unfinished trial from its last report (Tune's restore), and ASHA early stop
     n_envs: 64
     curve_episodes: 50               # test episodes per curve point (training dynamics)
     score_episodes: 200              # test episodes of the final scores, per backend
+    score_seed: 0                    # the first of those episodes' seeds
     model_path: null                 # the learned dynamics (default: the shipped model)
     env_kwargs: {}                   # env constructor arguments of every trial
     resources: {cpus_per_trial: 1, torch_threads: 1, env_threads: 1}
@@ -226,9 +227,10 @@ def _trial_dirname(trial) -> str:
 
 
 def run_sweep(config: SweepConfig, out: str | Path, address: str | None = None,
-              resume: bool = False, log=print) -> dict[str, Path]:
+              resume: bool = False, log=print, verbose: int = 1) -> dict[str, Path]:
     """Run (or, with `resume`, continue) the sweep in `out/<name>`; returns the paths of its
-    tables and curves. Raises `SweepInterrupted` when trials are left unfinished."""
+    tables and curves. Raises `SweepInterrupted` when trials are left unfinished.
+    `verbose`: Tune's (0 silent, 1 a status table now and then, 2 every result)."""
     from puba_env.ray_cluster import cluster
     exp = Path(out).resolve() / config.name
     saved = exp / SWEEP_FILE
@@ -280,7 +282,7 @@ def run_sweep(config: SweepConfig, out: str | Path, address: str | None = None,
                 run_config=tune.RunConfig(
                     name=config.name, storage_path=str(exp.parent),
                     checkpoint_config=tune.CheckpointConfig(num_to_keep=1),
-                    failure_config=tune.FailureConfig(max_failures=0), verbose=1))
+                    failure_config=tune.FailureConfig(max_failures=0), verbose=verbose))
         log(f"puba-sweep: {len(config.trials())} trials on a cluster of "
             f"{ray_module.cluster_resources().get('CPU', 0):g} CPUs, "
             f"{config.resources.cpus_per_trial:g} per trial -> {exp}")
