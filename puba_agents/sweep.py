@@ -312,9 +312,10 @@ def _record(result, stopped: set[str]):
     import numpy as np
 
     from puba_agents.sweep_report import SCORES, TrialRecord
+    from puba_agents.sweep_trial import FINAL
     m = result.metrics or {}
     trial = (result.config or {}).get("trial", {})
-    if m.get("done"):
+    if m.get(FINAL):
         status = "done"
     elif result.error is not None:
         status = "error"

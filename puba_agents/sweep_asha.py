@@ -17,6 +17,8 @@ from pathlib import Path
 
 from ray.tune.schedulers import ASHAScheduler, TrialScheduler
 
+from puba_agents.sweep_trial import FINAL
+
 STOPPED_FILE = "stopped_early.json"
 
 
@@ -37,7 +39,7 @@ class RecordingASHA(ASHAScheduler):
         decision = super().on_trial_result(tune_controller, trial, result)
         # At the last report (which holds the scores) ASHA says STOP too, as the trial has
         # reached max_t: that one ended by itself.
-        if decision == TrialScheduler.STOP and not result.get("done"):
+        if decision == TrialScheduler.STOP and not result.get(FINAL):
             path = Path(self.record_path)
             names = read_stopped(path.parent) | {trial.config["trial"]["name"]}
             tmp = path.with_name(path.name + ".tmp")

@@ -28,6 +28,9 @@ import yaml
 from puba_agents.offpolicy import REPLAY_FILE
 
 PROGRESS_FILE = "progress.json"
+#: The key of a trial's last report, the one with its scores (Tune's own "done" is set on
+#: the last result of every ended trial, a stopped one's too).
+FINAL = "scored"
 TRIAL_CONFIG = "trial_config.yml"
 #: What a segment's checkpoint holds: what the next segment resumes from and the curve so far.
 ESSENTIALS = ("model.zip", "vecnormalize.pkl", REPLAY_FILE, "eval", TRIAL_CONFIG,
@@ -188,7 +191,7 @@ def run_trial(config: dict[str, Any]) -> None:
         last = end == ends[-1]
         if last:
             metrics.update(score(trial, run_dir))
-            metrics["done"] = 1
+            metrics[FINAL] = 1
         done = end
         # `resumed_at`: the steps this trial was restored at (an interrupted sweep resumed).
         (run_dir / PROGRESS_FILE).write_text(json.dumps({"timesteps": end,
@@ -202,7 +205,7 @@ def run_trial(config: dict[str, Any]) -> None:
         since = ends[-2] if len(ends) > 1 else 0
         _report(tune, run_dir, {"timesteps": done, **curve_point(run_dir, since),
                                 "train_minutes": seconds / 60.0, **score(trial, run_dir),
-                                "done": 1}, whole=True)
+                                FINAL: 1}, whole=True)
 
 
 def _report(tune, run_dir: Path, metrics: dict[str, Any], whole: bool) -> None:
