@@ -17,6 +17,7 @@ nav:
   - Dynamics models: dynamics.md
   - Training data: data.md
   - Agents: agents.md
+  - Scaling out on Ray: ray.md
   - Animate a photo: animate.md
   - Studio: studio.md
   - Benchmarks: benchmarks.md

@@ -37,6 +37,9 @@ MARKER = re.compile(r"^\s*<!--\s*docs-test:\s*(.*?)\s*-->\s*$")
 FENCE = re.compile(r"^(\s*)```(\S*)\s*$")
 #: Programs whose commands are not parsed: installers, version control, file shuffling.
 TRIVIAL = {"cd", "cp", "mkdir", "ls", "git", "apt-get", "mkdocs", "rm", "export"}
+#: Third-party programs with their own command lines (Ray's `ray start`, `ray job submit`),
+#: run by CI's Ray block rather than parsed here.
+THIRD_PARTY_PROGRAMS = {"ray"}
 #: Third-party modules run with `python -m`, checked by CI rather than here.
 THIRD_PARTY_MODULES = {"pytest", "rl_zoo3.train"}
 
@@ -193,7 +196,7 @@ def _parse_script(path: Path, argv: list[str], monkeypatch) -> None:
 def check_command(words: list[str], monkeypatch) -> None:
     program, argv = words[0], words[1:]
     scripts = console_scripts()
-    if program in TRIVIAL:
+    if program in TRIVIAL or program in THIRD_PARTY_PROGRAMS:
         return
     if program == "pip":
         named = re.findall(r"\.\[([^\]]+)\]", " ".join(argv))
