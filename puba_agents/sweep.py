@@ -145,6 +145,8 @@ class SweepConfig:
                     or float(self.asha.get("reduction_factor", 3)) <= 1:
                 raise ValueError(f"asha: grace_period must be >= 1 step and reduction_factor "
                                  f"> 1, got {self.asha}")
+        if not isinstance(self.env_kwargs, dict):
+            raise ValueError(f"env_kwargs must be a mapping, got {self.env_kwargs!r}")
         if self.max_concurrent_trials is not None and int(self.max_concurrent_trials) < 1:
             raise ValueError("max_concurrent_trials must be >= 1")
 
@@ -243,8 +245,13 @@ def run_sweep(config: SweepConfig, out: str | Path, address: str | None = None,
             raise ValueError(f"{exp} holds a sweep of other settings ({saved}); resume it "
                              f"with the config it was started with, or give another --out")
     elif saved.exists():
-        raise ValueError(f"{exp} holds a sweep already: add --resume to continue it, or give "
-                         f"another --out or name")
+        from puba_env.ray_cluster import require_ray
+        require_ray("puba-sweep")
+        from ray import tune
+        # A start interrupted before Tune saved anything left only the config: begin again.
+        if tune.Tuner.can_restore(str(exp)):
+            raise ValueError(f"{exp} holds a sweep already: add --resume to continue it, or "
+                             f"give another --out or name")
     import os
     # Each trial checkpoints at every report, which is the point; Tune warns of it otherwise.
     os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
@@ -255,8 +262,8 @@ def run_sweep(config: SweepConfig, out: str | Path, address: str | None = None,
         trainable = tune.with_resources(run_trial, {"cpu": config.resources.cpus_per_trial})
         if resume:
             if not tune.Tuner.can_restore(str(exp)):
-                raise ValueError(f"{exp}: Tune's experiment state is missing; the sweep "
-                                 f"cannot be resumed (start it again in another --out)")
+                raise ValueError(f"{exp}: the sweep stopped before Tune saved its state, so "
+                                 f"there is nothing to resume: run it again without --resume")
             tuner = tune.Tuner.restore(str(exp), trainable=trainable, resume_unfinished=True,
                                        resume_errored=True)
         else:
