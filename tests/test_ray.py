@@ -180,3 +180,16 @@ def test_rllib_ppo_trains_on_both_envs_and_restores(ray_local, tmp_path):
         assert again.iteration == 2
         assert again.train()["training_iteration"] == 3
         again.stop()
+
+
+def test_nothing_imports_ray_unless_asked():
+    """With the extra installed, importing PUBA (its Ray-aware modules too) loads no Ray."""
+    code = ("import sys\n"
+            "import puba_env, puba_agents, puba_render\n"
+            "import puba_agents.sweep, puba_agents.sweep_trial, puba_agents.aggregate\n"
+            "import puba_env.datagen.cli, puba_env.datagen.pipeline, puba_env.ray_cluster\n"
+            "assert 'ray' not in sys.modules, sorted(m for m in sys.modules if 'ray' in m)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    import importlib.util
+    assert importlib.util.find_spec("ray") is not None  # the check means something
