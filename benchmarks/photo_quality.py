@@ -35,8 +35,8 @@ from puba_render.demo_person import demo_person
 from puba_render.fit import fit_body
 from puba_render.photo import Bone, PhotoAnimator
 from puba_render.pose_io import parse_pose
-from puba_render.quality import (MARKER, background_change, box_around, far_from_bones, laplacian_variance,
-                                 marker, psnr, reach_up_and_out, share_off)
+from puba_render.quality import (MARKER, background_change, box_around, far_from_bones, ghost_and_solid,
+                                 laplacian_variance, marker, psnr, reach_up_and_out, share_off)
 from puba_render.segment import PART_LABEL, BodyGeometry
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
@@ -63,14 +63,10 @@ def ghost(size: int, steps: int) -> dict[str, float]:
     area = marker(photo).sum()
     left, solid = [], []
     for pose in seq[1:]:
-        frame = anim.render(pose)
         truth, _ = demo_person(size, pose * 256.0 / size, arm_colour=MARKER)
-        place = marker(truth)
-        grown = cv2.dilate(place.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-        inner = cv2.erode(place.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-        got = marker(frame)
-        left.append((got & ~grown).sum() / area)
-        solid.append(got[inner].mean())
+        gone, kept = ghost_and_solid(anim.render(pose), truth, area)
+        left.append(gone)
+        solid.append(kept)
     return {"ghost_left_pct": 100 * max(left), "arms_solid_pct": 100 * min(solid)}
 
 

@@ -78,6 +78,17 @@ def marker(img: np.ndarray, colour: tuple[int, int, int] = MARKER, tol: int = 60
     return np.all(np.abs(img.astype(np.int16) - np.array(colour, np.int16)) <= tol, axis=2)
 
 
+def ghost_and_solid(frame: np.ndarray, truth: np.ndarray, area: int) -> tuple[float, float]:
+    """For a frame of a person with marker-coloured arms and the ground truth at its pose:
+    the marker left outside the arms' new place (over ``area``, the arms' area in the photo)
+    and the share of the new place's inside that is marker."""
+    place = marker(truth)
+    grown = cv2.dilate(place.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    inner = cv2.erode(place.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    got = marker(frame)
+    return float((got & ~grown).sum() / area), float(got[inner].mean())
+
+
 def psnr(a: np.ndarray, b: np.ndarray, box: tuple[int, int, int, int]) -> float:
     """PSNR (dB) of two images in ``box`` (x0, y0, x1, y1)."""
     x0, y0, x1, y1 = box

@@ -182,13 +182,17 @@ def _parse_script(path: Path, argv: list[str], monkeypatch) -> None:
     monkeypatch.syspath_prepend(str(path.parent))
     # A tool the script drives but this environment lacks (CI installs it in a venv of its
     # own) is stubbed: only the script's parser runs here.
+    stubbed: set[str] = set()
     for node in ast.walk(ast.parse(source)):
         names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
             [node.module] if isinstance(node, ast.ImportFrom) and node.module else []
         for name in names:
-            top = name.split(".")[0]
-            if importlib.util.find_spec(top) is None:
-                monkeypatch.setitem(sys.modules, top, unittest.mock.MagicMock())
+            parts = name.split(".")
+            if parts[0] in stubbed or (parts[0] not in sys.modules and importlib.util.find_spec(parts[0]) is None):
+                stubbed.add(parts[0])
+                # Every level of a dotted name (`from ray.tune.registry import ...`).
+                for i in range(1, len(parts) + 1):
+                    monkeypatch.setitem(sys.modules, ".".join(parts[:i]), unittest.mock.MagicMock())
     _parse_through_main(lambda: runpy.run_path(str(path), run_name="__main__"),
                         [str(path), *argv], monkeypatch, sys_argv=True)
 

@@ -17,8 +17,8 @@ from puba_render.fit import fit_body
 from puba_render.mesh import stretch_ratios
 from puba_render.photo import PhotoAnimator
 from puba_render.pose_io import parse_pose
-from puba_render.quality import (MARKER, background_change, box_around, far_from_bones, marker, psnr,
-                                 reach_up_and_out, rotate)
+from puba_render.quality import (MARKER, background_change, box_around, far_from_bones, ghost_and_solid, marker,
+                                 psnr, reach_up_and_out, rotate)
 
 DATA = Path(__file__).parent / "data"
 SIZE = 256
@@ -34,14 +34,10 @@ def test_arms_leave_no_ghost_and_stay_solid(marker_person):
     photo, kp, anim = marker_person
     area = marker(photo).sum()
     for pose in reach_up_and_out(kp, 40)[1::3]:
-        frame = anim.render(pose)
         truth, _ = demo_person(SIZE, pose * 256.0 / SIZE, arm_colour=MARKER)
-        place = marker(truth)
-        grown = cv2.dilate(place.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-        inner = cv2.erode(place.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-        got = marker(frame)
-        assert (got & ~grown).sum() <= 0.01 * area
-        assert got[inner].mean() >= 0.6
+        left, solid = ghost_and_solid(anim.render(pose), truth, area)
+        assert left <= 0.01
+        assert solid >= 0.6
 
 
 def test_rest_pose_is_the_photo_and_only_moved_layers_change(marker_person):
@@ -94,12 +90,10 @@ def test_real_photo_background_stays_still_during_a_reach():
 
 
 def _arm_over_torso():
-    img = np.full((SIZE, SIZE, 3), 128, np.uint8)
     photo, kp = demo_person(SIZE)
     new = kp.copy()
     # The right forearm swung across the chest.
     new[K["r_wrist"]] = rotate(kp[K["r_wrist"]], kp[K["r_elbow"]], -1.5)
-    del img
     return photo, kp, new
 
 

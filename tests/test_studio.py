@@ -147,11 +147,16 @@ def arrow_drawn(page) -> bool:
         " return false; })()")
 
 
-def drag(page, start, end, steps: int = 6, hold: float = 0.0):
+def press(page, start, end, steps: int = 6):
+    """Grab the page at ``start`` and drag to ``end`` (page px), holding the button down."""
     box = page.locator("#overlay").bounding_box()
     page.mouse.move(box["x"] + start[0], box["y"] + start[1])
     page.mouse.down()
     page.mouse.move(box["x"] + end[0], box["y"] + end[1], steps=steps)
+
+
+def drag(page, start, end, steps: int = 6, hold: float = 0.0):
+    press(page, start, end, steps)
     if hold:
         time.sleep(hold)
     page.mouse.up()
@@ -202,10 +207,7 @@ def test_a_push_displaces_the_thorax_and_ends_on_release(studio, browser):
     page = open_page(browser, studio[0])
     time.sleep(0.3)
     rest = kp(page, "thorax")
-    box = page.locator("#overlay").bounding_box()
-    page.mouse.move(box["x"] + rest[0], box["y"] + rest[1])
-    page.mouse.down()
-    page.mouse.move(box["x"] + rest[0] + PUSH_PX, box["y"] + rest[1], steps=4)
+    press(page, rest, rest + np.array([PUSH_PX, 0.0]), steps=4)
     peak = 0.0
     arrow_seen = False
     t0 = time.monotonic()
@@ -474,10 +476,7 @@ def test_an_80_px_thorax_drag_moves_it_40_to_120_px_and_it_comes_back(studio, br
     page = open_page(browser, studio[0])
     time.sleep(0.3)
     rest = kp(page, "thorax")
-    box = page.locator("#overlay").bounding_box()
-    page.mouse.move(box["x"] + rest[0], box["y"] + rest[1])
-    page.mouse.down()
-    page.mouse.move(box["x"] + rest[0] + 80, box["y"] + rest[1], steps=4)
+    press(page, rest, rest + np.array([80.0, 0.0]), steps=4)
     peak, t0 = 0.0, time.monotonic()
     while time.monotonic() - t0 < 1.0:
         peak = max(peak, float(np.linalg.norm(kp(page, "thorax") - rest)))
@@ -523,10 +522,7 @@ def test_a_head_push_keeps_the_head_on_its_neck(studio, browser):
     time.sleep(0.3)
     nose, thorax = kp(page, "nose"), kp(page, "thorax")
     neck0 = float(np.linalg.norm(nose - thorax))
-    box = page.locator("#overlay").bounding_box()
-    page.mouse.move(box["x"] + nose[0], box["y"] + nose[1])
-    page.mouse.down()
-    page.mouse.move(box["x"] + nose[0] + 120, box["y"] + nose[1], steps=4)
+    press(page, nose, nose + np.array([120.0, 0.0]), steps=4)
     t0, ratios = time.monotonic(), []
     while time.monotonic() - t0 < 1.0:
         n, t = kp(page, "nose"), kp(page, "thorax")
