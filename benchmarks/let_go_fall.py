@@ -74,19 +74,11 @@ def main() -> None:
 
 
 def let_go_modes(model_path: str | None, seconds: int = 5) -> None:
-    import json
-    from pathlib import Path
-
+    from photos import photos
     from puba_render import probes
     from puba_render.animator import Segment
-    from puba_render.demo_person import demo_person
     from puba_render.fit import fit_body
-    from puba_render.pose_io import parse_pose
-    data = Path(__file__).resolve().parents[1] / "tests" / "data"
-    fits = {"demo": fit_body(demo_person(512)[1])}
-    for name in ("astronaut", "camera"):
-        kp, conf = parse_pose(json.loads((data / f"{name}_coco17.json").read_text()))
-        fits[name] = fit_body(kp, conf)
+    fits = {name: fit_body(kp, conf) for name, (_, kp, conf) in photos().items()}
     print("\n| let go | mode | dynamics | head | thorax | wrists | first step | at rest from |"
           "\n|---|---|---|---|---|---|---|---|")
     for name, fit in fits.items():

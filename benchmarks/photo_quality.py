@@ -23,36 +23,30 @@ right arm up and out, the left arm out, elbows bending) on the project's own pho
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from photos import photos
 from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_render.demo_person import demo_person
 from puba_render.fit import fit_body
 from puba_render.photo import Bone, PhotoAnimator
-from puba_render.pose_io import parse_pose
 from puba_render.quality import (MARKER, background_change, box_around, far_from_bones, ghost_and_solid,
                                  laplacian_variance, marker, psnr, reach_up_and_out, share_off)
 from puba_render.segment import PART_LABEL, BodyGeometry
 
-DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
 
 
 def real_photos() -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Photos of people in scenes that ship with scikit-image, with keypoints placed by hand
-    (tests/data) and the fitted body's filled-in joints."""
-    from skimage import data
-
+    """The real photos of `photos.photos`, with the fitted body's filled-in joints."""
     out = {}
-    for name, img in (("astronaut", data.astronaut()),
-                      ("camera", cv2.cvtColor(data.camera(), cv2.COLOR_GRAY2RGB))):
-        kp, conf = parse_pose(json.loads((DATA / f"{name}_coco17.json").read_text()))
-        fit = fit_body(kp, conf)
-        out[name] = (img, fit.photo_keypoints, fit.given)
+    for name, (img, kp, conf) in photos().items():
+        if name != "demo":
+            fit = fit_body(kp, conf)
+            out[name] = (img, fit.photo_keypoints, fit.given)
     return out
 
 

@@ -14,31 +14,24 @@ much closer to the asked target the photo's wrist came (shoulder widths).
 
 from __future__ import annotations
 
-import json
 import time
-from pathlib import Path
 
 import numpy as np
 
 from puba_agents.shipped import pretrained
 from puba_env import ENV_IDS
 from puba_env.skeleton import KEYPOINT_INDEX as K
+from photos import photos
 from puba_render import probes
-from puba_render.demo_person import demo_person
 from puba_render.fit import fit_body
-from puba_render.pose_io import parse_pose
 
-DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
 WRISTS = [K["r_wrist"], K["l_wrist"]]
 
 
 def main() -> None:
     t0 = time.perf_counter()
     policy = pretrained(ENV_IDS["reach"])
-    fits = {"demo": fit_body(demo_person(512)[1])}
-    for name in ("astronaut", "camera"):
-        kp, conf = parse_pose(json.loads((DATA / f"{name}_coco17.json").read_text()))
-        fits[name] = fit_body(kp, conf)
+    fits = {name: fit_body(kp, conf) for name, (_, kp, conf) in photos().items()}
     print("| photo | targets | dynamics | arm off the target (deg) | proxy wrist to its reachable "
           "point | closer to the target by |\n|---|---|---|---|---|---|")
     for name, fit in fits.items():

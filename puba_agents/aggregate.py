@@ -48,6 +48,7 @@ import numpy as np
 
 from puba_agents.gap import ENV_TASKS
 from puba_agents.recording import COLLECT_PUSH
+from puba_env.ray_cluster import add_ray_arguments
 
 ENVS = tuple(ENV_TASKS)
 
@@ -546,12 +547,8 @@ def main(argv: list[str] | None = None) -> int:
                          "kind held and let go, 150 steps each (closed_loop.ReleasePush)")
     ap.add_argument("--report-episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--ray", action="store_true",
-                    help="collect each round's MuJoCo rollouts as Ray tasks (the ray extra), "
-                         "both policies' at once; the same data as without it")
-    ap.add_argument("--address", default=None, metavar="auto|HOST:PORT",
-                    help="with --ray: the cluster to join (auto: the one `ray start` runs "
-                         "here; default: a local one on this machine's cores)")
+    add_ray_arguments(ap, "collect each round's MuJoCo rollouts as Ray tasks (the ray extra), "
+                          "both policies' at once; the same data as without it")
     args = ap.parse_args(argv)
     if args.address is not None and not args.ray:
         print("puba-aggregate: error: --address names the Ray cluster of --ray; add --ray",

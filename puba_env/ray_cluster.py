@@ -17,6 +17,15 @@ from typing import Any, Iterator
 INSTALL_HINT = 'pip install -e ".[ray]"   (from a PyPI install: pip install "puba[ray]")'
 
 
+def add_ray_arguments(parser: Any, ray_help: str) -> None:
+    """``--ray`` (with ``ray_help``) and ``--address`` on an argparse parser or group, for
+    every command that can run on a cluster."""
+    parser.add_argument("--ray", action="store_true", help=ray_help)
+    parser.add_argument("--address", default=None, metavar="auto|HOST:PORT",
+                        help="with --ray: the cluster to join (auto: the one `ray start` runs "
+                             "here; default: a local one on this machine's cores)")
+
+
 class RayMissingError(RuntimeError):
     """Ray was asked for but is not installed."""
 

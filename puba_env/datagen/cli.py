@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from puba_env.dataset import SOURCES, SPLITS, DatasetError, load_dataset
+from puba_env.ray_cluster import add_ray_arguments
 
 
 def _generate(args: argparse.Namespace) -> int:
@@ -252,12 +253,8 @@ def main(argv: list[str] | None = None) -> int:
                         "pushes; paper: the paper's mocap/noise/reach/passive mix; rest: "
                         "starts at rest under zero, holding and near-holding torques (to "
                         "add to a coverage dataset)")
-    g.add_argument("--ray", action="store_true",
-                   help="make the shards as Ray tasks (the ray extra), one CPU each; the same "
-                        "files as without it")
-    g.add_argument("--address", default=None, metavar="auto|HOST:PORT",
-                   help="with --ray: the cluster to join (auto: the one `ray start` runs "
-                        "here; default: a local one on this machine's cores)")
+    add_ray_arguments(g, "make the shards as Ray tasks (the ray extra), one CPU each; the same "
+                         "files as without it")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
     i = sub.add_parser("inspect", help="counts per source and split, coverage of the joint "

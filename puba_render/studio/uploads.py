@@ -40,19 +40,26 @@ def image_kind(data: bytes) -> str | None:
     return None
 
 
-def decode_photo(data: bytes, name: str = "photo") -> np.ndarray:
-    """An RGB uint8 image from uploaded bytes; `UploadError` for anything that is not one."""
+def _check_image_upload(data: bytes, name: str, expected: str) -> str:
+    """The image kind of an upload, after the checks every uploaded image gets; `UploadError`
+    naming ``name`` (and what was ``expected``) otherwise."""
     if not data:
         raise UploadError(f"{name}: the file is empty")
     if len(data) > MAX_UPLOAD_BYTES:
         raise UploadError(f"{name}: larger than {MAX_UPLOAD_BYTES // (1024 * 1024)} MB")
     kind = image_kind(data)
     if kind is None:
-        raise UploadError(f"{name}: not an image (PNG, JPEG, BMP or WebP expected)")
+        raise UploadError(f"{name}: not an image ({expected})")
     # The header's size is checked before the pixels are decoded: a small file can claim a
     # huge image.
     if _header_pixels(data, kind) > MAX_PIXELS:
         raise UploadError(f"{name}: more than {MAX_PIXELS // 1_000_000} megapixels")
+    return kind
+
+
+def decode_photo(data: bytes, name: str = "photo") -> np.ndarray:
+    """An RGB uint8 image from uploaded bytes; `UploadError` for anything that is not one."""
+    kind = _check_image_upload(data, name, "PNG, JPEG, BMP or WebP expected")
     try:
         bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     except cv2.error:
@@ -66,15 +73,7 @@ def decode_mask(data: bytes, photo_size: tuple[int, int], name: str = "mask") ->
     """The person mask (H, W) bool of an uploaded 8-bit image: grey, or colour taken as its
     grey level, transparent pixels (an alpha channel) as black; brighter than 127 is the
     person. ``photo_size`` = (width, height) of the photo it belongs to, which it must match."""
-    if not data:
-        raise UploadError(f"{name}: the file is empty")
-    if len(data) > MAX_UPLOAD_BYTES:
-        raise UploadError(f"{name}: larger than {MAX_UPLOAD_BYTES // (1024 * 1024)} MB")
-    kind = image_kind(data)
-    if kind is None:
-        raise UploadError(f"{name}: not an image (a PNG or JPEG, white where the person is)")
-    if _header_pixels(data, kind) > MAX_PIXELS:
-        raise UploadError(f"{name}: more than {MAX_PIXELS // 1_000_000} megapixels")
+    kind = _check_image_upload(data, name, "a PNG or JPEG, white where the person is")
     # A JPEG has no alpha: read as grey, which also turns it as its EXIF orientation says (as
     # the photo is read). Other formats keep their channels, alpha included.
     flags = cv2.IMREAD_GRAYSCALE if kind == "JPEG" else cv2.IMREAD_UNCHANGED
