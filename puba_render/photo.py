@@ -38,7 +38,8 @@ import numpy as np
 from puba_env.skeleton import KEYPOINT_INDEX, NUM_KEYPOINTS
 from puba_render.mesh import Mesh, grid_mesh, rasterise
 from puba_render.plate import clean_plate
-from puba_render.segment import PART_LABEL, BodyGeometry, Segmentation, segment_person, segment_distance
+from puba_render.segment import (PART_LABEL, BodyGeometry, Segmentation, edge_matte, segment_distance,
+                                 segment_person)
 
 if TYPE_CHECKING:
     from puba_render.fit import BodyFit
@@ -57,6 +58,8 @@ MAX_ANISOTROPY = 1.3
 MOVED_PX = 0.05  # a layer whose vertices all moved less than this is drawn as it was
 SURE_LIMB = 0.6  # the score an elbow or a wrist needs for its limb's layer to move
 UNMIX_ALPHA = 0.25  # below this edge opacity a colour solved from the photo is mostly noise
+_LAYER_LABELS = {"torso": [PART_LABEL["torso"]], "head": [PART_LABEL["head"]],
+                 **{s: [PART_LABEL[f"{s}_upper_arm"], PART_LABEL[f"{s}_forearm"]] for s in "lr"}}
 
 
 @dataclass(frozen=True)
@@ -236,15 +239,19 @@ class PhotoAnimator:
             depth.update({k: float(v) for k, v in layer_depth.items()})
             depth.setdefault("torso", 1e9)
         self._layers: list[_Layer] = []
+        self._solved: dict[str, np.ndarray] = {}  # per layer: edge pixels matted by colour
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # the last pose and its frame
         # The plate's texture synthesis runs beside the layers' (the trunk's fill): OpenCV
         # releases the GIL, so the two take one's time on two cores.
         with ThreadPoolExecutor(1) as pool:
             plate = pool.submit(clean_plate, self.photo, hole, core)
+            # A layer's edge is matted against the scene and the layers drawn under it.
+            beside = labels == 0
             for name in sorted(("torso", "head", "r", "l"), key=lambda n: -depth[n]):  # farthest first
-                layer = self._build_layer(name, labels, person)
+                layer = self._build_layer(name, labels, person, beside)
                 if layer is not None:
                     self._layers.append(layer)
+                beside = beside | np.isin(labels, _LAYER_LABELS[name])
             #: The scene without the person (the photo outside the person's footprint).
             self.plate: np.ndarray = plate.result()
         for layer in self._layers:
@@ -260,6 +267,7 @@ class PhotoAnimator:
         sub = layer.rgba[cy0 - y0:cy1 - y0, cx0 - x0:cx1 - x0]
         a = sub[..., 3].astype(np.float32) / 255.0
         edge = (self.segmentation.alpha[cy0:cy1, cx0:cx1] < 0.98) & (a > UNMIX_ALPHA) & (a < 1.0)
+        edge &= ~self._solved[layer.name][cy0:cy1, cx0:cx1]
         if not edge.any():
             return
         photo = self.photo[cy0:cy1, cx0:cx1][edge].astype(np.float32)
@@ -288,7 +296,8 @@ class PhotoAnimator:
         return cls(photo, fit.photo_keypoints, textured=shown, mask=mask, layer_depth=layer_depth(fit.depth))
 
     # ------------------------------------------------------------------ set-up
-    def _build_layer(self, name: str, labels: np.ndarray, person: np.ndarray) -> _Layer | None:
+    def _build_layer(self, name: str, labels: np.ndarray, person: np.ndarray,
+                     beside: np.ndarray) -> _Layer | None:
         geo, H, W = self.geometry, self.height, self.width
         if name == "torso":
             own = labels == PART_LABEL["torso"]
@@ -335,8 +344,18 @@ class PhotoAnimator:
         if name == "torso":
             # Where the trunk was hidden behind an arm it is opaque: the arm's matte is no edge.
             alpha = np.where(reg & ~own[y0:y1, x0:x1], ramp, alpha)
+        rgb = _extend_colours(colour[y0:y1, x0:x1], reg)
+        # Where the part's outline has the scene or a layer under it beside it, its opacity
+        # and colour come from the two colours there (the outline's own anti-aliasing).
+        own_c = own[y0:y1, x0:x1]
+        edge_a, edge_rgb, solved = edge_matte(self.photo[y0:y1, x0:x1], own_c, beside[y0:y1, x0:x1])
+        solved &= ~(reg & ~own_c)
+        alpha = np.where(solved, edge_a, alpha)
+        rgb = np.where(solved[..., None], np.clip(edge_rgb + 0.5, 0, 255).astype(np.uint8), rgb)
+        self._solved[name] = np.zeros((H, W), bool)
+        self._solved[name][y0:y1, x0:x1] = solved
         rgba = np.empty((y1 - y0, x1 - x0, 4), np.uint8)
-        rgba[..., :3] = _extend_colours(colour[y0:y1, x0:x1], reg)
+        rgba[..., :3] = rgb
         rgba[..., 3] = np.round(alpha * 255).astype(np.uint8)
         # A part cut by the photo's border (hair above a portrait's top) continues the
         # border's pixels a little beyond it, fading out, so moving inwards it shows no hard

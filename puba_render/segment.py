@@ -241,6 +241,117 @@ def refine_matte(photo: np.ndarray, mask: np.ndarray, scale: float) -> np.ndarra
     return out
 
 
+EDGE_WIDTH = 2  # px either side of a part's outline where its edge is matted by colour
+EDGE_CONTRAST = 25.0  # RGB distance a part and what lies beside it need for that matte
+
+
+def _nearest_colours(img: np.ndarray, source: np.ndarray, ys: np.ndarray, xs: np.ndarray,
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """At the pixels (``ys``, ``xs``): the mean colour of ``source``'s 3x3 neighbourhood
+    (``source`` pixels only) at the nearest ``source`` pixel, that neighbourhood's spread
+    (RGB distance, rms) and the distance to it."""
+    dist, idx = cv2.distanceTransformWithLabels((~source).astype(np.uint8), cv2.DIST_L2, 3,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    # The nearest source pixel of each label (labels number the source pixels in raster order).
+    sy, sx = np.nonzero(source)
+    lut = np.zeros(int(idx.max()) + 1, np.int64)
+    lut[idx[sy, sx]] = np.arange(len(sy))
+    k = lut[idx[ys, xs]]
+    cy, cx = sy[k], sx[k]
+    H, W = source.shape
+    total = np.zeros((len(ys), img.shape[2]), np.float32)
+    sq = np.zeros(len(ys), np.float32)
+    n = np.zeros(len(ys), np.float32)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            y, x = np.clip(cy + dy, 0, H - 1), np.clip(cx + dx, 0, W - 1)
+            m = source[y, x].astype(np.float32)
+            c = img[y, x]
+            total += c * m[:, None]
+            sq += (c * c).sum(axis=1) * m
+            n += m
+    mean = total / n[:, None]
+    spread = np.sqrt(np.maximum(sq / n - (mean * mean).sum(axis=1), 0.0))
+    return mean, spread, dist[ys, xs]
+
+
+def edge_matte(photo: np.ndarray, own: np.ndarray, beside: np.ndarray,
+               width: int = EDGE_WIDTH, contrast: float = EDGE_CONTRAST) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A part's edge matted against what lies beside it, by two colours.
+
+    ``own`` (bool) is the part's label region in ``photo`` (crop, RGB uint8), ``beside``
+    (bool) the pixels it may be matted against (the scene, parts drawn under it). Within
+    ``width`` px of the outline, each pixel is taken as a mix of the colour B beside the
+    part (the nearest pixels more than ``width`` px outside) and the part's colour F there:
+    of its own pixels within ``width`` px, the one least like B (the part's side of a step
+    edge, or the line an outline draws between two parts of one colour, which is the front
+    part's). Its opacity is its position on the line from B to F; pixels deeper in the part
+    than that F are opaque. That is the outline's own anti-aliasing, where a label map (a
+    hard cut along whole pixels, a pixel or two off) and a matte smoothed from it are jagged
+    or wide. It needs F and B ``contrast`` apart and twice as far apart as the spread of the
+    colours around them (no texture read as an edge). Returns the opacity (float32), the
+    part's colour there (float32, unmixed: (photo - (1 - a) B) / a, or F where ``a`` is
+    small) and where both hold (bool).
+    """
+    img = photo.astype(np.float32)
+    H, W = own.shape
+    alpha = own.astype(np.float32)
+    colour = img.copy()
+    valid = np.zeros((H, W), bool)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * width + 1, 2 * width + 1))
+    inner = cv2.erode(own.astype(np.uint8), k) > 0
+    grown = cv2.dilate(own.astype(np.uint8), k) > 0
+    outer = ~grown
+    if not inner.any() or not outer.any():
+        return alpha, colour, valid
+    ys, xs = np.nonzero(grown & ~inner)
+    _, sF, dF = _nearest_colours(img, inner, ys, xs)
+    B, sB, dB = _nearest_colours(img, outer, ys, xs)
+    # What lies nearest outside must be something the part may be matted against.
+    _, idx = cv2.distanceTransformWithLabels(grown.astype(np.uint8), cv2.DIST_L2, 3,
+                                             labelType=cv2.DIST_LABEL_PIXEL)
+    ok = np.zeros(int(idx.max()) + 1, bool)
+    ok[idx[outer]] = beside[outer]
+    # Depth inside the part (px; negative outside).
+    depth = (cv2.distanceTransform(own.astype(np.uint8), cv2.DIST_L2, 3)
+             - cv2.distanceTransform((~own).astype(np.uint8), cv2.DIST_L2, 3))
+    # F: the part's pixel within `width` px least like B.
+    I = img[ys, xs]
+    F = np.zeros_like(I)
+    depth_F = np.zeros(len(ys), np.float32)
+    far = np.full(len(ys), -1.0, np.float32)
+    w = width
+    for dy in range(-w, w + 1):
+        for dx in range(-w, w + 1):
+            if dx * dx + dy * dy > w * w + w:
+                continue
+            y, x = ys + dy, xs + dx
+            inside = (y >= 0) & (y < H) & (x >= 0) & (x < W)
+            y, x = np.clip(y, 0, H - 1), np.clip(x, 0, W - 1)
+            c = img[y, x]
+            d2 = np.where(inside & own[y, x], ((c - B) ** 2).sum(axis=1), -1.0)
+            better = d2 > far
+            far[better] = d2[better]
+            F[better] = c[better]
+            depth_F[better] = depth[y, x][better]
+    d = F - B
+    c2 = (d * d).sum(axis=1)
+    a = np.clip(((I - B) * d).sum(axis=1) / np.maximum(c2, 1e-6), 0.0, 1.0)
+    a = np.where(depth[ys, xs] > depth_F + 0.5, 1.0, a)
+    need = np.maximum(contrast, 2.0 * (sF + sB))
+    ok_here = ok[idx[ys, xs]] & (c2 >= need * need) & (far >= 0) & (dF <= 2 * w + 1) & (dB <= 2 * w + 1)
+    k1 = np.maximum(a, 1e-3)[:, None]
+    col = (I - (1.0 - k1) * B) / k1
+    # Between the pixel's own colour and F: the solve amplifies noise by 1 / a.
+    col = np.clip(col, np.minimum(F, I), np.maximum(F, I))
+    col = np.where(a[:, None] >= 0.25, col, F)
+    ys, xs = ys[ok_here], xs[ok_here]
+    alpha[ys, xs] = a[ok_here]
+    colour[ys, xs] = col[ok_here]
+    valid[ys, xs] = True
+    return alpha, colour, valid
+
+
 def mediapipe_mask(photo: np.ndarray) -> np.ndarray:
     """The person (H, W) bool by MediaPipe's selfie segmenter (the ``detect`` extra), offline."""
     from puba_render.detect import _import_mediapipe
