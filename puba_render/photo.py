@@ -37,7 +37,7 @@ import numpy as np
 
 from puba_env.skeleton import KEYPOINT_INDEX, NUM_KEYPOINTS
 from puba_render.mesh import Mesh, grid_mesh, rasterise
-from puba_render.plate import clean_plate
+from puba_render.plate import clean_plate, fill_along
 from puba_render.segment import (PART_LABEL, BodyGeometry, Segmentation, edge_matte, segment_distance,
                                  segment_person)
 
@@ -57,6 +57,10 @@ HEAD_BLEND = (-1.0, -0.7)
 MAX_ANISOTROPY = 1.3
 MOVED_PX = 0.05  # a layer whose vertices all moved less than this is drawn as it was
 SURE_LIMB = 0.6  # the score an elbow or a wrist needs for its limb's layer to move
+#: RGB distances between the trunk's continuation along its flanks and its synthesised fill
+#: below which the continuation is taken, and above which the synthesis (blended between).
+ALONG_AGREE = (50.0, 80.0)
+TRUNK_FLANK = 0.12  # shoulder widths the trunk's hull reaches outside the shoulders
 UNMIX_ALPHA = 0.25  # below this edge opacity a colour solved from the photo is mostly noise
 _LAYER_LABELS = {"torso": [PART_LABEL["torso"]], "head": [PART_LABEL["head"]],
                  **{s: [PART_LABEL[f"{s}_upper_arm"], PART_LABEL[f"{s}_forearm"]] for s in "lr"}}
@@ -106,6 +110,13 @@ class ThinPlateSpline:
         p = np.asarray(points, dtype=np.float64)
         U = _tps_kernel(((p[:, None, :] - self.centres[None, :, :]) ** 2).sum(-1))
         return U @ self.weights + self.affine[0] + p @ self.affine[1:]
+
+
+def _bbox(mask: np.ndarray, pad: int, shape: tuple[int, int]) -> tuple[int, int, int, int]:
+    ys, xs = np.nonzero(mask)
+    H, W = shape
+    return (max(int(xs.min()) - pad, 0), max(int(ys.min()) - pad, 0),
+            min(int(xs.max()) + pad + 1, W), min(int(ys.max()) + pad + 1, H))
 
 
 def _smoothstep(t: np.ndarray) -> np.ndarray:
@@ -230,7 +241,7 @@ class PhotoAnimator:
         trunk = labels == PART_LABEL["torso"]
         core = np.zeros_like(hole)
         if trunk.any():
-            deep = max(1, int(round(0.12 * geo.scale)))
+            deep = max(1, int(round(0.2 * geo.scale)))
             core = cv2.erode(trunk.astype(np.uint8), cv2.getStructuringElement(
                 cv2.MORPH_ELLIPSE, (2 * deep + 1, 2 * deep + 1))) > 0
             hole &= ~core
@@ -319,15 +330,17 @@ class PhotoAnimator:
         colour = self.photo
         if name == "torso":
             # The trunk reaches under the arms and the chin, filled from its own pixels.
+            # Its hidden outline is the hull's, anti-aliased.
             hull = np.zeros((H, W), np.uint8)
-            cv2.fillPoly(hull, [np.round(geo.torso_hull(flank=0.12)).astype(np.int32)], 1)
+            cv2.fillPoly(hull, [np.round(geo.torso_hull(flank=TRUNK_FLANK) * 16).astype(np.int32)], 255,
+                         cv2.LINE_AA, 4)
             region = own | (person & (hull > 0))
             # Sources only a few px away from the other parts: pixels where a limb meets the
             # trunk mix both, and a fill spreads whatever colour it starts from.
             edge = max(2, int(round(0.02 * geo.scale)))
             near = cv2.dilate((person & ~own).astype(np.uint8), np.ones((2 * edge + 1, 2 * edge + 1), np.uint8)) > 0
             src = own & ~near
-            colour = clean_plate(self.photo, region & ~src, ~src) if src.any() else self.photo
+            colour = self._trunk_fill(region & ~src, src) if src.any() else self.photo
         f = self.feather
         pad = int(np.ceil(2 * f)) + 2
         ys, xs = np.nonzero(region)
@@ -343,7 +356,7 @@ class PhotoAnimator:
         alpha = ramp * np.where(inner, 1.0, np.clip(matte * 1.15, 0.0, 1.0))
         if name == "torso":
             # Where the trunk was hidden behind an arm it is opaque: the arm's matte is no edge.
-            alpha = np.where(reg & ~own[y0:y1, x0:x1], ramp, alpha)
+            alpha = np.where(reg & ~own[y0:y1, x0:x1], hull[y0:y1, x0:x1] / 255.0, alpha)
         rgb = _extend_colours(colour[y0:y1, x0:x1], reg)
         # Where the part's outline has the scene or a layer under it beside it, its opacity
         # and colour come from the two colours there (the outline's own anti-aliasing).
@@ -378,7 +391,41 @@ class PhotoAnimator:
             x0, y0 = x0 - cut[2], y0 - cut[0]
         mesh = grid_mesh(rgba[..., 3] > 0, self.grid_step, (x0, y0))
         weights = None if name == "torso" else self._weights(name, bones, mesh.rest)
+        if weights is not None and weights.shape[1] > 1:
+            # The child bone's triangles are rasterised last: where a bent joint folds the
+            # mesh over itself, the forearm lies on the sleeve (the face on the neck).
+            order = np.argsort(weights[mesh.triangles, 1].mean(axis=1), kind="stable")
+            mesh = Mesh(mesh.rest, mesh.triangles[order])
         return _Layer(name, mesh, rgba, (x0, y0), bones, weights)
+
+    def _trunk_fill(self, fill: np.ndarray, source: np.ndarray) -> np.ndarray:
+        """The photo with the trunk behind the arms and the chin (``fill``) filled from its
+        own visible pixels (``source``): by texture synthesis (`clean_plate`), and where the
+        continuation along the flanks (`puba_render.plate.fill_along`) agrees with that
+        (within `ALONG_AGREE` RGB), by the continuation. The synthesis has the trunk's
+        colours but blurs its structure (the shading band of a flank, a seam); the
+        continuation keeps the structure but carries whatever the line meets first (a
+        collar's metal ring down a whole suit)."""
+        synth = clean_plate(self.photo, fill, ~source, core_fill="smooth").astype(np.float32)
+        hull = self.geometry.torso_hull(flank=TRUNK_FLANK)
+        flanks = ((hull[1], hull[0]), (hull[6], hull[7]))
+        reach = 1.5 * float(np.linalg.norm(self.rest[_K["thorax"]] - self.rest[_K["hip"]])) + 0.5 * self.geometry.scale
+        along, found = fill_along(self.photo, fill, source, flanks, reach)
+        along = np.clip(along + 0.5, 0, 255).astype(np.uint8)
+        rest = fill & ~found
+        if rest.any():
+            # What no line reaches (a pixel whose line runs under the arm all the way)
+            # continues its neighbours across.
+            x0, y0, x1, y1 = _bbox(fill | source, 3, fill.shape)
+            sub = along[y0:y1, x0:x1]
+            unknown = (rest | ~(source | found))[y0:y1, x0:x1]
+            smooth = cv2.inpaint(sub, unknown.astype(np.uint8), 3, cv2.INPAINT_TELEA)
+            r = rest[y0:y1, x0:x1]
+            sub[r] = smooth[r]
+        lo, hi = ALONG_AGREE
+        gap = np.sqrt(((along.astype(np.float32) - synth) ** 2).sum(axis=2))
+        w = _smoothstep((hi - gap) / (hi - lo))[..., None]
+        return np.clip(w * along + (1.0 - w) * synth + 0.5, 0, 255).astype(np.uint8)
 
     def _weights(self, name: str, bones: tuple[Bone, ...], v: np.ndarray) -> np.ndarray:
         """Skinning weights (V, len(bones)) of the mesh vertices ``v`` (rest px)."""
@@ -394,14 +441,20 @@ class PhotoAnimator:
             t = ((v - nose) @ u) / L
             w1 = _smoothstep((t - HEAD_BLEND[0]) / (HEAD_BLEND[1] - HEAD_BLEND[0]))
         else:
-            a, e = kp[bones[0].start], kp[bones[0].end]
-            w = kp[bones[1].end]
-            d0 = segment_distance(v[:, 0], v[:, 1], a, e)
-            d1 = segment_distance(v[:, 0], v[:, 1], e, w + bones[1].extension * (w - e))
-            # A band of 2 `blend` either side of equal distance; outside it each vertex follows
-            # one bone alone, so the limb away from the elbow keeps its bone's map exactly.
+            # By the part labels: the sleeve (the upper arm's label) rides on the upper arm
+            # to its very end, round its cap past the elbow, and the forearm with the hand
+            # on the forearm; only a band of `blend` px either side of where the two labels
+            # meet is blended. (A blend by distance to the bones runs its seam across the
+            # elbow's middle and carries the sleeve's cap off with the forearm.)
+            up = self.segmentation.labels == PART_LABEL[f"{name}_upper_arm"]
+            fo = self.segmentation.labels == PART_LABEL[f"{name}_forearm"]
+            H, W = up.shape
+            xi = np.clip(np.round(v[:, 0]).astype(np.int64), 0, W - 1)
+            yi = np.clip(np.round(v[:, 1]).astype(np.int64), 0, H - 1)
+            d_up = cv2.distanceTransform((~up).astype(np.uint8), cv2.DIST_L2, 3)[yi, xi]
+            d_fo = cv2.distanceTransform((~fo).astype(np.uint8), cv2.DIST_L2, 3)[yi, xi]
             blend = max(1.0, 0.05 * self.geometry.scale)
-            w1 = _smoothstep((d0 - d1) / (4 * blend) + 0.5)
+            w1 = _smoothstep(0.5 - (d_fo - d_up) / (4 * blend))
         return np.stack([1.0 - w1, w1], axis=1)
 
     @staticmethod
