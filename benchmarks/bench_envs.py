@@ -1,6 +1,6 @@
 """Env throughput against gymnasium's Reacher-v5, side by side in one process.
 
-    python benchmarks/bench_envs.py [--model PATH] [--repeats 5] [--busy-core] [--num-threads N]
+    python benchmarks/bench_envs.py [--dynamics learned|joint] [--model PATH] [--repeats 5] [--busy-core] [--num-threads N]
 
 Prints steps/s of a single `Puba-Reach-v0` against a single `Reacher-v5` (both from
 `gym.make`, default wrappers), and env-steps/s of the native vector env at 1024 envs against
@@ -23,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 import puba_env  # noqa: F401
+from puba_env.envs.backend_factory import DYNAMICS
 
 
 def single_rate(env: gym.Env, steps: int) -> float:
@@ -55,8 +56,11 @@ def _spin() -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--dynamics", choices=DYNAMICS, default="learned",
+                        help="the PUBA envs' world (default learned: the paper's 2D GRU)")
     parser.add_argument("--model", nargs="+", default=None,
-                        help="dynamics checkpoint (default: shipped); several: an ensemble")
+                        help="model file of that world (default: shipped); several 2D models: "
+                             "an ensemble")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--vector-steps", type=int, default=100)
@@ -65,7 +69,9 @@ def main() -> None:
     parser.add_argument("--num-threads", type=int, default=None,
                         help="num_threads of the PUBA envs (default: theirs)")
     args = parser.parse_args()
-    kw = {} if args.model is None else {"model_path": args.model}  # one file, or an ensemble
+    kw = {"dynamics": args.dynamics}
+    if args.model is not None:  # one file, or an ensemble
+        kw["model_path"] = args.model if len(args.model) > 1 else args.model[0]
     if args.num_threads is not None:
         kw["num_threads"] = args.num_threads
     busy = None

@@ -84,8 +84,8 @@ def let_go_modes(model_path: str | None, seconds: int = 5) -> None:
     for name, fit in fits.items():
         width = probes.shoulder_width(fit)
         for relax in ("arms", "all"):
-            for dyn in ("learned", "mujoco"):
-                kw = {"model_path": model_path} if dyn == "learned" and model_path else {}
+            for dyn in ("joint", "mujoco"):
+                kw = {"model_path": model_path} if dyn == "joint" and model_path else {}
                 _, x = probes.run(fit, [Segment("passive", 50 * seconds, relax=relax)], None, dyn, **kw)
                 moving = np.nonzero(np.any(x[1:] != x[:-1], axis=(1, 2)))[0]
                 rest = f"{(moving[-1] + 1) / 50:.2f} s" if moving[-1] + 1 < len(x) - 1 else "not yet"

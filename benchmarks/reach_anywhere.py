@@ -42,7 +42,7 @@ def main() -> None:
                 "straight up": [[pk[K["r_shoulder"], 0], 0], [pk[K["l_shoulder"], 0], 0]]}
         for label, asked in sets.items():
             asked = np.asarray(asked, np.float64)
-            for dyn in ("learned", "mujoco"):
+            for dyn in ("joint", "mujoco"):
                 traj, _, miss = probes.reach(fit, asked, policy, dyn)
                 off = probes.pointing_error_deg(traj, asked)
                 gain = (np.linalg.norm(traj[0, WRISTS] - asked, axis=1)

@@ -19,7 +19,7 @@ The ground truth stays MuJoCo's: the model learns how the body answers the polic
 feedback, not a policy's score. A share of held-out closed loops scores every epoch.
 
     puba-closed-loop --data runs/rest_ft/data --out runs/dyn_cl --init MODEL.pt \\
-        --policy Puba-Reach-v0=pretrained --policy Puba-Track-v0=pretrained
+        --policy Puba-Reach-v0=pretrained:distilled --policy Puba-Track-v0=pretrained:distilled
 """
 
 from __future__ import annotations

@@ -309,8 +309,7 @@ def score(env_id: str, policy, episodes: int, seed: int, model_path=None
     from puba_agents.baselines import PolicyController
     from puba_agents.gap import _task_scores, run
     return {dyn: _task_scores(run(env_id, PolicyController(policy), episodes, seed=seed,
-                                  dynamics=dyn, model_path=model_path if dyn == "learned"
-                                  else None))
+                                  dynamics=dyn, model_path=model_path))
             for dyn in ("mujoco", "learned")}
 
 

@@ -34,6 +34,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from puba_env.envs.backend_factory import DYNAMICS
 from puba_env.envs.core import PAPER_PUSH
 from puba_env.pool import WRISTS
 
@@ -52,6 +53,7 @@ class Episodes:
 
 def _core(env_id: str, n: int, dynamics: str, model_path, pushes, env_kwargs):
     from puba_env import ENV_TASKS as tasks
+    from puba_env.envs.backend_factory import resolve_dynamics
     from puba_env.envs.core import PubaCore, make_config
     if env_id not in tasks:
         raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(tasks)}")
@@ -59,8 +61,9 @@ def _core(env_id: str, n: int, dynamics: str, model_path, pushes, env_kwargs):
     kw = dict(env_kwargs or {})
     for key in ("random_push", "pool_split", "dynamics", "model_path", "pushes"):
         kw.pop(key, None)  # evaluation fixes these: explicit pushes, test split
+    dynamics, model_path = resolve_dynamics(dynamics, model_path)
     return PubaCore(n, make_config(task, dynamics=dynamics, pool_split="test",
-                                   model_path=model_path if dynamics == "learned" else None,
+                                   model_path=model_path,
                                    pushes=tuple(pushes), **kw))
 
 
@@ -120,12 +123,15 @@ def summarize(m: dict[str, np.ndarray]) -> dict[str, float]:
 
 
 def load_policy(spec: str, env_id: str, trust: bool = False):
-    """`pretrained`, a safe `*policy.pt` (statistics beside it), a run folder, or, with
+    """`pretrained` (the shipped PPO), `pretrained:METHOD` (a shipped policy by method,
+    `puba_agents.shipped.METHODS`), a safe `*policy.pt` (statistics beside it), a run
+    folder, or, with
     `trust=True` only, an SB3 model zip (VecNormalize pickle found next to it)."""
     from puba_agents.policy import NormalizedPolicy, stats_path_for
     from puba_agents.shipped import pretrained
-    if spec == "pretrained":
-        return pretrained(env_id)
+    if spec == "pretrained" or spec.startswith("pretrained:"):
+        method = spec.partition(":")[2]
+        return pretrained(env_id, method=method) if method else pretrained(env_id)
     p = Path(spec)
     if p.is_dir():
         if (p / "policy.pt").exists():
@@ -319,15 +325,19 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="Puba-Track-v0")
     p.add_argument("--policy", default="pretrained",
-                   help="'pretrained', a policy.pt, a run folder or (with --trust-pickle) an "
-                        "SB3 model zip")
+                   help="'pretrained' (the shipped PPO), 'pretrained:distilled' (the shipped "
+                        "student), a policy.pt, a run folder or (with --trust-pickle) an SB3 "
+                        "model zip")
     p.add_argument("--trust-pickle", action="store_true",
                    help="allow loading an SB3 zip / VecNormalize pickle, which can run code: "
                         "only for files you trust")
-    p.add_argument("--dynamics", choices=("learned", "mujoco"), default="learned")
+    p.add_argument("--dynamics", choices=DYNAMICS, default="learned",
+                   help="learned (default; the paper's 2D GRU), joint (the joint-space world) "
+                        "or mujoco (physics)")
     p.add_argument("--model-path", nargs="+", default=None, metavar="FILE",
-                   help="dynamics checkpoint (default: shipped); several: an ensemble, each "
-                        "episode on one of them")
+                   help="learned model file (default: the shipped one of --dynamics; a "
+                        "*.joint.npz runs the joint-space world); several 2D models: an "
+                        "ensemble, each episode on one of them")
     p.add_argument("--push", choices=("none", "waist"), default="none")
     p.add_argument("--push-torque", type=float, default=None,
                    help=f"N·m on waist_lateral (default {PAPER_PUSH['torque']:g})")

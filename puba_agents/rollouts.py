@@ -138,6 +138,7 @@ def run(env_id: str, controller, episodes: int, seed: int = 0, dynamics: str = "
     that no raised target suits keeps its own targets.
     """
     from puba_agents.evaluate import _all_targets
+    from puba_env.envs.backend_factory import resolve_dynamics
     from puba_env.envs.core import PubaCore, make_config
     if env_id not in ENV_TASKS:
         raise ValueError(f"unknown PUBA env id {env_id!r}; known: {', '.join(ENV_TASKS)}")
@@ -150,9 +151,10 @@ def run(env_id: str, controller, episodes: int, seed: int = 0, dynamics: str = "
         raise ValueError(f"rest_share + raised_share must not exceed 1, got "
                          f"{rest_share} + {raised_share}")
     kw = dict(env_kwargs or {})
+    dynamics, model_path = resolve_dynamics(dynamics, model_path)
     core = PubaCore(episodes, make_config(
         ENV_TASKS[env_id], dynamics=dynamics, pool_split=pool_split,
-        model_path=model_path if dynamics == "learned" else None, pushes=tuple(pushes),
+        model_path=model_path, pushes=tuple(pushes),
         bone_limits=bone_limits, **kw))
     core.reset(np.arange(episodes), seeds=[seed + i for i in range(episodes)])
     n_rest = int(round(rest_share * episodes))

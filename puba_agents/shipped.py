@@ -1,7 +1,7 @@
 """The policies shipped inside the package (SB3 MLP policies), loaded by env id.
 
-`pretrained("Puba-Reach-v0")` is what the renderer, the examples and `puba-eval --policy
-pretrained` use; it returns a `NormalizedPolicy`, which takes raw env observations. The files
+`pretrained("Puba-Reach-v0")` (the paper's PPO) and `pretrained(..., method="distilled")`
+(ours) are what the examples, `puba-eval --policy pretrained[:METHOD]` and the renderer use; it returns a `NormalizedPolicy`, which takes raw env observations. The files
 are PUBA's pickle-free policy format (`puba_agents.policy`), so loading them runs no code.
 """
 
@@ -14,8 +14,26 @@ from puba_agents.policy import POLICY_SUFFIX, STATS_SUFFIX, NormalizedPolicy
 from puba_env import ENV_TASKS as _NAMES  # the shipped files are named by task
 
 
-def pretrained_dir() -> Path:
-    return Path(str(resources.files("puba_agents") / "pretrained"))
+#: The shipped policies of each env, by how they were made: "ppo", the paper's method
+#: (Stable-Baselines3 PPO trained against the paper's 2D GRU, the envs' default dynamics), and
+#: "distilled", our students of a 3D IK + PD teacher on MuJoCo physics. Each has its folder
+#: under `pretrained_dir()`, holding the same file names.
+METHODS = ("ppo", "distilled")
+#: `pretrained()`'s method: the paper's.
+DEFAULT_METHOD = "ppo"
+
+
+def pretrained_dir(method: str | None = None) -> Path:
+    """The shipped policies' folder; with `method`, that method's own."""
+    root = Path(str(resources.files("puba_agents") / "pretrained"))
+    return root if method is None else root / check_method(method)
+
+
+def check_method(method: str) -> str:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(map(repr, METHODS))}, got "
+                         f"{method!r}")
+    return method
 
 
 def short_name(env_id: str) -> str:
@@ -32,16 +50,19 @@ def file_names(env_id: str) -> tuple[str, str]:
     return f"{name}{POLICY_SUFFIX}", f"{name}{STATS_SUFFIX}"
 
 
-def pretrained(env_id: str, directory: str | Path | None = None) -> NormalizedPolicy:
+def pretrained(env_id: str, directory: str | Path | None = None,
+               method: str = DEFAULT_METHOD) -> NormalizedPolicy:
     """The shipped policy for `env_id` ("Puba-Reach-v0" or "Puba-Track-v0").
 
-    Both were taught on MuJoCo physics by a 3D controller (`puba-distill`) and are scored on
-    the shipped learned dynamics model and on MuJoCo in the README; `predict(obs,
-    deterministic=True)` takes raw observations, (obs_dim,) or (n, obs_dim). `directory`
-    reads the same files from elsewhere (as `puba-train --export DIR` writes them).
+    `method` (one of `METHODS`): "ppo" (default), the paper's method, trained with PPO
+    against the 2D GRU; "distilled", a student taught on MuJoCo physics by a 3D controller
+    (`puba-distill`), which scores best on MuJoCo and on the joint-space world (docs:
+    benchmarks, Table 2). `predict(obs, deterministic=True)` takes raw observations,
+    (obs_dim,) or (n, obs_dim). `directory` reads the same files from elsewhere (as
+    `puba-train --export DIR` writes them) instead of the method's folder.
     """
     policy_name, stats_name = file_names(env_id)
-    d = Path(directory) if directory is not None else pretrained_dir()
+    d = Path(directory) if directory is not None else pretrained_dir(method)
     policy, stats = d / policy_name, d / stats_name
     if not policy.exists():
         raise FileNotFoundError(f"no policy {policy}; train one with `puba-train --env "

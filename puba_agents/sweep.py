@@ -21,7 +21,7 @@ each unfinished trial from its last report (Tune's restore), and ASHA early stop
     envs: [Puba-Reach-v0]
     algos: [ppo, sac, td3]
     seeds: [0, 1, 2]                 # or a count: 3
-    dynamics: [learned]              # what trials train on: learned and/or mujoco
+    dynamics: [learned]              # what trials train on: learned, joint and/or mujoco
     timesteps: 300000
     report_every: 50000              # env steps between reports (curve points, checkpoints)
     n_envs: 64
@@ -53,9 +53,9 @@ import yaml
 
 from puba_agents.config import PPO_KEYS
 from puba_agents.offpolicy import KEYS as OFFPOLICY_KEYS
+from puba_env.envs.backend_factory import DYNAMICS
 
 ALGOS = ("ppo", "sac", "td3")
-DYNAMICS = ("learned", "mujoco")
 ENV_IDS = ("Puba-Reach-v0", "Puba-Track-v0")
 #: PPO settings a sweep may vary: the config file's keys (`puba_agents.config`).
 PPO_SWEEP_KEYS = PPO_KEYS + ("policy_kwargs", "normalize")

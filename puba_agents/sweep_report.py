@@ -144,6 +144,19 @@ def trial_rows(trials: Sequence[TrialRecord]) -> list[dict[str, Any]]:
             for t in trials]
 
 
+def curve_rows(trials: Sequence[TrialRecord]) -> list[dict[str, Any]]:
+    """`curves.csv`'s rows: one per trial and report, in step order."""
+    rows = []
+    for t in trials:
+        steps = t.curve.get("timesteps")
+        if steps is None:
+            continue
+        for i, step in enumerate(steps):
+            rows.append({"cell": t.cell, "trial": t.name, "timesteps": int(step),
+                         **{k: float(v[i]) for k, v in t.curve.items() if k != "timesteps"}})
+    return rows
+
+
 def plot_cell(trials: Sequence[TrialRecord], path: Path, title: str) -> Path:
     """A PNG of one cell: the test wrist error and the training return against env steps,
     mean and mean ± std over the seeds at each reported step."""
@@ -191,8 +204,9 @@ def write_report(trials: Sequence[TrialRecord], out: str | Path, title: str = ""
     out.mkdir(parents=True, exist_ok=True)
     rows = summarize(trials)
     paths = {"trials_csv": out / "trials.csv", "results_csv": out / "results.csv",
-             "results_md": out / "results.md"}
+             "results_md": out / "results.md", "curves_csv": out / "curves.csv"}
     _atomic_text(paths["trials_csv"], _csv_text(trial_rows(trials)))
+    _atomic_text(paths["curves_csv"], _csv_text(curve_rows(trials)))
     _atomic_text(paths["results_csv"], _csv_text(rows))
     _atomic_text(paths["results_md"], markdown_table(rows, title))
     for cell in dict.fromkeys(t.cell for t in trials):

@@ -130,15 +130,18 @@ def final_policy(trial: dict[str, Any], run_dir: Path):
 
 
 def score(trial: dict[str, Any], run_dir: Path) -> dict[str, float]:
-    """The final policy on `score_episodes` test episodes on the learned model and on
+    """The final policy on `score_episodes` test episodes on its learned world and on
     MuJoCo: final-step wrist L2 (px), mean L2 over the episode, success rate."""
     from puba_agents.config import load_config
     from puba_agents.evaluate import evaluate
     policy = final_policy(trial, run_dir)
     env_kwargs = {**load_config(None, trial["env_id"]).env_kwargs, **_env_kwargs(trial)}
     out: dict[str, float] = {}
+    # "learned" scores the trial's own learned world: the joint-space one for a trial that
+    # trained there, else the 2D model (`model_path`, or the shipped GRU).
+    world = "joint" if trial.get("dynamics") == "joint" else "learned"
     for dyn in ("learned", "mujoco"):
-        res = evaluate(trial["env_id"], policy=policy, dynamics=dyn,
+        res = evaluate(trial["env_id"], policy=policy, dynamics=world if dyn == "learned" else dyn,
                        model_path=trial.get("model_path"), push=None,
                        episodes=int(trial["score_episodes"]), seed=int(trial["score_seed"]),
                        methods=("ppo",), env_kwargs=env_kwargs, log=lambda m: None)

@@ -32,6 +32,7 @@ import yaml
 from puba_agents.config import TrainSpec, load_config, parse_env_kwargs
 from puba_agents.run_files import vecnormalize_for  # noqa: F401  (also imported from here)
 from puba_env.envs import validation as check
+from puba_env.envs.backend_factory import DYNAMICS
 
 MONITOR_KEYS = ("task_error_px", "is_success")
 
@@ -66,13 +67,18 @@ def file_digest(path: str | Path | list[Path] | None) -> str | list[str | None] 
 
 
 def dynamics_model_file(env_kwargs: dict[str, Any]) -> Path | list[Path] | None:
-    if env_kwargs.get("dynamics", "learned") != "learned":
+    """The learned model file the envs of `env_kwargs` run (None: MuJoCo)."""
+    dynamics = env_kwargs.get("dynamics", "learned")
+    if dynamics == "mujoco":
         return None
     paths = env_kwargs.get("model_path")
     if isinstance(paths, (list, tuple)):
         return [Path(p) for p in paths]
     if paths is not None:
         return Path(paths)
+    if dynamics == "joint":
+        from puba_env.dynamics.joint_inference import default_path
+        return default_path()
     from puba_env.dynamics.inference import default_weights_path
     return default_weights_path()
 
@@ -94,7 +100,7 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
     `value_warmup` env steps at the start of this segment train the value function only (for
     fine-tuning a policy whose critic never learned, such as a `puba-distill` student).
     `freeze_obs_stats` keeps the resumed observation statistics as they are.
-    `eval_dynamics` ("learned" or "mujoco"; default: the training envs' backend) is the
+    `eval_dynamics` ("learned", "joint" or "mujoco"; default: the training envs' backend) is the
     backend of the evaluations that pick `best/`.
     """
     import torch
@@ -231,13 +237,17 @@ def train(env_id: str, config: str | Path | None = None, timesteps: int | None =
 
 
 def _on_backend(env_kwargs: dict[str, Any], dynamics: str | None) -> dict[str, Any]:
-    """`env_kwargs` on the `dynamics` backend (None: as they are); MuJoCo physics reads no
-    model file. The envs' config refuses an unknown backend."""
+    """`env_kwargs` on the `dynamics` backend (None: as they are). The model file goes with
+    its own world (a joint-space file makes "learned" "joint"); another world runs its own
+    shipped model, and MuJoCo physics none."""
+    from puba_env.envs.backend_factory import resolve_dynamics
     out = dict(env_kwargs)
-    if dynamics is not None:
-        out["dynamics"] = dynamics
-    if out.get("dynamics") == "mujoco":
-        out.pop("model_path", None)
+    own, model_path = resolve_dynamics(out.get("dynamics", "learned"), out.pop("model_path", None))
+    if dynamics is not None and dynamics != own:
+        own, model_path = dynamics, None  # another world: its own shipped model
+    out["dynamics"] = own
+    if model_path is not None:
+        out["model_path"] = model_path
     return out
 
 
@@ -269,11 +279,13 @@ def build_parser() -> argparse.ArgumentParser:
                    "needs --trust-pickle")
     p.add_argument("--trust-pickle", action="store_true",
                    help="allow unpickling the --resume checkpoint (only for files you trust)")
-    p.add_argument("--dynamics", choices=("learned", "mujoco"), default=None,
-                   help="the training envs' dynamics (default learned: the shipped model)")
+    p.add_argument("--dynamics", choices=DYNAMICS, default=None,
+                   help="the training envs' dynamics: learned (default; the paper's 2D GRU), "
+                   "joint (the joint-space world) or mujoco")
     p.add_argument("--model-path", nargs="+", default=None, metavar="FILE",
-                   help="dynamics checkpoint (learned); several: an ensemble, each episode on "
-                        "one of them")
+                   help="learned model file (default: the shipped one of --dynamics; a "
+                        "*.joint.npz runs the joint-space world); several 2D models: an "
+                        "ensemble, each episode on one of them")
     p.add_argument("--n-envs", type=int, default=None,
                    help="envs stepped together (default: the config's, 64)")
     p.add_argument("--threads", type=int, default=1,
@@ -282,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-freq", type=int, default=100_000, help="env steps between evals")
     p.add_argument("--eval-episodes", type=int, default=200,
                    help="test episodes per evaluation (default 200)")
-    p.add_argument("--eval-dynamics", choices=("learned", "mujoco"), default=None,
+    p.add_argument("--eval-dynamics", choices=DYNAMICS, default=None,
                    help="backend of the evaluations that pick best/ (default: the training "
                    "envs'); mujoco keeps the checkpoint that did best on the body")
     p.add_argument("--checkpoint-freq", type=int, default=500_000,

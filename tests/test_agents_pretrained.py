@@ -1,6 +1,6 @@
-"""The shipped PPO policies: they load by env id without unpickling anything, take raw
-observations, and control the person on the shipped dynamics model far better than no
-control."""
+"""The shipped policies (the paper's PPO and our distilled students): they load by env id and
+method without unpickling anything, take raw observations, and control the person far better
+than no control, PPO on the 2D GRU it was trained against, the students in the other worlds."""
 
 import subprocess
 import sys
@@ -9,20 +9,39 @@ import numpy as np
 import pytest
 
 import puba_agents
-from puba_agents.shipped import file_names, pretrained_dir
+from puba_agents.shipped import METHODS, file_names, pretrained_dir
 
 IDS = ("Puba-Reach-v0", "Puba-Track-v0")
 
 
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("env_id", IDS)
-def test_shipped_files_are_small_and_pickle_free(env_id):
+def test_shipped_files_are_small_and_pickle_free(env_id, method):
     for name in file_names(env_id):
-        f = pretrained_dir() / name
+        f = pretrained_dir(method) / name
         assert f.exists(), f
         # (four 256-unit students side by side, `puba_agents.distill.Members`, are 4.9 MB;
         # the torch-free mirror is compressed)
         assert f.stat().st_size < 6_000_000
-    assert not list(pretrained_dir().glob("*.pkl")) and not list(pretrained_dir().glob("*.zip"))
+    assert not list(pretrained_dir().rglob("*.pkl")) and not list(pretrained_dir().rglob("*.zip"))
+    assert (pretrained_dir(method) / "info.json").exists()  # how it was made, what it scored
+
+
+def test_methods_by_name_and_the_default_is_the_papers():
+    from puba_agents.evaluate import load_policy
+    ppo, distilled = (puba_agents.pretrained("Puba-Reach-v0", method=m) for m in METHODS)
+    default = puba_agents.pretrained("Puba-Reach-v0")
+    obs = np.random.default_rng(0).normal(scale=0.3, size=(3, 56)).astype(np.float32)
+    act = {name: p.predict(obs)[0] for name, p in
+           (("ppo", ppo), ("distilled", distilled), ("default", default),
+            ("spec", load_policy("pretrained:distilled", "Puba-Reach-v0")),
+            ("plain", load_policy("pretrained", "Puba-Reach-v0")))}
+    np.testing.assert_array_equal(act["default"], act["ppo"])
+    np.testing.assert_array_equal(act["plain"], act["ppo"])
+    np.testing.assert_array_equal(act["spec"], act["distilled"])
+    assert not np.allclose(act["ppo"], act["distilled"])
+    with pytest.raises(ValueError, match="method must be one of 'ppo', 'distilled'"):
+        puba_agents.pretrained("Puba-Reach-v0", method="sac")
 
 
 def test_shipped_policies_load_without_unpickling_code():
@@ -35,17 +54,19 @@ def test_shipped_policies_load_without_unpickling_code():
         "sys.addaudithook(lambda ev, args: seen.append(args) if ev == 'pickle.find_class' "
         "else None)\n"
         "for e in ('Puba-Reach-v0', 'Puba-Track-v0'):\n"
-        "    puba_agents.pretrained(e)\n"
+        "    for m in ('ppo', 'distilled'):\n"
+        "        puba_agents.pretrained(e, method=m)\n"
         "print(len(seen), seen[:3])\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
     assert out[0] == "0", out
 
 
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("env_id", IDS)
-def test_raw_obs_equals_manual_normalisation(env_id):
-    pol = puba_agents.pretrained(env_id)
-    with np.load(pretrained_dir() / file_names(env_id)[1], allow_pickle=False) as z:
+def test_raw_obs_equals_manual_normalisation(env_id, method):
+    pol = puba_agents.pretrained(env_id, method=method)
+    with np.load(pretrained_dir(method) / file_names(env_id)[1], allow_pickle=False) as z:
         mean, var, clip, eps = z["mean"], z["var"], float(z["clip_obs"]), float(z["epsilon"])
     dim = 56 if "Reach" in env_id else 76
     obs = np.random.default_rng(1).normal(scale=0.3, size=(4, dim)).astype(np.float32)
@@ -57,26 +78,25 @@ def test_raw_obs_equals_manual_normalisation(env_id):
     assert one.shape == (14,) and np.allclose(one, want[2], atol=1e-6)
 
 
+@pytest.mark.parametrize("method,world", [("ppo", "learned"), ("distilled", "joint"),
+                                          ("distilled", "mujoco")])
 @pytest.mark.parametrize("env_id", IDS)
-def test_pretrained_beats_zero_torque(env_id):
+def test_pretrained_beats_zero_torque(env_id, method, world):
     from puba_agents.baselines import PolicyController, ZeroTorque
     from puba_agents.evaluate import episode_metrics, run_controller
     from puba_env.envs.core import PAPER_PUSH
     pushes = (PAPER_PUSH,) if "Track" in env_id else ()
-    ctrl = PolicyController(puba_agents.pretrained(env_id))
-    ppo, _ = run_controller(env_id, ctrl, 10, seed=100, pushes=pushes)
-    zero, _ = run_controller(env_id, ZeroTorque(), 10, seed=100, pushes=pushes)
-    m_pol, m_zero = episode_metrics(ppo, 10.0), episode_metrics(zero, 10.0)
+    ctrl = PolicyController(puba_agents.pretrained(env_id, method=method))
+    pol, _ = run_controller(env_id, ctrl, 10, seed=100, dynamics=world, pushes=pushes)
+    zero, _ = run_controller(env_id, ZeroTorque(), 10, seed=100, dynamics=world, pushes=pushes)
+    m_pol, m_zero = episode_metrics(pol, 10.0), episode_metrics(zero, 10.0)
     if "Reach" in env_id:
-        # The Reach policy approaches its targets gently (as its teacher, a critically damped
-        # PD, does) and is judged where it ends: on these 10 episodes 6 reach, none with zero
-        # torque, and the final error is 0.38 of zero torque's.
+        # Judged where the episode ends; zero torque reaches none of these targets.
         assert m_pol["success"].mean() >= 0.4
         e_pol, e_zero = m_pol["l2_final"].mean(), m_zero["l2_final"].mean()
         assert e_pol < 0.5 * e_zero, (e_pol, e_zero)
     else:
-        # The Track policy keeps about half of zero torque's error (0.55 over 200 test
-        # episodes with PAPER_PUSH). Random torque is above zero torque's error.
+        # Tracking under the paper's push keeps well under zero torque's error.
         e_pol, e_zero = m_pol["l2"].mean(), m_zero["l2"].mean()
         assert e_pol < 0.6 * e_zero, (e_pol, e_zero)
 

@@ -44,7 +44,7 @@ def test_pushes_let_go_are_collected_with_the_torques_that_moved_the_body(agent,
     import puba_agents
     from puba_agents.aggregate import collect
     from puba_env.simulation import Simulator
-    policy = puba_agents.pretrained("Puba-Reach-v0")
+    policy = puba_agents.pretrained("Puba-Reach-v0", method="distilled")
     eps = collect("Puba-Reach-v0", policy, tiny_model, 8, seed=1, noise=0.1,
                   release_share=0.5)
     long = [e for e in eps if e.qpos.shape[0] == 151]

@@ -34,7 +34,7 @@ def test_the_shipped_joint_model_carries_a_checksum(tmp_path):
 def test_damaged_joint_models_are_refused_by_name_in_gym_make(tmp_path):
     for name, path in _damaged(tmp_path).items():
         with pytest.raises(CheckpointError, match=f"{name}.joint.npz") as exc:
-            gym.make("Puba-Reach-v0", model_path=str(path))
+            gym.make("Puba-Reach-v0", dynamics="joint", model_path=str(path))
         assert ("corrupt" in str(exc.value)) or ("empty" in str(exc.value)), name
 
 

@@ -15,13 +15,13 @@ from puba_agents.baselines import PolicyController
 @pytest.fixture(scope="module")
 def reach():
     import puba_agents
-    return puba_agents.pretrained("Puba-Reach-v0")
+    return puba_agents.pretrained("Puba-Reach-v0", method="distilled")
 
 
 def test_the_replay_on_the_model_is_the_envs_closed_loop(reach, tmp_path):
     from puba_env.dynamics.checkpoint import load_checkpoint
     from puba_env.dynamics.inference import default_weights_path
-    loops = record("Puba-Reach-v0", reach, "pretrained", 8, seed=5, push=True)
+    loops = record("Puba-Reach-v0", reach, "pretrained:distilled", 8, seed=5, push=True)
     assert len(loops) >= 6 and loops.obs.shape[1:] == (50, 56)
     loops = ClosedLoops.load(loops.save(tmp_path / "l.npz"))  # survives its file
     assert loops.env_id == "Puba-Reach-v0" and np.abs(loops.push).max() > 0
@@ -51,7 +51,7 @@ def test_a_push_let_go_is_replayed_as_the_env_steps_it(reach):
     from puba_env.dynamics.checkpoint import load_checkpoint
     from puba_env.dynamics.inference import default_weights_path
     rp = ReleasePush(start=(3, 5), duration=(10, 20), horizon=60)
-    loops = record("Puba-Reach-v0", reach, "pretrained", 6, seed=2, release=rp)
+    loops = record("Puba-Reach-v0", reach, "pretrained:distilled", 6, seed=2, release=rp)
     assert len(loops) == 6 and loops.x.shape[1] == 61  # falls are kept too
     pushed = np.abs(loops.push).sum(-1) > 1.0
     assert pushed[:, :3].sum() == 0 and pushed[:, 25:].sum() == 0 and pushed[:, 5:13].all()
@@ -72,14 +72,14 @@ def test_holds_from_rest_start_still_and_keep_every_episode(reach):
     still, as a photo's person starts), every other Reach one with its wrists as targets,
     and none is dropped, however it ends."""
     from puba_env.skeleton import NUM_KEYPOINTS as K
-    loops = record("Puba-Reach-v0", reach, "pretrained", 4, seed=3, hold_horizon=40)
+    loops = record("Puba-Reach-v0", reach, "pretrained:distilled", 4, seed=3, hold_horizon=40)
     assert len(loops) == 4 and loops.x.shape[1] == 41
     assert np.all(loops.qvel0 == 0) and np.abs(loops.dx[:, 0]).max() < 1e-9
     goal = loops.obs[:, 0, 4 * K:4 * K + 4]  # (wrist - target) / half at the start
     assert np.abs(goal[1::2]).max() < 1e-6 and np.abs(goal[0::2]).max() > 0.02
     assert np.abs(loops.push).max() == 0
     with pytest.raises(ValueError, match="not both"):
-        record("Puba-Reach-v0", reach, "pretrained", 2, seed=3, hold_horizon=40,
+        record("Puba-Reach-v0", reach, "pretrained:distilled", 2, seed=3, hold_horizon=40,
                release=ReleasePush())
 
 
@@ -89,7 +89,8 @@ def test_fitting_the_closed_loops_brings_the_model_closer(reach, tiny_model, tmp
     data = make_toy_dataset(tmp_path / "data", episodes=12, length=30, seed=0)
     logs: list[str] = []
     summary = fit(str(data), str(tmp_path / "run"), str(tiny_model),
-                  [("Puba-Reach-v0", "pretrained")], weight=50.0, episodes=8, val_episodes=4,
+                  [("Puba-Reach-v0", "pretrained:distilled")], weight=50.0, episodes=8,
+                  val_episodes=4,
                   loops_batch=4, lr=1e-2, minutes=None, epochs=6, epoch_windows=20, focus_share=0.0,
                   threads=1, progress=False, log=logs.append, window=10, batch=10,
                   val_max_windows=8)
@@ -107,7 +108,8 @@ def test_fitting_the_closed_loops_brings_the_model_closer(reach, tiny_model, tmp
     assert any("closed loops: Puba-Reach-v0" in m for m in logs)
     # A rerun reuses the recorded closed loops.
     stamp = (tmp_path / "run" / "closed_loops" / "train_0.npz").stat().st_mtime_ns
-    fit(str(data), str(tmp_path / "run"), str(tiny_model), [("Puba-Reach-v0", "pretrained")],
+    fit(str(data), str(tmp_path / "run"), str(tiny_model),
+        [("Puba-Reach-v0", "pretrained:distilled")],
         weight=50.0, episodes=8, val_episodes=4, loops_batch=4, minutes=None, epochs=4,
         epoch_windows=20, focus_share=0.0, threads=1, progress=False, log=logs.append,
         window=10, batch=10, val_max_windows=8)
@@ -121,7 +123,8 @@ def test_a_wider_model_starts_from_the_narrow_one(tiny_model, tmp_path):
     narrow = load_checkpoint(tiny_model).config
     logs: list[str] = []
     summary = fit(str(data), str(tmp_path / "run"), str(tiny_model),
-                  [("Puba-Reach-v0", "pretrained")], weight=1.0, episodes=4, val_episodes=2,
+                  [("Puba-Reach-v0", "pretrained:distilled")], weight=1.0, episodes=4,
+                  val_episodes=2,
                   loops_batch=2, minutes=None, epochs=1, epoch_windows=10, focus_share=0.0,
                   threads=1, progress=False, log=logs.append, window=10, batch=10,
                   val_max_windows=4, hidden=narrow.hidden_size + 8, extra_projection=True,

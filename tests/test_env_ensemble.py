@@ -125,7 +125,7 @@ def test_a_missing_member_file_is_named(two_models, tmp_path):
 
 
 def test_mujoco_refuses_an_ensemble(two_models):
-    with pytest.raises(ValueError, match="model_path is for dynamics='learned'"):
+    with pytest.raises(ValueError, match="model_path is for the learned dynamics"):
         gym.make("Puba-Reach-v0", dynamics="mujoco", model_path=two_models)
 
 

@@ -94,7 +94,7 @@ def test_the_simulators_projection_stops_joints_at_their_ends(joint_model, agent
 
 
 def test_env_on_a_joint_space_model_is_its_rollout(joint_model, agent):
-    env = gym.make("Puba-Track-v0", model_path=str(joint_model)).unwrapped
+    env = gym.make("Puba-Track-v0", dynamics="joint", model_path=str(joint_model)).unwrapped
     assert type(env.core.backend).__name__ == "JointSpaceBackend"
     _, info = env.reset(seed=3)
     step, fk = js.load(joint_model, agent), TorchKinematics(agent)
@@ -119,7 +119,7 @@ def test_env_on_a_joint_space_model_is_its_rollout(joint_model, agent):
 
 
 def test_pickled_and_vector_envs_and_starts_from_keypoints(joint_model):
-    env = gym.make("Puba-Reach-v0", model_path=str(joint_model)).unwrapped
+    env = gym.make("Puba-Reach-v0", dynamics="joint", model_path=str(joint_model)).unwrapped
     env.reset(seed=2)
     a = np.full(14, 0.3, np.float32)
     for _ in range(4):
@@ -131,15 +131,21 @@ def test_pickled_and_vector_envs_and_starts_from_keypoints(joint_model):
     obs, info = env.reset(options={"keypoints": x})  # lifted by 2D IK
     np.testing.assert_allclose(info["keypoints"], x, atol=1e-6)  # starts where it was told
     venv = gym.make_vec("Puba-Reach-v0", num_envs=6, vectorization_mode="vector_entry_point",
-                        model_path=str(joint_model))
+                        dynamics="joint", model_path=str(joint_model))
     venv.reset(seed=0)
     o, r, *_ = venv.step(np.zeros((6, 14), np.float32))
     assert o.shape == (6, 56) and np.isfinite(r).all()
 
 
-def test_an_ensemble_of_joint_space_models_is_refused(joint_model, tiny_model):
-    with pytest.raises(ValueError, match="2D models only"):
+def test_each_world_refuses_the_other_worlds_files(joint_model, tiny_model):
+    with pytest.raises(ValueError, match="joint-space model: it goes with dynamics='joint'"):
         gym.make("Puba-Reach-v0", model_path=[str(tiny_model), str(joint_model)])
+    with pytest.raises(ValueError, match="goes with dynamics='joint'"):
+        gym.make("Puba-Reach-v0", model_path=str(joint_model))
+    with pytest.raises(ValueError, match="not a joint-space model"):
+        gym.make("Puba-Reach-v0", dynamics="joint", model_path=str(tiny_model))
+    with pytest.raises(ValueError, match="one joint-space model file, not a list"):
+        gym.make("Puba-Reach-v0", dynamics="joint", model_path=[str(joint_model)] * 2)
 
 
 def test_cli_refuses_another_suffix(tmp_path, capsys):

@@ -11,9 +11,9 @@ from puba_env.dynamics.checkpoint import load_checkpoint
 from puba_env.dynamics.inference import DynamicsModel, default_weights_path
 from puba_env.dynamics.integrity import CheckpointError
 from puba_env.npz_mirror import mirror_path, read_fresh, read_mirror, write_mirror
-from puba_agents.shipped import file_names, pretrained_dir
+from puba_agents.shipped import METHODS, file_names, pretrained_dir
 
-SHIPPED = [default_weights_path()] + [pretrained_dir() / file_names(e)[0]
+SHIPPED = [default_weights_path()] + [pretrained_dir(m) / file_names(e)[0] for m in METHODS
                                       for e in ("Puba-Reach-v0", "Puba-Track-v0")]
 
 
@@ -63,7 +63,7 @@ def test_only_plain_data_is_mirrored(tmp_path):
     assert not (tmp_path / "w.npz").exists()
 
 
-@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: f"{p.parent.name}/{p.name}")
 def test_shipped_mirrors_are_current(path):
     assert read_fresh(path) is not None, (
         f"{mirror_path(path)} does not mirror {path}: rewrite it with "
@@ -99,8 +99,10 @@ def test_dynamics_from_its_mirror_equals_the_checkpoint(tmp_path, agent):
 def test_envs_and_shipped_policies_run_without_torch():
     code = ("import sys, gymnasium as gym, puba_env; from puba_agents import pretrained\n"
             "for e in ('Puba-Reach-v0', 'Puba-Track-v0'):\n"
-            "    env = gym.make(e); obs, _ = env.reset(seed=0)\n"
-            "    for _ in range(5): obs, *_ = env.step(pretrained(e).predict(obs)[0])\n"
+            "  for world, method in (('learned', 'ppo'), ('joint', 'distilled')):\n"
+            "    env = gym.make(e, dynamics=world); obs, _ = env.reset(seed=0)\n"
+            "    pol = pretrained(e, method=method)\n"
+            "    for _ in range(5): obs, *_ = env.step(pol.predict(obs)[0])\n"
             "assert 'torch' not in sys.modules, 'torch was imported'\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr

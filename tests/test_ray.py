@@ -144,8 +144,15 @@ def test_sweep_runs_to_a_table_and_resumes_after_an_interruption(ray_local, tmp_
     import cv2
     assert cv2.imread(str(png)).shape[1] == 1280
     import pandas as pd
-    for p in exp.glob("*/progress.csv"):  # Tune's log of each trial's reports
-        assert pd.read_csv(p)["timesteps"].tolist() == [1024, 2048, 3072]
+    curves = pd.read_csv(exp / "curves.csv")
+    for name in (t["trial"] for t in trials):
+        assert curves[curves.trial == name]["timesteps"].tolist() == [1024, 2048, 3072]
+    for p in exp.glob("*/progress.csv"):
+        # Tune's own log of each trial's reports. A report that reached the driver after
+        # Tune last saved its state is logged again when the trial reruns it; curves.csv
+        # keeps the last of each.
+        steps = pd.read_csv(p)["timesteps"].tolist()
+        assert sorted(set(steps)) == [1024, 2048, 3072] and steps[-1] == 3072, steps
 
 
 def test_rllib_ppo_trains_on_both_envs_and_restores(ray_local, tmp_path):

@@ -147,3 +147,49 @@ def test_a_user_mask_decides_what_moves(tmp_path, person, capsys):
     assert main([str(photo), "--keypoints", str(kpf), "--mask", str(tmp_path / "small.png"),
                  "--reach", *reach, "-o", str(out)]) == 2
     assert "must be the same size" in capsys.readouterr().err
+
+
+def test_a_studio_take_file_replays_its_segments_pushes_and_world(tmp_path, person, capsys):
+    """A take's --track file (what the studio keeps) needs no --keypoints, and plays its track
+    and reach segments, its per-step push torques and its world: the frames of the Animator
+    given the same plan; the --save-keypoints file then draws back as it is with --motion."""
+    from puba_render.animator import WRISTS, Animator
+    from puba_render.take import SegmentSpec, Take, read_take, save_take
+    photo, _, kp = person
+    w = kp[list(WRISTS)]
+    track = np.repeat(w[None], 13, axis=0)
+    track[:, 0] += np.linspace(0.0, 1.0, 13)[:, None] * [-10.0, -25.0]
+    reach = np.repeat((w + [[5.0, -20.0], [0.0, 0.0]])[None], 6, axis=0)
+    torques = np.zeros((4, 14))
+    torques[:, 0] = 120.0  # steps 3..6, on the first DoF
+    from puba_env.agent import shared_agent
+    take = Take(kp, (200, 200), np.concatenate([track, reach]),
+                [SegmentSpec("track", 12), SegmentSpec("reach", 6)], "mujoco",
+                pushes={t: torques[i] for i, t in enumerate(range(3, 7))},
+                dofs=list(shared_agent().dof_names))
+    path = save_take(tmp_path / "take.json", take)
+    again = read_take(json.loads(path.read_text()))
+    np.testing.assert_array_equal(again.trajectory, take.trajectory)
+    out = tmp_path / "kp-out.json"
+    assert main([str(photo), "--track", str(path), "--save-keypoints", str(out),
+                 "-o", str(tmp_path / "take.mp4")]) == 0
+    got = np.asarray(json.loads(out.read_text())["trajectory"])
+    anim = Animator(None, kp, again.plan(), pushes=again.push_list(), dynamics="mujoco")
+    anim.simulate()
+    want = np.array([anim.photo_keypoints(t) for t in range(19)])
+    assert got.shape == (19, 13, 2)
+    np.testing.assert_allclose(got, want, atol=2e-3)  # (the file rounds to 0.001 px)
+    plain = Animator(None, kp, again.plan(), dynamics="mujoco")  # the push did something
+    plain.simulate()
+    assert np.abs(np.array([plain.photo_keypoints(t) for t in range(19)]) - want).max() > 0.5
+    # the kept keypoints, drawn again as they are
+    frames = tmp_path / "kp.mp4"
+    assert main([str(photo), "--motion", str(out), "-o", str(frames)]) == 0
+    assert read_video(frames)[0].shape == (19, 200, 200, 3)
+    # a take file whose trajectory and segments disagree is refused with the reason
+    bad = json.loads(path.read_text())
+    bad["take"]["segments"][1]["steps"] = 9
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    capsys.readouterr()
+    assert main([str(photo), "--track", str(tmp_path / "bad.json"), "-o", str(tmp_path / "x.mp4")]) == 2
+    assert "a take of 21 steps has a trajectory of shape (22, 2, 2)" in capsys.readouterr().err

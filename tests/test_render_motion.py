@@ -22,7 +22,7 @@ from puba_render.studio.push_probe import drag
 skimage_data = pytest.importorskip("skimage.data")
 DATA = Path(__file__).parent / "data"
 PHOTOS = ("demo", "astronaut", "camera")
-DYNAMICS = ("learned", "mujoco")
+DYNAMICS = ("joint", "mujoco")  # the worlds photos are animated in
 WRISTS = [K["r_wrist"], K["l_wrist"]]
 
 
@@ -47,7 +47,7 @@ def fits(photos):
 @pytest.fixture(scope="module")
 def policy():
     from puba_agents.shipped import pretrained
-    return pretrained(ENV_IDS["reach"])
+    return pretrained(ENV_IDS["reach"], method="distilled")  # the policy photos move with
 
 
 def test_shoulder_width_is_the_photos_or_the_bodys_for_a_profile(fits):
@@ -93,7 +93,7 @@ def test_the_studio_left_alone_shows_the_photo_for_10_s(photos, policy):
     try:
         for _ in range(500):
             s.step()
-        for d in ("learned", "mujoco"):
+        for d in DYNAMICS:
             np.testing.assert_allclose(s.keypoints(d), s.fit.photo_keypoints, atol=1e-9)
     finally:
         s.close()

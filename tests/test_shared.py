@@ -20,7 +20,7 @@ def _arrays(env):
 
 
 def test_envs_share_one_read_only_pool_and_weights():
-    a, b = gym.make("Puba-Reach-v0"), gym.make("Puba-Track-v0")
+    a, b = gym.make("Puba-Reach-v0", dynamics="joint"), gym.make("Puba-Track-v0", dynamics="joint")
     for x, y in zip(_arrays(a), _arrays(b)):
         assert x is y and not x.flags.writeable
     assert a.unwrapped.core.backend.agent is a.unwrapped.core.agent
@@ -84,7 +84,8 @@ def test_missing_files_raise_their_loaders_errors(tmp_path):
     with pytest.raises(FileNotFoundError, match="start-pose pool"):
         load_pool(tmp_path / "none.npz")
     with pytest.raises(FileNotFoundError, match="joint-space model"):
-        gym.make("Puba-Reach-v0", model_path=str(tmp_path / "none.joint.npz"))
+        gym.make("Puba-Reach-v0", dynamics="joint",
+                 model_path=str(tmp_path / "none.joint.npz"))
     assert shared(lambda p: p.name, default_path()) == default_path().name
 
 

@@ -95,7 +95,7 @@ def test_the_command_prints_the_url_and_warns_off_localhost():
 def policy():
     import puba_agents
     from puba_env import ENV_IDS
-    return puba_agents.pretrained(ENV_IDS["reach"])
+    return puba_agents.pretrained(ENV_IDS["reach"], method="distilled")  # the studio's own
 
 
 @pytest.fixture(scope="module")
@@ -243,10 +243,11 @@ def test_let_go_reset_and_side_by_side_buttons(studio, browser):
     page.click("#side-by-side")
     page.wait_for_function("studio.state.side_by_side && document.getElementById('frame').width === 1024",
                            timeout=10000)
-    assert set(page.evaluate("Object.keys(studio.state.panels)")) == {"learned", "mujoco"}
+    worlds = page.evaluate("studio.state.worlds")
+    assert worlds == ["joint", "mujoco"] and set(page.evaluate("Object.keys(studio.state.panels)")) == set(worlds)
     s = page.evaluate("studio.state.keypoints.r_wrist")
     drag(page, s, [s[0] - 40, s[1] - 80])
-    for panel in ("learned", "mujoco"):  # one pointer drives both models
+    for panel in worlds:  # one pointer drives both models
         w = eventually(lambda: np.array(page.evaluate(f"studio.state.panels.{panel}.r_wrist")),
                        lambda w: w[1] < s[1] - 25)
         assert w[1] < s[1] - 25, (panel, w, s)
@@ -531,7 +532,9 @@ def test_a_head_push_keeps_the_head_on_its_neck(studio, browser):
         time.sleep(0.05)
     img = frame_image(page)
     page.mouse.up()
-    assert max(ratios) <= 1.15 and min(ratios) >= 0.75, (min(ratios), max(ratios))
+    # (The neck's 2D length stays within 1.2 of its rest on the default joint-space world,
+    # whose bones are the body's: physics lets it reach 1.39 by foreshortening.)
+    assert max(ratios) <= 1.2 and min(ratios) >= 0.75, (min(ratios), max(ratios))
     # The neck's middle shows the person (skin, hair or shirt), not the backdrop behind.
     mid = (0.5 * (kp(page, "nose") + kp(page, "thorax"))).round().astype(int)
     r, g, b = img[mid[1] - 1:mid[1] + 2, mid[0] - 1:mid[0] + 2].reshape(-1, 3).mean(0)

@@ -29,7 +29,7 @@ HUGE = ("1e308", "-1e308")
 def policy():
     import puba_agents
     from puba_env import ENV_IDS
-    return puba_agents.pretrained(ENV_IDS["reach"])
+    return puba_agents.pretrained(ENV_IDS["reach"], method="distilled")  # the studio's own
 
 
 class Tab:

@@ -93,6 +93,11 @@ def test_tables_give_mean_and_sample_std_over_the_finished_seeds(tmp_path):
     paths = write_report(trials, tmp_path)
     assert paths["results_md"].read_text() == md
     assert len(paths["trials_csv"].read_text().splitlines()) == 5
+    import csv
+    curve = list(csv.DictReader(open(paths["curves_csv"])))
+    assert [(r["trial"], r["timesteps"], float(r["eval_error_px"])) for r in curve[:3]] == \
+        [("t0", "1024", 40.0), ("t0", "2048", 30.0), ("t1", "1024", 41.0)]
+    assert len(curve) == 8
     import cv2
     png = cv2.imread(str(paths["curve:Puba-Reach-v0 ppo learned defaults"]))
     assert png.shape == (434, 1280, 3)

@@ -18,7 +18,7 @@ import numpy as np
 from puba_env.agent import ProxyAgent
 from puba_env.envs import kernels
 from puba_env.envs import validation as check
-from puba_env.envs.backend_factory import make_backend
+from puba_env.envs.backend_factory import DYNAMICS, make_backend
 from puba_env.envs.tasks import back_and_forth, check_points, make_task
 from puba_env.pool import WRISTS, load_pool
 from puba_env.skeleton import HEAD, NECK, NUM_KEYPOINTS
@@ -208,7 +208,7 @@ def make_config(task: str, *, w_task: float = DEFAULT_WEIGHTS.task,
                         f"{type(pushes).__name__} {pushes!r}")
     c = CoreConfig(task=task, weights=weights, pushes=tuple(Push.parse(p) for p in pushes),
                    **kwargs)
-    check.choice("dynamics", c.dynamics, ("learned", "mujoco"))
+    check.choice("dynamics", c.dynamics, DYNAMICS)
     c.model_path = check.model_paths("model_path", c.model_path)
     c.pool_path = check.optional_path("pool_path", c.pool_path)
     check.choice("pool_split", c.pool_split, ("train", "test"))

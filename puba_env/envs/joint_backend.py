@@ -40,7 +40,7 @@ def _add_offsets(x, offset, offset_set):
 
 
 class JointSpaceBackend:
-    name = "learned"
+    name = "joint"
     reads_pose = True
     num_members = 1
 

@@ -26,13 +26,13 @@ _COMMON_DOC = """
     "Physically Plausible Animation of Human Upper Body from a Single Image", WACV 2023). The
     state is 13 keypoints of the Human3.6M upper body in a canonical {width}x{height} image and
     their offsets from the previous step; the action is a torque on each of the 14 hinges of a
-    MuJoCo proxy upper body (pelvis fixed). A learned dynamics model (default) or the
-    proxy's own MuJoCo physics (`dynamics="mujoco"`) turns torques into the next keypoints,
-    at 50 steps per second. The default learned model is a joint-space model: it learns how
-    the body's joint velocities change under torque, and the keypoints are the body's
-    kinematics of its joint angles through the canonical camera, so every bone is one the body
-    can project. The paper's 2D GRU over keypoints ships too (`model_path=
-    puba_env.dynamics.default_weights_path()`).
+    MuJoCo proxy upper body (pelvis fixed). A learned dynamics model turns torques into the
+    next keypoints, at 50 steps per second. The default (`dynamics="learned"`) is the paper's:
+    a GRU over the 2D keypoint state, with no 3D pose reconstruction. Two other worlds take the
+    same spaces: `dynamics="joint"`, our extension beyond the paper, a learned model of how the
+    body's joint velocities change under torque, whose keypoints are the body's kinematics
+    through the canonical camera (every bone one the body can project); and
+    `dynamics="mujoco"`, the proxy body's own physics.
 
     ## Action space
 
@@ -118,8 +118,8 @@ _COMMON_DOC = """
 
     | argument | default | meaning |
     |---|---|---|
-    | `dynamics` | "learned" | "learned" (a learned model, `model_path`) or "mujoco" (ground-truth physics) |
-    | `model_path` | None | None: the shipped joint-space model; another joint-space model (`*.joint.npz`, `puba-dynamics joint-train`); a 2D GRU checkpoint (`.pt`, read from its torch-free `.npz` mirror while that is current) or such a mirror (`puba_env.dynamics.default_weights_path()`: the shipped one); a list of several 2D models: an ensemble, each episode on one of them, drawn at reset from the env's seed (`env.unwrapped.core.backend.member`) |
+    | `dynamics` | "learned" | "learned": the paper's learned model over the 2D keypoint state (a GRU); "joint": our learned joint-space world (an extension beyond the paper); "mujoco": the proxy body's physics |
+    | `model_path` | None | None: the shipped model of `dynamics` (`puba_env.dynamics.default_weights_path()` for "learned", `puba_env.dynamics.joint_inference.default_path()` for "joint"). "learned": a 2D checkpoint (`.pt`, read from its torch-free `.npz` mirror while that is current) or such a mirror; a list of several: an ensemble, each episode on one of them, drawn at reset from the env's seed (`env.unwrapped.core.backend.member`). "joint": a joint-space model (`*.joint.npz`, `puba-dynamics joint-train`). A file of the other kind is refused |
     | `pool_path` | None | start-pose pool file; None: the shipped pool |
     | `pool_split` | "train" | "train" or "test" part of the pool |
     | `w_task`, `w_upright`, `w_ctrl`, `w_alive` | 0.005, 0.01, 0.02, 1.0 | reward weights (a living step's reward stays positive) |
