@@ -61,6 +61,8 @@ SURE_LIMB = 0.6  # the score an elbow or a wrist needs for its limb's layer to m
 #: below which the continuation is taken, and above which the synthesis (blended between).
 ALONG_AGREE = (50.0, 80.0)
 TRUNK_FLANK = 0.12  # shoulder widths the trunk's hull reaches outside the shoulders
+PRESHARPEN = 0.2  # how much the warped texture is sharpened before sampling (see _Layer)
+PRESHARPEN_SIGMA = 0.7
 UNMIX_ALPHA = 0.25  # below this edge opacity a colour solved from the photo is mostly noise
 _LAYER_LABELS = {"torso": [PART_LABEL["torso"]], "head": [PART_LABEL["head"]],
                  **{s: [PART_LABEL[f"{s}_upper_arm"], PART_LABEL[f"{s}_forearm"]] for s in "lr"}}
@@ -163,6 +165,7 @@ class _Layer:
     # but rings past its neighbours at an edge, and is clamped back between them.
     low: np.ndarray | None = None
     high: np.ndarray | None = None
+    warp_rgba: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.refresh_bounds()
@@ -170,8 +173,16 @@ class _Layer:
     def refresh_bounds(self) -> None:
         """Recompute `low` and `high` after the texture's colours changed."""
         k = np.ones((3, 3), np.uint8)
-        self.low = cv2.erode(np.ascontiguousarray(self.rgba[..., :3]), k)
-        self.high = cv2.dilate(np.ascontiguousarray(self.rgba[..., :3]), k)
+        rgb = np.ascontiguousarray(self.rgba[..., :3])
+        self.low = cv2.erode(rgb, k)
+        self.high = cv2.dilate(rgb, k)
+        # The texture the warp samples: cubic interpolation between texels attenuates what
+        # varies from one texel to the next (by up to a third, half-way between them), and
+        # is given it back beforehand (clamped after sampling, as above, so no halo).
+        f = rgb.astype(np.float32)
+        sharp = f + PRESHARPEN * (f - cv2.GaussianBlur(f, (0, 0), PRESHARPEN_SIGMA))
+        self.warp_rgba = self.rgba.copy()
+        self.warp_rgba[..., :3] = np.clip(sharp + 0.5, 0, 255).astype(np.uint8)
 
     @property
     def box(self) -> tuple[int, int, int, int]:
@@ -586,7 +597,7 @@ class PhotoAnimator:
             if x1 <= x0 or y1 <= y0:
                 return None
             mx, my, cover = rasterise(layer.mesh, posed, (x0, y0, x1, y1), layer.origin)
-            warped = cv2.remap(layer.rgba, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT,
+            warped = cv2.remap(layer.warp_rgba, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT,
                                borderValue=(0, 0, 0, 0))
             alpha = warped[..., 3].astype(np.float32) * (cover.astype(np.float32) / 255.0)
             lo = cv2.remap(layer.low, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)

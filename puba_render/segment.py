@@ -305,7 +305,7 @@ def edge_matte(photo: np.ndarray, own: np.ndarray, beside: np.ndarray,
     if not inner.any() or not outer.any():
         return alpha, colour, valid
     ys, xs = np.nonzero(grown & ~inner)
-    _, sF, dF = _nearest_colours(img, inner, ys, xs)
+    F_in, sF, dF = _nearest_colours(img, inner, ys, xs)
     B, sB, dB = _nearest_colours(img, outer, ys, xs)
     # What lies nearest outside must be something the part may be matted against.
     _, idx = cv2.distanceTransformWithLabels(grown.astype(np.uint8), cv2.DIST_L2, 3,
@@ -340,6 +340,10 @@ def edge_matte(photo: np.ndarray, own: np.ndarray, beside: np.ndarray,
     a = np.where(depth[ys, xs] > depth_F + 0.5, 1.0, a)
     need = np.maximum(contrast, 2.0 * (sF + sB))
     ok_here = ok[idx[ys, xs]] & (c2 >= need * need) & (far >= 0) & (dF <= 2 * w + 1) & (dB <= 2 * w + 1)
+    # Outside its label the part grows only by a step edge of its own colour: a line there
+    # (F unlike the part's inside) may as well be what lies beside it (a shirt's dark flank
+    # next to a forearm), and is left to that.
+    ok_here &= own[ys, xs] | (((F - F_in) ** 2).sum(axis=1) < need * need)
     k1 = np.maximum(a, 1e-3)[:, None]
     col = (I - (1.0 - k1) * B) / k1
     # Between the pixel's own colour and F: the solve amplifies noise by 1 / a.
