@@ -33,6 +33,7 @@ _K = KEYPOINT_INDEX
 PARTS: tuple[str, ...] = ("torso", "head", "r_upper_arm", "r_forearm", "l_upper_arm", "l_forearm")
 PART_LABEL: dict[str, int] = {name: i + 1 for i, name in enumerate(PARTS)}
 GRABCUT_SIDE = 200  # px: the long side of the crop GrabCut runs on
+GRABCUT_SEED = 0
 HAND_EXTENSION = 0.45  # forearm lengths past the wrist that the hand reaches
 
 
@@ -212,6 +213,9 @@ def grabcut_mask(photo: np.ndarray, geo: BodyGeometry, parts: list[str]) -> np.n
     if not (seeds == cv2.GC_BGD).any() and not (seeds == cv2.GC_PR_BGD).any():
         return np.zeros((H, W), bool)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    # GrabCut seeds its colour models' k-means from OpenCV's global random generator: seeded
+    # here, one photo always gives one mask (and one animation), whatever ran before.
+    cv2.setRNGSeed(GRABCUT_SEED)
     cv2.grabCut(np.ascontiguousarray(small[..., ::-1]), seeds, None, bgd, fgd, 4, cv2.GC_INIT_WITH_MASK)
     fg = ((seeds == cv2.GC_FGD) | (seeds == cv2.GC_PR_FGD)).astype(np.float32)
     full = np.zeros((H, W), np.float32)
@@ -340,10 +344,10 @@ def edge_matte(photo: np.ndarray, own: np.ndarray, beside: np.ndarray,
     a = np.where(depth[ys, xs] > depth_F + 0.5, 1.0, a)
     need = np.maximum(contrast, 2.0 * (sF + sB))
     ok_here = ok[idx[ys, xs]] & (c2 >= need * need) & (far >= 0) & (dF <= 2 * w + 1) & (dB <= 2 * w + 1)
-    # Outside its label the part grows only by a step edge of its own colour: a line there
-    # (F unlike the part's inside) may as well be what lies beside it (a shirt's dark flank
-    # next to a forearm), and is left to that.
-    ok_here &= own[ys, xs] | (((F - F_in) ** 2).sum(axis=1) < need * need)
+    # Outside its label the part grows only where F is more like the part's inside than
+    # like what lies beside it: the dark outline of a sleeve against the sky, yes; a
+    # shirt's dark flank next to a forearm (an F the label took from the shirt), no.
+    ok_here &= own[ys, xs] | (4.0 * ((F - F_in) ** 2).sum(axis=1) < c2)
     k1 = np.maximum(a, 1e-3)[:, None]
     col = (I - (1.0 - k1) * B) / k1
     # Between the pixel's own colour and F: the solve amplifies noise by 1 / a.
