@@ -16,7 +16,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from puba_env.envs.core import Push
-from puba_render.animator import ENV_IDS, WRISTS, Animator, Segment, load_policy
+from puba_render.animator import ANIMATION_POLICY, ENV_IDS, WRISTS, Animator, Segment, load_policy
 
 __all__ = ["Rollout", "load_policy", "parse_push", "run_task", "ENV_IDS"]
 
@@ -88,7 +88,7 @@ def run_task(start: np.ndarray, task: str, targets: np.ndarray | None = None,
     if cut < steps:
         plan.append(Segment("passive", steps - cut))
     anim = Animator(None, start, plan, fit=identity_fit(start), pushes=pushes,
-                    policy="pretrained" if policy is None else policy, model_path=model_path,
+                    policy=ANIMATION_POLICY if policy is None else policy, model_path=model_path,
                     seed=seed, smooth=False)
     try:
         kps = anim.simulate()

@@ -39,13 +39,14 @@ from __future__ import annotations
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
 
 from puba_env import ENV_IDS  # importing puba_env registers the envs
 from puba_env.agent import shared_agent
+from puba_env.dynamics.inference import BlasThreads
 from puba_env.envs.core import Push
 from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_env.skeleton import L_WRIST, NUM_KEYPOINTS, R_WRIST
@@ -150,13 +151,31 @@ class _Hold:
     targets: np.ndarray
 
 
-def load_policy(task: str, policy: str | Path = "pretrained", trust: bool = False) -> Any:
-    """A policy with SB3's `predict(obs, deterministic=True)`: "pretrained" (the shipped one for
-    the task), a `policy.pt`, a `puba-train` run folder or, with `trust=True`, a PPO .zip."""
+#: The shipped policies photos are animated with: the distilled students, which hold their
+#: scores on MuJoCo and on the joint-space world (the paper's PPO, trained on the 2D GRU,
+#: exploits that model's errors; docs: benchmarks, Table 2).
+ANIMATION_POLICY = "pretrained:distilled"
+
+
+def load_policy(task: str, policy: str | Path = ANIMATION_POLICY, trust: bool = False) -> Any:
+    """A policy with SB3's `predict(obs, deterministic=True)`: "pretrained" (the shipped PPO
+    for the task), "pretrained:METHOD" (`puba_agents.shipped.METHODS`), a `policy.pt`, a
+    `puba-train` run folder or, with `trust=True`, a PPO .zip."""
     from puba_agents.evaluate import load_policy as load
-    if str(policy) != "pretrained" and not Path(policy).exists():
+    if not str(policy).startswith("pretrained") and not Path(policy).exists():
         raise FileNotFoundError(f"policy {policy}: no such file or directory")
     return load(str(policy), ENV_IDS[task], trust)
+
+
+def animation_dynamics(dynamics: str | None, model_path: str | Path | None) -> str:
+    """The world a photo is animated in: `dynamics` if given, else the joint-space world
+    ("joint"), unless `model_path` is a 2D model ("learned"). The joint-space world holds
+    a pose still and keeps every bone one the body can project; the paper's 2D GRU drifts
+    (a pose held 10 s: 84 px against MuJoCo's 27 px on the shipped models)."""
+    from puba_env.envs.backend_factory import learned_dynamics
+    if dynamics is not None:
+        return dynamics
+    return "joint" if model_path is None else learned_dynamics(model_path)
 
 
 class Animator:
@@ -164,9 +183,10 @@ class Animator:
 
     ``keypoints`` (13, 2) photo pixels, NaN rows (or ``confidence`` below ``min_confidence``)
     for missing joints, which the fitted body fills. ``plan``: `Segment`s played in order.
-    ``pushes``: `Push`es with global step numbers. ``policy``: "pretrained", a path, or an
+    ``pushes``: `Push`es with global step numbers. ``policy``: a `load_policy` name or path (None: `ANIMATION_POLICY`), or an
     object with ``predict`` (used for every policy-driven segment); ``model_path`` picks the
-    dynamics checkpoint; ``dynamics`` "learned" or "mujoco". ``renderer``: a ready
+    dynamics file; ``dynamics`` "learned" (the paper's 2D GRU), "joint" or "mujoco" (None:
+    `animation_dynamics`). ``renderer``: a ready
     `PhotoAnimator` for the fitted keypoints (else one is built, with the person ``mask``
     if given, in the background). ``photo=None`` simulates
     only (`simulate`, no frames); with `BodyFit.identity` as ``fit`` the keypoints are then
@@ -175,8 +195,8 @@ class Animator:
 
     def __init__(self, photo: np.ndarray | None, keypoints: np.ndarray, plan: Sequence[Segment],
                  *, confidence: np.ndarray | None = None, min_confidence: float = 0.3,
-                 pushes: Sequence[Push] = (), policy: Any = "pretrained",
-                 model_path: str | Path | None = None, dynamics: str = "learned",
+                 pushes: Sequence[Push] = (), policy: Any = None,
+                 model_path: str | Path | None = None, dynamics: str | None = None,
                  replan_steps: int = REPLAN_STEPS, seed: int = 0, smooth: bool = True,
                  fit: BodyFit | None = None, renderer: PhotoAnimator | None = None,
                  trust_pickle: bool = False, hold: str = "still", mask: np.ndarray | None = None) -> None:
@@ -198,10 +218,10 @@ class Animator:
             self._renderer_job = pool.submit(PhotoAnimator.for_fit, self.photo, self.fit, confidence, mask)
             pool.shutdown(wait=False)
         self.pushes = list(pushes)
-        self.policy_spec = policy
+        self.policy_spec = ANIMATION_POLICY if policy is None else policy
         self.trust_pickle = bool(trust_pickle)
         self.model_path = model_path
-        self.dynamics = dynamics
+        self.dynamics = animation_dynamics(dynamics, model_path)
         self.replan_steps = int(replan_steps)
         if self.replan_steps < 1:
             raise ValueError("replan_steps must be positive")
@@ -216,6 +236,7 @@ class Animator:
         self._push = [np.zeros(14)]
         self._error = [np.nan]  # mean wrist-to-target distance after each step, canonical px
         self._targets: list[np.ndarray] = []  # the canonical targets of each episode, in order
+        self._episode_starts: list[int] = []  # the global step each of those episodes began at
         self._seg_index = 0
         self._seg_step = 0  # steps done in the current segment
         self._episode_step = 0
@@ -316,6 +337,8 @@ class Animator:
     def policy_for(self, task: str) -> Any:
         if task not in self._policies:
             spec = self.policy_spec
+            if isinstance(spec, Mapping):  # one per task (a studio shares loaded ones)
+                spec = spec[task]
             self._policies[task] = (load_policy(task, spec, self.trust_pickle)
                                     if isinstance(spec, (str, Path)) else spec)
         return self._policies[task]
@@ -403,6 +426,7 @@ class Animator:
             self._error[0] = float(np.asarray(info["task_error_px"]).reshape(-1)[0])
         self._targets.append(np.asarray(targets, np.float64)[:n + 1] if seg.kind == "track"
                              else np.asarray(targets, np.float64))
+        self._episode_starts.append(t0)
         self._env = self._last_env = env
         self._episode_step = 0
         self._rest = None
@@ -536,7 +560,10 @@ class Animator:
 
     def _action(self, seg: Segment) -> np.ndarray:
         if seg.kind == "track" or (seg.kind == "reach" and self._hold is None):
-            action, _ = self.policy_for(seg.kind).predict(self._obs, deterministic=True)
+            # One observation: BLAS threads would only wait on each other (a 1024-wide
+            # policy takes 8 ms a step with two busy cores' threads, 0.2 ms on one).
+            with BlasThreads(1):
+                action, _ = self.policy_for(seg.kind).predict(self._obs, deterministic=True)
             return np.asarray(action, np.float64).reshape(-1)
         q, qvel = self._body_state()
         ref = self._hold.q if seg.kind == "reach" else self._ref_q
@@ -623,6 +650,15 @@ class Animator:
         return np.asarray(self._canonical)
 
     @property
+    def steps_done(self) -> int:
+        """Steps simulated so far (without copying what they made, as `canonical` does)."""
+        return len(self._canonical) - 1
+
+    def canonical_at(self, t: int) -> np.ndarray:
+        """Canonical keypoints (13, 2) of simulated frame t (negative: from the newest)."""
+        return self._canonical[t]
+
+    @property
     def push_torque(self) -> np.ndarray:
         """The push torque (N·m) of the step leading to each simulated frame, (T + 1, 14)."""
         return np.asarray(self._push)
@@ -636,6 +672,25 @@ class Animator:
     def episode_targets(self) -> list[np.ndarray]:
         """The canonical targets each episode (re-plan) was given, in order."""
         return list(self._targets)
+
+    def extend(self, segments: Sequence[Segment]) -> None:
+        """Play ``segments`` after the plan's (a chain of targets growing while it plays); the
+        frames to come are those of the longer plan from the start."""
+        self.plan.extend(segments)
+        self.total_steps = sum(s.steps for s in self.plan)
+
+    def preview(self, t: int, count: int = 6) -> np.ndarray | None:
+        """The canonical wrist targets (count, 2, 2) a tracking policy sees in frame t's state
+        (the next point, then the preview), or None where frame t is not tracking."""
+        if not 0 <= t < len(self._segment_of) or self.plan[min(self._segment_of[t], len(self.plan) - 1)].kind != "track":
+            return None
+        i = int(np.searchsorted(self._episode_starts, t, side="right")) - 1
+        if i < 0:
+            return None
+        tg = self._targets[i]
+        k = np.minimum(np.arange(t - self._episode_starts[i] + 1, t - self._episode_starts[i] + 1 + count),
+                       len(tg) - 1)
+        return tg[k] if tg.ndim == 3 else None
 
     # -- frames --------------------------------------------------------------------------
     def smoothed(self, t: int) -> np.ndarray:

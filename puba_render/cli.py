@@ -39,6 +39,7 @@ from puba_render import draw, overlays
 from puba_render.pose_io import PUBA_FORMAT, PoseFileError, load_pose
 from puba_render.posture import RELAX_MODES
 from puba_render.video import SUPPORTED_EXTENSIONS, write_video
+from puba_env.envs.backend_factory import DYNAMICS
 
 FPS = 50  # the dynamics' rate: one step per frame
 MAX_SECONDS = 600.0
@@ -87,6 +88,24 @@ def load_motion(path: str | Path) -> np.ndarray:
     return seq
 
 
+def load_photo_motion(path: Path, size: tuple[int, int]) -> np.ndarray | None:
+    """The photo-space trajectory (T, 13, 2) of a --save-keypoints JSON file (a puba-13 file
+    with "trajectory"), or None for a canonical motion file."""
+    if path.suffix.lower() != ".json":
+        return None
+    data = json.loads(path.read_text())
+    if not (isinstance(data, dict) and data.get("format") == PUBA_FORMAT and "trajectory" in data):
+        return None
+    seq = np.asarray(data["trajectory"], np.float64)
+    if seq.ndim != 3 or seq.shape[1:] != (NUM_KEYPOINTS, 2) or len(seq) < 1 or not np.all(np.isfinite(seq)):
+        raise ValueError(f"{path}: a keypoint trajectory has finite shape (T, {NUM_KEYPOINTS}, 2), got {seq.shape}")
+    got = data.get("image_size")
+    if got is not None and tuple(int(v) for v in got) != tuple(size):
+        raise ValueError(f"{path}: the trajectory is of a {got[0]}x{got[1]} photo, this one is "
+                         f"{size[0]}x{size[1]}")
+    return seq
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="puba-animate", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -113,17 +132,28 @@ def build_parser() -> argparse.ArgumentParser:
     mot.add_argument("--reach", nargs=2, metavar="X,Y", help="wrist targets in photo pixels: right, left")
     mot.add_argument("--then", nargs=2, metavar="X,Y", action="append", default=[],
                      help="further wrist targets reached in turn after --reach; repeatable")
-    mot.add_argument("--track", type=Path, help="wrist trajectories (T, 2, 2) in photo pixels: .npy or .json")
+    mot.add_argument("--track", type=Path, help="wrist trajectories (T, 2, 2) in photo pixels: .npy or .json "
+                     "(a studio take's file also holds its segments, pushes, dynamics and the "
+                     "photo's keypoints, and replays exactly)")
     mot.add_argument("--passive", nargs="?", const="arms", default=None, choices=RELAX_MODES,
                      help="let go: 'arms' (the default) relaxes the arms while the trunk and "
                           "neck keep their posture; 'all' puts zero torque on every joint")
-    mot.add_argument("--motion", type=Path, help="replay a canonical keypoint sequence (T, 13, 2): .npy, .npz or .json")
+    mot.add_argument("--motion", type=Path, help="replay a canonical keypoint sequence (T, 13, 2): .npy, .npz or .json; "
+                     "or the photo-space trajectory a --save-keypoints file (or the studio) wrote, "
+                     "drawn as it is")
     mot.add_argument("--push", action="append", default=[], metavar="SPEC",
                      help='a push: "joint=waist_lateral,start=20,end=30,torque=150" (N·m, steps); repeatable')
-    mot.add_argument("--policy", default="pretrained", help="'pretrained' or a saved policy path")
+    mot.add_argument("--policy", default=None,
+                     help="a saved policy path, or a shipped one: pretrained:distilled (the "
+                          "default, our students), pretrained (the paper's PPO)")
     mot.add_argument("--trust-pickle", action="store_true",
                      help="allow an SB3 zip as --policy (unpickling can run code: only for "
                           "files you trust)")
+    mot.add_argument("--dynamics", choices=DYNAMICS, default=None,
+                     help="the world the person moves in: 'learned' (the paper's 2D model), "
+                          "'joint' (the joint-space learned world) or 'mujoco' (physics); "
+                          "default: the one a studio take's --track file names, else the "
+                          "animator's default")
     mot.add_argument("--dynamics-model", type=Path, help="dynamics checkpoint (default: the shipped one)")
     length = mot.add_mutually_exclusive_group()
     length.add_argument("--seconds", type=float, help="length of the animation in seconds (default 1; "
@@ -249,7 +279,11 @@ def load_person(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, np.nd
     if args.keypoints is not None and args.detect:
         raise InputError("use either --keypoints or --detect, not both")
     if args.keypoints is None and not args.detect:
-        raise InputError(f"{photo_path}: no keypoints; give --keypoints FILE.json or --detect")
+        # A studio take's --track file, and a --save-keypoints file, carry the photo's keypoints.
+        carried = _keypoints_file(getattr(args, "track", None)) or _keypoints_file(getattr(args, "motion", None))
+        if carried is None:
+            raise InputError(f"{photo_path}: no keypoints; give --keypoints FILE.json or --detect")
+        args.keypoints = carried
     photo = load_photo(photo_path)
     size = (photo.shape[1], photo.shape[0])
     if args.keypoints is not None:
@@ -266,6 +300,17 @@ def load_person(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, np.nd
         photo = cv2.resize(photo, new, interpolation=cv2.INTER_AREA)
         kp = kp * np.array([new[0] / size[0], new[1] / size[1]])
     return photo, kp, conf
+
+
+def _keypoints_file(path: Path | None) -> Path | None:
+    """``path`` when it is a JSON file in the puba-13 format (it holds the photo's keypoints)."""
+    if path is None or path.suffix.lower() != ".json" or not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return path if isinstance(data, dict) and data.get("format") == PUBA_FORMAT else None
 
 
 def load_track(path: Path, steps: int | None = None) -> np.ndarray:
@@ -291,6 +336,15 @@ def load_track(path: Path, steps: int | None = None) -> np.ndarray:
     return arr
 
 
+def load_take(path: Path):
+    """The studio take in a --track JSON file (`puba_render.take.Take`), or None."""
+    if path.suffix.lower() != ".json":
+        return None
+    from puba_render.take import read_take
+    load_track(path)  # the trajectory's own checks first
+    return read_take(json.loads(path.read_text()), str(path))
+
+
 def _check_inside(points: np.ndarray, size: tuple[int, int], what: str) -> None:
     pts = np.asarray(points).reshape(-1, 2)
     if np.any(pts < 0) or np.any(pts[:, 0] >= size[0]) or np.any(pts[:, 1] >= size[1]):
@@ -309,6 +363,10 @@ def _plan(args, photo_size, steps):
         return [Segment("reach", steps, t, label="reach" if i == 0 else f"reach {i + 1}")
                 for i, t in enumerate(targets)]
     if args.track is not None:
+        take = load_take(args.track)
+        if take is not None:
+            _check_inside(take.trajectory, photo_size, f"{args.track}: trajectory points")
+            return take.plan()
         tr = load_track(args.track, None if args.seconds is None and args.steps is None else steps)
         _check_inside(tr, photo_size, f"{args.track}: trajectory points")
         n = len(tr) - 1 if args.seconds is None and args.steps is None else steps
@@ -316,13 +374,19 @@ def _plan(args, photo_size, steps):
     return [Segment("passive", steps, None, label="passive", relax=args.passive)]
 
 
-def _save_trajectory(path: Path, photo_kp, trajectory, size) -> None:
-    """puba-13 JSON: the photo's keypoints (loadable as input) plus every frame's keypoints."""
+def trajectory_json(photo_kp: np.ndarray, trajectory: np.ndarray, size: tuple[int, int]) -> dict:
+    """puba-13 JSON: the photo's keypoints (loadable as input) plus every frame's keypoints
+    (T, 13, 2) photo px under "trajectory" (what --save-keypoints writes)."""
     from puba_env.skeleton import KEYPOINT_NAMES
-    data = {"format": PUBA_FORMAT, "names": list(KEYPOINT_NAMES),
+    return {"format": PUBA_FORMAT, "names": list(KEYPOINT_NAMES),
             "image_size": [int(size[0]), int(size[1])],
             "keypoints": np.round(photo_kp, 3).tolist(), "fps": FPS,
             "trajectory": np.round(np.asarray(trajectory), 3).tolist()}
+
+
+def _save_trajectory(path: Path, photo_kp, trajectory, size) -> None:
+    """Write `trajectory_json` to ``path`` (atomically)."""
+    data = trajectory_json(photo_kp, trajectory, size)
     tmp = path.with_name(f".{path.name}.part")
     try:
         tmp.write_text(json.dumps(data) + "\n", encoding="utf-8")
@@ -499,11 +563,18 @@ def _main(argv: list[str] | None) -> int:
             path, n, traj, photo_kp = _replay(args, photo, kp, conf, out, names)
         else:
             plan = _plan(args, size, steps)
+            world: dict = {}
+            take = load_take(args.track) if args.track is not None else None
+            if take is not None:
+                pushes += take.push_list()
+                world = {"dynamics": take.dynamics, "seed": take.seed} if take.dynamics else {}
+            if args.dynamics is not None:
+                world["dynamics"] = args.dynamics
             from puba_render.fit import fit_body
             fit = fit_body(kp, conf, args.min_confidence)
             animator = Animator(photo, kp, plan, fit=fit, confidence=conf, mask=_mask(args, photo),
                                 pushes=pushes, policy=args.policy, model_path=args.dynamics_model,
-                                smooth=not args.no_smooth, trust_pickle=args.trust_pickle)
+                                smooth=not args.no_smooth, trust_pickle=args.trust_pickle, **world)
             path, n, traj = _animate(animator, args, out, names)
             animator.close()
             photo_kp = animator.fit.photo_keypoints
@@ -527,6 +598,19 @@ def _replay(args, photo, kp, conf, out, names):
     from puba_render.transfer import BoneTransfer
     from puba_env.skeleton import FIXED_KEYPOINTS
     fit = fit_body(kp, conf, args.min_confidence)
+    photo_seq = load_photo_motion(args.motion, (photo.shape[1], photo.shape[0]))
+    if photo_seq is not None:
+        # Photo-space keypoints (an animation already made): drawn as they are.
+        renderer = _renderer(args, photo, fit, conf)
+        seg = Segment("passive", max(1, len(photo_seq) - 1), None, label="motion")
+        decorate = _decorator(args, names)
+
+        def drawn():
+            for i, pk in enumerate(photo_seq):
+                yield decorate(Frame(i, renderer.render(pk), pk, fit.canonical, seg))
+
+        path = write_video(drawn(), out, fps=args.fps)
+        return path, len(photo_seq), photo_seq, fit.photo_keypoints
     seq = retarget(load_motion(args.motion), fit.canonical)
     seq = seq + (fit.canonical - seq[0])  # begin exactly in the fitted pose
     if not args.no_smooth and len(seq) > 2:

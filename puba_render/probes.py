@@ -33,7 +33,7 @@ def shoulder_width(fit: BodyFit) -> float:
     return photo if photo >= 0.5 * body else body
 
 
-def run(fit: BodyFit, plan: list[Segment], policy: Any, dynamics: str = "learned",
+def run(fit: BodyFit, plan: list[Segment], policy: Any, dynamics: str | None = None,
         **kw: Any) -> tuple[Animator, np.ndarray]:
     """The animator that ran ``plan`` from the photo's fitted pose, and the person's keypoints
     (T + 1, 13, 2) in photo px, unsmoothed."""
@@ -46,7 +46,7 @@ def run(fit: BodyFit, plan: list[Segment], policy: Any, dynamics: str = "learned
     return anim, anim.transfer.sequence(canon)
 
 
-def hold(fit: BodyFit, policy: Any, dynamics: str = "learned", seconds: float = 10.0,
+def hold(fit: BodyFit, policy: Any, dynamics: str | None = None, seconds: float = 10.0,
          hold_mode: str = "still") -> np.ndarray:
     """Keypoints (photo px) of a reach whose targets are the wrists' start: holding still."""
     steps = int(round(seconds * FPS))
@@ -54,14 +54,14 @@ def hold(fit: BodyFit, policy: Any, dynamics: str = "learned", seconds: float = 
     return run(fit, [Segment("reach", steps, start)], policy, dynamics, hold=hold_mode)[1]
 
 
-def let_go(fit: BodyFit, dynamics: str = "learned", relax: str = "arms",
+def let_go(fit: BodyFit, dynamics: str | None = None, relax: str = "arms",
            seconds: float = 3.0) -> np.ndarray:
     """Keypoints (photo px) of the photo's person let go (no policy is asked)."""
     steps = int(round(seconds * FPS))
     return run(fit, [Segment("passive", steps, relax=relax)], None, dynamics)[1]
 
 
-def reach(fit: BodyFit, targets: np.ndarray, policy: Any, dynamics: str = "learned",
+def reach(fit: BodyFit, targets: np.ndarray, policy: Any, dynamics: str | None = None,
           seconds: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A reach for wrist ``targets`` (2, 2) photo px, reachable or not: the keypoints (photo
     px), the targets the wrists went for at the end (the nearest reachable ones, photo px),

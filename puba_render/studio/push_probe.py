@@ -34,7 +34,7 @@ def push_and_let_go(policy: Any, model_path: str | Path | None = None, size: int
     push's peak thorax offset (photo px) and the thorax offsets of the `AFTER_STEPS` steps
     after the release, from where the thorax stood before the push."""
     img, pts = demo_photo(size)
-    s = StudioSession(img, pts, policy, model_path=model_path, render=False)
+    s = StudioSession(img, pts, policy, model_path=model_path, render=False, world="learned")
     try:
         s.set_side_by_side(True)
         th = KEYPOINT_INDEX["thorax"]
@@ -101,7 +101,8 @@ def drag(photo: np.ndarray, keypoints: np.ndarray, policy: Any, keypoint: str, v
     watch ``after_steps``: per panel ("learned", "mujoco") a `Drag`."""
     k = KEYPOINT_INDEX[keypoint]
     vec = np.asarray(vector, np.float64).reshape(2)
-    s = StudioSession(photo, keypoints, policy, confidence, model_path=model_path, render=False)
+    s = StudioSession(photo, keypoints, policy, confidence, model_path=model_path, render=False,
+                      world="learned")
     try:
         s.set_side_by_side(True)
         for _ in range(settle_steps):

@@ -5,7 +5,11 @@ a task per tab steps it at 50 steps a second in a worker thread and streams fram
 JPEG, at most two ahead of what the page has drawn, so a slow tab gets fewer frames, never a
 queue of stale ones. Messages from the page are small JSON commands;
 anything malformed (NaN, infinite or non-numeric coordinates among them) is logged and ignored,
-and points are clipped into the photo. Uploads are decoded in memory
+and points are clipped into the photo. Drawn paths, chained targets, the timeline (play,
+pause, restart, seek), the world and the speed are commands too; a take's files (its --track
+file, its keypoints, the photo) are served from the tab's session by the tab's id
+(`take_export`). A still frame (paused or scrubbed) is sent as PNG, exactly as rendered.
+Uploads are decoded in memory
 (`puba_render.studio.uploads`); recordings are written to the server's own temporary folder
 and served by an id the server made, so no client-supplied path reaches the file system.
 """
@@ -34,7 +38,8 @@ import cv2
 import numpy as np
 from aiohttp import WSMsgType, web
 
-from puba_render.studio.session import FPS, LET_GO_MODES, StudioSession, demo_photo
+from puba_render.studio.session import FPS, LET_GO_MODES, WORLDS, StudioSession, demo_photo
+from puba_render.take import MAX_PATH_POINTS
 from puba_render.studio.uploads import (MAX_UPLOAD_BYTES, UploadError, decode_mask, decode_photo,
                                         fit_display, fit_display_mask, parse_keypoints_upload)
 
@@ -49,7 +54,12 @@ MAX_IN_FLIGHT = 2
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
 JANITOR: web.AppKey[asyncio.Task] = web.AppKey("janitor", asyncio.Task)
 COMMANDS = {"target", "push_start", "push_move", "push_end", "let_go", "reset", "side_by_side",
-            "record", "ack"}
+            "record", "ack", "path", "chain", "play", "pause", "restart", "seek", "world", "speed"}
+#: The largest WebSocket message: a drawn path of `MAX_PATH_POINTS` [x, y, t] points fits.
+MAX_MESSAGE_BYTES = 512 * 1024
+#: What a take's export gives, by the name in its URL (`Studio.take_export`).
+EXPORTS = {"track.json": "application/json", "keypoints.json": "application/json",
+           "photo.png": "image/png"}
 
 
 def static_file(name: str) -> bytes:
@@ -81,6 +91,9 @@ class Tab:
     push_origin: np.ndarray | None = None  # where the held push was grabbed, photo px
     finished: tuple | None = None  # (session, poses) of a stopped recording to write
     closed: bool = False
+    take_sent: tuple | None = None  # (id, revision) of the take whose paths the page has
+    changed: bool = True  # whether the page's frame is out of date (a command, a step)
+    wake: asyncio.Event = field(default_factory=asyncio.Event)  # set by each command
 
 
 def _finite(value: Any) -> float | None:
@@ -126,6 +139,37 @@ def check_command(msg: Any) -> dict[str, Any]:
         if not isinstance(msg.get("on"), bool):
             raise ValueError(f"{kind}: 'on' must be true or false")
         return {"type": kind, "on": msg["on"]}
+    if kind == "chain":
+        if msg.get("wrist") not in ("r", "l"):
+            raise ValueError("chain: wrist must be 'r' or 'l'")
+        return {"type": kind, "wrist": msg["wrist"], "point": point("x", "y")}
+    if kind == "path":
+        if msg.get("wrist") not in ("r", "l"):
+            raise ValueError("path: wrist must be 'r' or 'l'")
+        pts = msg.get("points")
+        if not isinstance(pts, list) or not 1 <= len(pts) <= MAX_PATH_POINTS:
+            raise ValueError(f"path: 'points' must be a list of 1 to {MAX_PATH_POINTS} [x, y, t] points")
+        out = []
+        for q in pts:
+            vals = [_finite(v) for v in q] if isinstance(q, list) and len(q) == 3 else [None]
+            if any(v is None for v in vals):
+                raise ValueError("path: each point is [x, y, t], finite numbers")
+            out.append(vals)
+        return {"type": kind, "wrist": msg["wrist"], "points": out}
+    if kind == "seek":
+        f = _finite(msg.get("frame"))
+        if f is None:
+            raise ValueError("seek: 'frame' must be a finite number")
+        return {"type": kind, "frame": int(max(-1e9, min(1e9, f)))}
+    if kind == "world":
+        if msg.get("world") not in WORLDS:
+            raise ValueError(f"world: must be one of {', '.join(WORLDS)}")
+        return {"type": kind, "world": msg["world"]}
+    if kind == "speed":
+        v = _finite(msg.get("speed"))
+        if v is None or not 0.25 <= v <= 4.0:
+            raise ValueError("speed: a number between 0.25 and 4")
+        return {"type": kind, "speed": v}
     return {"type": kind}
 
 
@@ -137,7 +181,12 @@ class Studio:
         if policy is None:
             import puba_agents
             from puba_env import ENV_IDS
-            policy = puba_agents.pretrained(ENV_IDS["reach"])
+            policy = puba_agents.pretrained(ENV_IDS["reach"], method="distilled")
+        if not isinstance(policy, dict):
+            # Drawn paths are the Track policy's: the one puba-animate uses, so that a take's
+            # file replays to the same frames.
+            from puba_render.animator import ANIMATION_POLICY, load_policy
+            policy = {"reach": policy, "track": load_policy("track", ANIMATION_POLICY)}
         self.policy = policy
         self.person = person
         self.idle_seconds = float(idle_seconds)
@@ -162,6 +211,7 @@ class Studio:
         app.router.add_get("/ws", self.websocket)
         app.router.add_post("/upload", self.upload)
         app.router.add_get("/recording/{tab}/{rec}", self.recording)
+        app.router.add_get("/take/{tab}/{what}", self.take_export)
         app.on_startup.append(self._start_janitor)
         app.on_cleanup.append(self._cleanup)
         return app
@@ -204,11 +254,12 @@ class Studio:
                 pass
 
     async def websocket(self, request: web.Request) -> web.WebSocketResponse:
-        ws = web.WebSocketResponse(max_msg_size=64 * 1024, heartbeat=30.0)
+        ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE_BYTES, heartbeat=30.0)
         await ws.prepare(request)
         p = self.person
         session = await self.run_blocking(lambda: StudioSession(p.photo, p.keypoints, self.policy, p.confidence))
         tab = Tab(secrets.token_urlsafe(16), session, ws)
+        tab.commands.append({"type": "warm"})  # the Track env made before the first path ends
         self.tabs[tab.id] = tab
         log.info("tab %s opened (%d open)", tab.id[:6], len(self.tabs))
         await self._send_json(tab, {"type": "hello", "tab": tab.id, "fps": FPS,
@@ -247,6 +298,7 @@ class Studio:
             return
         tab.last_input = time.monotonic()
         tab.commands.append(cmd)
+        tab.wake.set()
 
     @staticmethod
     def _apply(tab: Tab, cmd: dict[str, Any]) -> None:
@@ -283,28 +335,68 @@ class Studio:
                 session.start_recording()
             else:
                 tab.finished = (session, session.stop_recording())
+        elif kind == "path":
+            session.draw_path(cmd["wrist"], cmd["points"])
+        elif kind == "chain":
+            session.chain_target(cmd["wrist"], cmd["point"])
+        elif kind == "play":
+            session.play()
+        elif kind == "pause":
+            session.pause()
+        elif kind == "restart":
+            session.restart()
+        elif kind == "seek":
+            session.seek(cmd["frame"])
+        elif kind == "world":
+            session.set_world(cmd["world"])
+        elif kind == "speed":
+            session.set_speed(cmd["speed"])
+        elif kind == "warm":
+            session.warm()
+        elif kind == "export":  # from take_export, answered through its future
+            try:
+                result = _export(session, cmd["what"])
+            except Exception as exc:  # noqa: BLE001 - handed to the request
+                cmd["loop"].call_soon_threadsafe(_settle, cmd["future"], None, exc)
+            else:
+                cmd["loop"].call_soon_threadsafe(_settle, cmd["future"], result, None)
 
-    def _work(self, tab: Tab, steps: int, render: bool) -> bytes | None:
-        """In a worker thread: apply the page's commands, step, and maybe encode a frame."""
+    def _work(self, tab: Tab, steps: int, render: bool) -> tuple[bytes | None, dict | None]:
+        """In a worker thread: apply the page's commands, step, and maybe encode a frame (only
+        when it changed: a paused timeline sends nothing new). The frame, and the take's
+        paths when a new take began."""
         while tab.commands:
             cmd = tab.commands.popleft()
+            tab.changed = True
             try:
                 self._apply(tab, cmd)
             except ValueError as exc:
                 log.warning("tab %s: ignored command %s: %s", tab.id[:6], cmd["type"], exc)
         s = tab.session
+        if s.take is not None and (tab.take_sent is None or s.take.version != tab.take_sent[0]):
+            steps = 0  # a take just began: its frame 0 goes out first, with no step taken
         for _ in range(steps):
-            s.step()
-        if not render:
-            return None
-        img = s.render()
-        ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR),
-                               [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+            tab.changed = s.step() or tab.changed
+        if not render or not tab.changed:
+            return None, None
+        tab.changed = False
+        img = cv2.cvtColor(s.render(), cv2.COLOR_RGB2BGR)
         state = s.state()
+        if state["timeline"]["playing"]:
+            ok, data = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+            state["image"] = "jpeg"
+        else:  # a still (paused, scrubbed) frame is sent exactly as rendered
+            ok, data = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            state["image"] = "png"
         state["frame"] = tab.frames_sent
         state["server_time"] = time.time()
+        take = None
+        tid = None if s.take is None else (s.take.version, s.take.revision)
+        if tid != tab.take_sent:
+            take = {"type": "take", "take": None if s.take is None else s.take.summary(full=True)}
+            tab.take_sent = tid
         head = json.dumps(state).encode()
-        return struct.pack("<I", len(head)) + head + jpg.tobytes()
+        return struct.pack("<I", len(head)) + head + data.tobytes(), take
 
     async def _step_loop(self, tab: Tab) -> None:
         """Steps at 50 a second against the clock; a frame whenever the page is ready."""
@@ -322,12 +414,14 @@ class Studio:
             render = tab.in_flight < MAX_IN_FLIGHT and due > 0
             if due > 0 or tab.commands:
                 try:
-                    frame = await self.run_blocking(self._work, tab, max(0, due), render)
+                    frame, take = await self.run_blocking(self._work, tab, max(0, due), render)
                 except Exception:  # noqa: BLE001 - report, keep serving the other tabs
                     log.exception("tab %s: the animation failed; restarting it", tab.id[:6])
                     await self._send_json(tab, {"type": "error", "message": "the animation failed and was reset"})
                     await self.run_blocking(tab.session.reset)
-                    frame = None
+                    frame, take = None, None
+                if take is not None:
+                    await self._send_json(tab, take)
                 done += max(0, due)
                 if tab.finished is not None:
                     (session, rec), tab.finished = tab.finished, None
@@ -343,7 +437,14 @@ class Studio:
                     except (ConnectionError, RuntimeError):
                         return
             wait = t0 + (done + 1) * dt - time.monotonic()
-            await asyncio.sleep(max(0.0, wait))
+            if wait > 0:
+                # A command wakes the loop at once: a drawn path plays without waiting for
+                # the next tick.
+                tab.wake.clear()
+                try:
+                    await asyncio.wait_for(tab.wake.wait(), wait)
+                except asyncio.TimeoutError:
+                    pass
 
     async def _finish_recording(self, tab: Tab, session: StudioSession, rec: list) -> None:
         """Write a stopped recording as an MP4 (H.264, 50 fps) into the server's temp folder."""
@@ -374,6 +475,27 @@ class Studio:
         return web.FileResponse(path, headers={
             "Content-Type": "video/mp4" if path.suffix == ".mp4" else "application/octet-stream",
             "Content-Disposition": f'attachment; filename="puba-studio{path.suffix}"'})
+
+    async def take_export(self, request: web.Request) -> web.Response:
+        """A tab's take as a file: track.json (the --track file `puba-animate PHOTO --track`
+        replays), keypoints.json (what --save-keypoints writes) or photo.png (the photo it was
+        made on). Made in the tab's worker between steps."""
+        tab = self.tabs.get(request.match_info["tab"])
+        what = request.match_info["what"]
+        if tab is None or what not in EXPORTS:
+            raise web.HTTPNotFound(text="no such tab or export (takes last as long as their tab)")
+        loop = asyncio.get_running_loop()
+        future = loop.create_future()
+        tab.commands.append({"type": "export", "what": what, "future": future, "loop": loop})
+        tab.wake.set()
+        try:
+            body = await asyncio.wait_for(future, 60)
+        except ValueError as exc:
+            raise web.HTTPConflict(text=str(exc)) from None
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        return web.Response(body=body, headers={
+            "Content-Type": EXPORTS[what],
+            "Content-Disposition": f'attachment; filename="puba-take-{stamp}-{what}"'})
 
     # -- uploads -------------------------------------------------------------------------
     async def upload(self, request: web.Request) -> web.Response:
@@ -446,6 +568,27 @@ async def _read_form(request: web.Request) -> dict[str, Any]:
         out[name] = b"".join(chunks)
         if name in ("photo", "mask") and part.filename:
             out[f"{name}_name"] = Path(part.filename).name[:80]
+
+
+def _settle(future: asyncio.Future, result: Any, exc: BaseException | None) -> None:
+    if not future.done():
+        if exc is not None:
+            future.set_exception(exc)
+        else:
+            future.set_result(result)
+
+
+def _export(session: StudioSession, what: str) -> bytes:
+    """The bytes of one of a session's `EXPORTS`."""
+    if what == "track.json":
+        return (json.dumps(session.take_file().to_json()) + "\n").encode()
+    if what == "keypoints.json":
+        from puba_render.cli import trajectory_json
+        data = trajectory_json(session.fit.photo_keypoints, session.take_keypoints(),
+                               (session.width, session.height))
+        return (json.dumps(data) + "\n").encode()
+    ok, png = cv2.imencode(".png", cv2.cvtColor(session.photo, cv2.COLOR_RGB2BGR))
+    return png.tobytes()
 
 
 def _on_photo(session: StudioSession, point: list[float]) -> np.ndarray:
