@@ -118,10 +118,12 @@ def test_the_speed_scales_a_path_and_the_preview_is_what_the_policy_sees(session
     # the next target and the five after it, where the episode's targets put them
     np.testing.assert_allclose(s.preview()[:, 0], s.take.trajectory[8:14, 0], atol=0.5)
     np.testing.assert_allclose(s.preview()[:, 1], s.take.trajectory[8:14, 1], atol=0.5)
-    s.set_speed(2.0)
+    s.set_speed(2.0)  # the take in play again, twice as fast: half the steps
+    assert s.take.total == 25 and s.frame == 0
     s.draw_path("r", stroke)
-    assert s.take.total == 25  # twice as fast: half the steps
+    assert s.take.total == 25
     s.set_speed(1.0)
+    assert s.take.total == 50
     with pytest.raises(ValueError):
         s.set_speed(10.0)
 

@@ -380,7 +380,7 @@ class StudioSession:
         if self.take is None:
             self.reset()
             return
-        self._begin_take(self.take.paths, self.take.chain)
+        self._begin_take(self.take.paths, self.take.chain, self.take.strokes)
 
     def _to_newest(self) -> None:
         """An action on the person (a push, a handle): the timeline goes back to the newest
@@ -429,9 +429,10 @@ class StudioSession:
             self.notice = "that path has no length: press on a hand and draw"
             raise ValueError("a path with no length")
         paths = dict(self.take.paths) if self.take is not None else {}
-        paths[wrist] = path
+        strokes = dict(self.take.strokes) if self.take is not None else {}
+        paths[wrist], strokes[wrist] = path, p
         self.notice = ""
-        self._begin_take(paths, [])
+        self._begin_take(paths, [], strokes)
 
     def chain_target(self, wrist: str, point) -> None:
         """A reach target for the ``wrist`` hand after those already placed (shift-click): a
@@ -460,7 +461,8 @@ class StudioSession:
             self.playing = True  # an ended take goes on with the new target
         self.notice = ""
 
-    def _begin_take(self, paths: dict[str, np.ndarray], chain: list) -> None:
+    def _begin_take(self, paths: dict[str, np.ndarray], chain: list,
+                    strokes: dict[str, np.ndarray] | None = None) -> None:
         """A take of ``paths`` (wrist -> (n + 1, 2) photo px), then the reach ``chain`` ((2, 2)
         targets, steps), played from the photo's pose."""
         start = self.fit.photo_keypoints[list(WRISTS)]
@@ -487,7 +489,8 @@ class StudioSession:
         self.animators = {}
         animators = {d: self._animator(d, [Segment(s.kind, s.steps, s.targets, s.label) for s in plan])
                      for d in self.worlds}
-        self.take = _Take(animators, dict(paths), list(chain), np.concatenate(parts), segments)
+        self.take = _Take(animators, dict(paths), list(chain), np.concatenate(parts), segments,
+                          strokes=dict(strokes or {}))
         self.push = None
         self.view = None
         self.playing = True
@@ -644,16 +647,24 @@ class StudioSession:
             self._rebuild()
 
     def set_speed(self, speed: float) -> None:
-        """How fast paths drawn from now on play, against how fast they were drawn (and one
-        chained target each 1/speed s): 0.25 to 4."""
+        """How fast paths play against how fast they were drawn, and one chained target each
+        1/speed s: 0.25 to 4. A take in play plays again from its start at the new speed."""
         s = float(speed)
         if not np.isfinite(s) or not 0.25 <= s <= 4.0:
             raise ValueError(f"speed must lie between 0.25 and 4, got {speed}")
-        self.speed = s
+        old, self.speed = self.speed, s
+        take = self.take
+        if take is None or s == old:
+            return
+        paths = {w: resample_path(p, start=self.fit.photo_keypoints[WRISTS[0 if w == "r" else 1]],
+                                  speed=s, max_speed_px=MAX_HAND_SPEED * self.shoulder_width)
+                 for w, p in take.strokes.items()}
+        chain = [(tg, max(1, int(round(FPS / s)))) for tg, _ in take.chain]
+        self._begin_take({w: p for w, p in paths.items() if p is not None}, chain, take.strokes)
 
     def _rebuild(self) -> None:
         if self.take is not None:
-            self._begin_take(self.take.paths, self.take.chain)
+            self._begin_take(self.take.paths, self.take.chain, self.take.strokes)
         else:
             self.reset()
 
@@ -808,7 +819,8 @@ class StudioSession:
 class _Take:
     """A take in play: one animator per panel, what made it (the paths, wrist -> (n + 1, 2),
     and the chain of (targets, steps)), the wrist targets of every step, the segments, the
-    frame shown and the push torques met (step -> (14,), the main world's)."""
+    frame shown, the push torques met (step -> (14,), the main world's) and the strokes as
+    drawn (to re-time the paths when the speed changes)."""
 
     animators: dict[str, LiveAnimator]
     paths: dict[str, np.ndarray]
@@ -819,6 +831,7 @@ class _Take:
     pushes: dict[int, np.ndarray] = field(default_factory=dict)
     version: int = field(default_factory=lambda: next(_TAKE_IDS))
     revision: int = 0  # bumped when the take grows (a chained target added while it plays)
+    strokes: dict[str, np.ndarray] = field(default_factory=dict)  # as drawn: (N, 3) px, ms
 
     @property
     def total(self) -> int:
