@@ -425,14 +425,16 @@ class PhotoAnimator:
         along = np.clip(along + 0.5, 0, 255).astype(np.uint8)
         rest = fill & ~found
         if rest.any():
-            # What no line reaches (a pixel whose line runs under the arm all the way)
-            # continues its neighbours across.
-            x0, y0, x1, y1 = _bbox(fill | source, 3, fill.shape)
+            # What no line reaches (a pixel whose line runs under the arm all the way) is
+            # filled smoothly from the trunk around it (what is not trunk first taking the
+            # nearest trunk pixel's colour, so that no arm colour seeps in).
+            x0, y0, x1, y1 = _bbox(rest, 4, fill.shape)
             sub = along[y0:y1, x0:x1]
-            unknown = (rest | ~(source | found))[y0:y1, x0:x1]
-            smooth = cv2.inpaint(sub, unknown.astype(np.uint8), 3, cv2.INPAINT_TELEA)
             r = rest[y0:y1, x0:x1]
-            sub[r] = smooth[r]
+            known = (source | found)[y0:y1, x0:x1]
+            if known.any():
+                smooth = cv2.inpaint(_extend_colours(sub, known), r.astype(np.uint8), 3, cv2.INPAINT_TELEA)
+                sub[r] = smooth[r]
         lo, hi = ALONG_AGREE
         gap = np.sqrt(((along.astype(np.float32) - synth) ** 2).sum(axis=2))
         w = _smoothstep((hi - gap) / (hi - lo))[..., None]
