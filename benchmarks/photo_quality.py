@@ -33,10 +33,9 @@ from photos import photos
 from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_render.demo_person import demo_person
 from puba_render.fit import fit_body
-from puba_render.photo import Bone, PhotoAnimator
-from puba_render.quality import (MARKER, background_change, box_around, far_from_bones, ghost_and_solid,
-                                 laplacian_variance, marker, psnr, reach_up_and_out, share_off)
-from puba_render.segment import PART_LABEL, BodyGeometry
+from puba_render.photo import PhotoAnimator
+from puba_render.quality import (MARKER, background_change, far_from_bones, ghost_and_solid,
+                                 illustrated_ground_truth, marker, reach_sharpness, reach_up_and_out)
 
 
 
@@ -65,25 +64,8 @@ def ghost(size: int, steps: int) -> dict[str, float]:
 
 
 def ground_truth(size: int, steps: int) -> dict[str, float]:
-    photo, kp = demo_person(size)
-    anim = PhotoAnimator(photo, kp)
-    seq = reach_up_and_out(kp, steps)
-    s = BodyGeometry.of(kp).scale
-    p, off = [], []
-    for pose in seq:
-        frame = anim.render(pose)
-        truth, _ = demo_person(size, pose * 256.0 / size)
-        box = box_around([np.zeros(photo.shape[:2], bool)] + [_disc(photo.shape[:2], q, 0.3 * s) for q in (kp, pose)], 0)
-        p.append(psnr(frame, truth, box))
-        off.append(share_off(frame, truth, box))
+    p, off = illustrated_ground_truth(size, steps)
     return {"psnr_first_db": p[0], "psnr_worst_db": min(p), "off40_worst_pct": 100 * max(off)}
-
-
-def _disc(shape, keypoints, r):
-    m = np.zeros(shape, np.uint8)
-    for q in keypoints:
-        cv2.circle(m, (int(round(q[0])), int(round(q[1]))), int(round(r)), 1, -1)
-    return m > 0
 
 
 def per_photo(name: str, photo: np.ndarray, kp: np.ndarray, shown: np.ndarray, steps: int,
@@ -100,8 +82,7 @@ def per_photo(name: str, photo: np.ndarray, kp: np.ndarray, shown: np.ndarray, s
                    for f, pose in zip(frames, seq))
     side = "r" if shown[K["r_wrist"]] else "l"
     # At the end, or at the last frame the forearm was still (mostly) inside the photo.
-    sharp = next((v for v in (forearm_sharpness(anim, frames[t], seq[t], side) for t in range(len(seq) - 1, 0, -5))
-                  if np.isfinite(v)), float("nan"))
+    sharp = reach_sharpness(anim, seq, side, frames)
     # Seams: a 3 px band just outside the moved arm's new footprint, where no other layer is
     # drawn, against the clean plate (what should be seen there).
     alphas = anim.layer_alphas(seq[-1])
@@ -115,24 +96,6 @@ def per_photo(name: str, photo: np.ndarray, kp: np.ndarray, shown: np.ndarray, s
     return {f"{name}_setup_s": setup, f"{name}_ms_per_frame": 1e3 * per_frame,
             f"{name}_background_worst_pct": 100 * worst_bg, f"{name}_forearm_sharpness": sharp,
             f"{name}_seam_mean_levels": seam}
-
-
-def forearm_sharpness(anim: PhotoAnimator, frame: np.ndarray, pose: np.ndarray, side: str) -> float:
-    """The Laplacian variance of the forearm in ``frame`` (pose ``pose``) over its value in the
-    photo: the forearm's own pixels, carried by the forearm's bone map."""
-    region = anim.segmentation.labels == PART_LABEL[f"{side}_forearm"]
-    bone = Bone(f"{side}_forearm", K[f"{side}_elbow"], K[f"{side}_wrist"])
-    A = anim.bone_matrix(bone, pose)
-    # Like for like: only the forearm pixels whose new place is still inside the photo.
-    ys, xs = np.nonzero(region)
-    to = np.stack([xs, ys, np.ones_like(xs)], 1) @ A.T
-    keep = (to[:, 0] >= 0) & (to[:, 0] <= anim.width - 1) & (to[:, 1] >= 0) & (to[:, 1] <= anim.height - 1)
-    if keep.mean() < 0.8:
-        return float("nan")  # the forearm left the photo
-    region = np.zeros_like(region)
-    region[ys[keep], xs[keep]] = True
-    moved = cv2.warpAffine(region.astype(np.uint8), A, (anim.width, anim.height), flags=cv2.INTER_NEAREST) > 0
-    return laplacian_variance(frame, moved) / laplacian_variance(anim.photo, region)
 
 
 def main(argv: list[str] | None = None) -> int:

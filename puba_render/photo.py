@@ -38,8 +38,7 @@ import numpy as np
 from puba_env.skeleton import KEYPOINT_INDEX, NUM_KEYPOINTS
 from puba_render.mesh import Mesh, grid_mesh, rasterise
 from puba_render.plate import clean_plate, fill_along
-from puba_render.segment import (PART_LABEL, BodyGeometry, Segmentation, edge_matte, segment_distance,
-                                 segment_person)
+from puba_render.segment import PART_LABEL, BodyGeometry, Segmentation, edge_matte, segment_person
 
 if TYPE_CHECKING:
     from puba_render.fit import BodyFit

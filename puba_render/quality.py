@@ -126,3 +126,66 @@ def box_around(masks: list[np.ndarray], pad: int) -> tuple[int, int, int, int]:
     H, W = m.shape
     return (max(int(xs.min()) - pad, 0), max(int(ys.min()) - pad, 0),
             min(int(xs.max()) + pad + 1, W), min(int(ys.max()) + pad + 1, H))
+
+
+def forearm_sharpness(anim, frame: np.ndarray, pose: np.ndarray, side: str) -> float:
+    """The Laplacian variance of the ``side`` ("r" or "l") forearm in ``frame`` (rendered by
+    ``anim``, a `puba_render.photo.PhotoAnimator`, in pose ``pose``) over its value in the
+    photo: the forearm's own pixels (its part label), carried by the forearm's bone map;
+    NaN once less than 80 % of them stay inside the photo."""
+    from puba_render.photo import Bone
+    from puba_render.segment import PART_LABEL
+
+    region = anim.segmentation.labels == PART_LABEL[f"{side}_forearm"]
+    bone = Bone(f"{side}_forearm", _K[f"{side}_elbow"], _K[f"{side}_wrist"])
+    A = anim.bone_matrix(bone, pose)
+    # Like for like: only the forearm pixels whose new place is still inside the photo.
+    ys, xs = np.nonzero(region)
+    to = np.stack([xs, ys, np.ones_like(xs)], 1) @ A.T
+    keep = (to[:, 0] >= 0) & (to[:, 0] <= anim.width - 1) & (to[:, 1] >= 0) & (to[:, 1] <= anim.height - 1)
+    if len(keep) == 0 or keep.mean() < 0.8:
+        return float("nan")  # the forearm left the photo
+    region = np.zeros_like(region)
+    region[ys[keep], xs[keep]] = True
+    moved = cv2.warpAffine(region.astype(np.uint8), A, (anim.width, anim.height), flags=cv2.INTER_NEAREST) > 0
+    return laplacian_variance(frame, moved) / laplacian_variance(anim.photo, region)
+
+
+def reach_sharpness(anim, seq: np.ndarray, side: str, frames: list[np.ndarray] | None = None) -> float:
+    """`forearm_sharpness` at the end of the pose sequence ``seq`` (or, if the forearm has
+    left the photo by then, at the last frame, in steps of 5 back, where it had not);
+    ``frames`` are the rendered frames if there are any (else they are rendered)."""
+    for t in range(len(seq) - 1, 0, -5):
+        frame = anim.render(seq[t]) if frames is None else frames[t]
+        v = forearm_sharpness(anim, frame, seq[t], side)
+        if np.isfinite(v):
+            return v
+    return float("nan")
+
+
+def _disc(shape: tuple[int, int], keypoints: np.ndarray, r: float) -> np.ndarray:
+    m = np.zeros(shape, np.uint8)
+    for q in keypoints:
+        cv2.circle(m, (int(round(q[0])), int(round(q[1]))), int(round(r)), 1, -1)
+    return m > 0
+
+
+def illustrated_ground_truth(size: int = 512, steps: int = 100) -> tuple[list[float], list[float]]:
+    """The illustrated person (`puba_render.demo_person`) animated from its photo through
+    `reach_up_and_out` and compared with the person redrawn at every animated pose, in the
+    box around both poses' keypoints (grown by 0.3 shoulder widths): per frame, the PSNR
+    (dB) and the share of pixels off by more than 40 grey levels."""
+    from puba_render.demo_person import demo_person
+    from puba_render.photo import PhotoAnimator
+
+    photo, kp = demo_person(size)
+    anim = PhotoAnimator(photo, kp)
+    s = BodyGeometry.of(kp).scale
+    p, off = [], []
+    for pose in reach_up_and_out(kp, steps):
+        frame = anim.render(pose)
+        truth, _ = demo_person(size, pose * 256.0 / size)
+        box = box_around([_disc(photo.shape[:2], q, 0.3 * s) for q in (kp, pose)], 0)
+        p.append(psnr(frame, truth, box))
+        off.append(share_off(frame, truth, box))
+    return p, off

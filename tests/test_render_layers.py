@@ -17,8 +17,8 @@ from puba_render.fit import fit_body
 from puba_render.mesh import stretch_ratios
 from puba_render.photo import PhotoAnimator
 from puba_render.pose_io import parse_pose
-from puba_render.quality import (MARKER, background_change, box_around, far_from_bones, ghost_and_solid, marker,
-                                 psnr, reach_up_and_out, rotate)
+from puba_render.quality import (MARKER, background_change, far_from_bones, ghost_and_solid,
+                                 illustrated_ground_truth, marker, reach_sharpness, reach_up_and_out, rotate)
 
 DATA = Path(__file__).parent / "data"
 SIZE = 256
@@ -56,26 +56,39 @@ def test_rest_pose_is_the_photo_and_only_moved_layers_change(marker_person):
 
 
 def test_illustrated_person_matches_its_redrawn_ground_truth():
-    photo, kp = demo_person(SIZE)
-    anim = PhotoAnimator(photo, kp)
-    seq = reach_up_and_out(kp, 40)
-    scores = []
-    for pose in seq[::4]:
-        truth, _ = demo_person(SIZE, pose * 256.0 / SIZE)
-        m = np.zeros(photo.shape[:2], bool)
-        for q in np.concatenate([kp, pose]):
-            cv2.circle(m.view(np.uint8), tuple(int(v) for v in q.round()), 15, 1, -1)
-        scores.append(psnr(anim.render(pose), truth, box_around([m], 0)))
-    assert scores[0] == np.inf
-    assert min(scores) > 27.0  # 28.3 dB now at 256 px (27.1 at 512 px: benchmarks/photo_quality.py)
+    # The benchmark's measure: the 2 s reach at 512 px, every frame.
+    scores, off = illustrated_ground_truth(512, 100)
+    assert scores[0] >= 40.0
+    assert min(scores) >= 30.0
+    assert max(off) <= 0.01
+
+
+def _real_photo(name):
+    from skimage import data
+    img = data.astronaut() if name == "astronaut" else cv2.cvtColor(data.camera(), cv2.COLOR_GRAY2RGB)
+    kp, conf = parse_pose(json.loads((DATA / f"{name}_coco17.json").read_text()))
+    fit = fit_body(kp, conf)
+    return img, fit.photo_keypoints, fit.given
+
+
+@pytest.mark.parametrize("name", ["illustrated", "astronaut", "camera"])
+def test_moved_forearm_keeps_its_texture(name):
+    # The benchmark's measure: at the end of the reach the moved forearm keeps >= 0.7 of its
+    # Laplacian variance.
+    if name == "illustrated":
+        photo, kp = demo_person(512)
+        shown = np.ones(len(kp), bool)
+    else:
+        pytest.importorskip("skimage")
+        photo, kp, shown = _real_photo(name)
+    anim = PhotoAnimator(photo, kp, textured=shown)
+    seq = reach_up_and_out(kp, 100, raise_right=1.6, raise_left=1.0)
+    side = "r" if shown[K["r_wrist"]] else "l"
+    assert reach_sharpness(anim, seq, side) >= 0.7
 
 
 def camera_photo():
-    from skimage import data
-    gray = data.camera()
-    kp, conf = parse_pose(json.loads((DATA / "camera_coco17.json").read_text()))
-    fit = fit_body(kp, conf)
-    return cv2.cvtColor(gray, cv2.COLOR_GRAY2RGB), fit.photo_keypoints, fit.given
+    return _real_photo("camera")
 
 
 def test_real_photo_background_stays_still_during_a_reach():
