@@ -183,8 +183,9 @@ class Animator:
 
     ``keypoints`` (13, 2) photo pixels, NaN rows (or ``confidence`` below ``min_confidence``)
     for missing joints, which the fitted body fills. ``plan``: `Segment`s played in order.
-    ``pushes``: `Push`es with global step numbers. ``policy``: a `load_policy` name or path (None: `ANIMATION_POLICY`), or an
-    object with ``predict`` (used for every policy-driven segment); ``model_path`` picks the
+    ``pushes``: `Push`es with global step numbers. ``policy``: a `load_policy` name or path
+    (None: `ANIMATION_POLICY`), an object with ``predict`` (used for every policy-driven
+    segment), or a dict of either by task ("reach", "track"); ``model_path`` picks the
     dynamics file; ``dynamics`` "learned" (the paper's 2D GRU), "joint" or "mujoco" (None:
     `animation_dynamics`). ``renderer``: a ready
     `PhotoAnimator` for the fitted keypoints (else one is built, with the person ``mask``
