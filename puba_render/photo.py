@@ -9,15 +9,21 @@ subject. With one photo and a CPU, PUBA moves the photo's own pixels, in layers:
   belongs to no part (the scene, a held object out of a limb's reach) never moves.
 * **A clean plate** (`puba_render.plate`): the scene behind the person, filled once by
   texture synthesis, so a limb that moves reveals scenery, not a copy of itself. The trunk's
-  layer reaches under the arms and the chin, filled from the trunk's own pixels, so a raised
-  arm uncovers shirt.
+  layer reaches under the arms and the chin, filled from the trunk's own pixels (continued
+  along its flanks), so a raised arm uncovers shirt.
 * **Meshes, not global warps** (`puba_render.mesh`): each layer is a triangle mesh over its
   pixels. The arms and head are skinned from their bones (each bone's map is its rotation
   plus a stretch along it by the change of its projected length, the stretch across following
   within `MAX_ANISOTROPY`, so no triangle is sheared into a streak); the trunk bends by a
   thin-plate spline through its own keypoints, applied to its mesh alone. Layers have soft
   edges, whose colour is unmixed from the scene behind them, and are drawn in depth order
-  (the nearest last), over the clean plate.
+  (the nearest last), over the clean plate. Where a part's outline has the scene or a layer
+  under it beside it, its opacity is the outline's own anti-aliasing, read from the colours
+  either side of it (`puba_render.segment.edge_matte`), not a cut along the label map's
+  pixels. An arm follows its bones by its part labels (the sleeve rides on the upper arm
+  round its cap, the forearm is drawn over it). Warped textures are pre-sharpened by what
+  cubic sampling between texels takes on average (`PRESHARPEN`), so a moved limb keeps its
+  texture.
 * **A still photo where nothing moved.** Only the footprints, old and new, of the layers
   that moved are composed anew; every other pixel is the photo's own, and a pose equal to
   the photo's is the photo exactly.
@@ -37,7 +43,7 @@ import numpy as np
 
 from puba_env.skeleton import KEYPOINT_INDEX, NUM_KEYPOINTS
 from puba_render.mesh import Mesh, grid_mesh, rasterise
-from puba_render.plate import clean_plate, fill_along
+from puba_render.plate import PLATE_BUDGET, clean_plate, fill_along
 from puba_render.segment import PART_LABEL, BodyGeometry, Segmentation, edge_matte, segment_person
 
 if TYPE_CHECKING:
@@ -416,7 +422,9 @@ class PhotoAnimator:
         colours but blurs its structure (the shading band of a flank, a seam); the
         continuation keeps the structure but carries whatever the line meets first (a
         collar's metal ring down a whole suit)."""
-        synth = clean_plate(self.photo, fill, ~source, core_fill="smooth").astype(np.float32)
+        # Only a reference for the continuation and what it cannot give: half the scene's budget.
+        synth = clean_plate(self.photo, fill, ~source, core_fill="smooth",
+                            budget=PLATE_BUDGET // 2).astype(np.float32)
         hull = self.geometry.torso_hull(flank=TRUNK_FLANK)
         flanks = ((hull[1], hull[0]), (hull[6], hull[7]))
         reach = 1.5 * float(np.linalg.norm(self.rest[_K["thorax"]] - self.rest[_K["hip"]])) + 0.5 * self.geometry.scale

@@ -7,11 +7,14 @@ When a limb moves, the photo shows what it covered. Two fills are made once per 
   reconstruction), not diffusion: stripes, clouds and walls continue into the hole instead of
   smearing across it. The fill runs on the hole's crop, downsampled until the hole has at most
   `PLATE_BUDGET` pixels (its cost grows with the hole's area), then upsampled; outside the
-  hole the plate is the photo itself.
+  hole the plate is the photo itself. Deep inside the trunk, where nothing is ever revealed,
+  the scene is first continued from its left and right (`_fill_rows`), so the synthesis
+  does not draw what lies below the trunk (trousers, a chair) up along its flanks.
 * **The trunk behind the arms and chin**: where an arm (or the neck) covers the trunk's hull,
-  the trunk layer is filled the same way from the trunk's own pixels alone (everything that
-  is not trunk counts as unknown), so that a raised arm uncovers shirt, not scenery and not a
-  copy of the arm.
+  the trunk layer is filled from the trunk's own pixels alone, so that a raised arm uncovers
+  shirt, not scenery and not a copy of the arm: continued along the trunk's flanks
+  (`fill_along`: a flank's shading band, a seam) where that agrees with the same synthesis
+  run on the trunk (everything that is not trunk counting as unknown), else by it.
 """
 
 from __future__ import annotations
@@ -55,7 +58,7 @@ def _fill_rows(img: np.ndarray, unknown: np.ndarray, target: np.ndarray) -> np.n
 
 
 def clean_plate(photo: np.ndarray, hole: np.ndarray, core: np.ndarray | None = None,
-                core_fill: str = "rows") -> np.ndarray:
+                core_fill: str = "rows", budget: int = PLATE_BUDGET) -> np.ndarray:
     """``photo`` (H, W, 3 uint8) with ``hole`` (H, W bool) filled by texture synthesis from
     the scene around it; a new array, equal to the photo outside the hole and ``core``.
 
@@ -72,7 +75,7 @@ def clean_plate(photo: np.ndarray, hole: np.ndarray, core: np.ndarray | None = N
     core = np.zeros_like(hole) if core is None else (core & ~hole)
     unknown = hole | core
     area = int(hole.sum())
-    k = max(1.0, float(np.sqrt(area / PLATE_BUDGET)))
+    k = max(1.0, float(np.sqrt(area / budget)))
     box = _box(unknown, int(np.ceil(6 * k)))
     assert box is not None
     x0, y0, x1, y1 = box
