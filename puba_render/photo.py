@@ -353,7 +353,7 @@ class PhotoAnimator:
             region = own | (person & (hull > 0))
             # Sources only a few px away from the other parts: pixels where a limb meets the
             # trunk mix both, and a fill spreads whatever colour it starts from.
-            edge = max(2, int(round(0.02 * geo.scale)))
+            edge = max(1, int(round(0.02 * geo.scale)))
             near = cv2.dilate((person & ~own).astype(np.uint8), np.ones((2 * edge + 1, 2 * edge + 1), np.uint8)) > 0
             src = own & ~near
             colour = self._trunk_fill(region & ~src, src) if src.any() else self.photo
