@@ -2,6 +2,7 @@
 speed.
 
     python benchmarks/photo_quality.py [--size 512] [--steps 100] [--sheet OUT.png]
+        [--only ghost truth astronaut camera illustrated]
 
 Every figure comes from a scripted 2 s reach (`puba_render.quality.reach_up_and_out`: the
 right arm up and out, the left arm out, elbows bending) on the project's own photos:
@@ -98,24 +99,34 @@ def per_photo(name: str, photo: np.ndarray, kp: np.ndarray, shown: np.ndarray, s
             f"{name}_seam_mean_levels": seam}
 
 
+PARTS = ("ghost", "truth", "astronaut", "camera", "illustrated")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", type=int, default=512, help="the illustrated person's photo size, px")
     ap.add_argument("--steps", type=int, default=100, help="steps of the reach (50 a second)")
     ap.add_argument("--sheet", type=Path, help="write a contact sheet of every photo's reach to this PNG")
+    ap.add_argument("--only", nargs="+", choices=PARTS, default=list(PARTS),
+                    help="measure only these (default: all): the marker person's ghost, the illustrated "
+                         "person's ground truth, and the per-photo figures of each photo")
     args = ap.parse_args(argv)
     figures: dict[str, float] = {}
-    figures.update(ghost(args.size, args.steps))
-    figures.update(ground_truth(args.size, args.steps))
+    if "ghost" in args.only:
+        figures.update(ghost(args.size, args.steps))
+    if "truth" in args.only:
+        figures.update(ground_truth(args.size, args.steps))
     sheet: list | None = [] if args.sheet else None
-    photos = real_photos()
+    wanted = [n for n in ("astronaut", "camera", "illustrated") if n in args.only]
+    photos = real_photos() if {"astronaut", "camera"} & set(wanted) else {}
     img, kp = demo_person(args.size)
     photos["illustrated"] = (img, kp, np.ones(13, bool))
-    for name, (photo, kp, shown) in photos.items():
+    for name in wanted:
+        photo, kp, shown = photos[name]
         figures.update(per_photo(name, photo, kp, shown, args.steps, sheet))
     for k, v in figures.items():
         print(f"{k:36s} {v:9.3f}")
-    if args.sheet:
+    if args.sheet and sheet:
         args.sheet.parent.mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(args.sheet), np.concatenate(sheet, 0)[..., ::-1])
         print("contact sheet:", args.sheet)
