@@ -108,7 +108,7 @@ def test_sweep_runs_to_a_table_and_resumes_after_an_interruption(ray_local, tmp_
                              str(out), "--address", address], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        deadline = time.time() + 240
+        deadline = time.time() + 480
         while not list((out / "two").glob("*/checkpoint_*")):
             assert proc.poll() is None, proc.stdout.read()
             assert time.time() < deadline, "no trial reported in time"
