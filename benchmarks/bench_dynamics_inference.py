@@ -1,8 +1,8 @@
 """Throughput of dynamics-model inference per backend (numba, numpy, torch), batch 1 / 64 / 1024.
 
-    python benchmarks/bench_dynamics_inference.py [--model PATH] [--threads 2] [--seconds 1]
+    python benchmarks/bench_dynamics_inference.py [--model-path PATH] [--threads 2] [--seconds 1]
 
-Without --model the shipped default weights are used, or, if none are shipped, a randomly
+Without --model-path the shipped default weights are used, or, if none are shipped, a randomly
 initialised GRU of --hidden units (same cost). Prints env-steps/s (batch x steps / s) of the
 in-place step the envs use (`DynamicsModel.advance`), for each backend in float32 and for the
 "auto" choice, and the memory one env's recurrent state takes.
@@ -24,8 +24,8 @@ from puba_env.dynamics.model import ModelConfig, NormStats, build_model
 
 
 def _model_path(args: argparse.Namespace, tmp: Path) -> Path:
-    if args.model:
-        return Path(args.model)
+    if args.model_path:
+        return Path(args.model_path)
     if default_weights_path().is_file():
         return default_weights_path()
     K, D = 13, 14
@@ -50,9 +50,11 @@ def _rate(fn, batch: int, seconds: float) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", default=None)
+    ap.add_argument("--model-path", default=None, metavar="FILE",
+                    help="dynamics checkpoint (default: the shipped one)")
     ap.add_argument("--hidden", type=int, default=96)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2,
+                    help="torch threads (torch.set_num_threads; default 2)")
     ap.add_argument("--seconds", type=float, default=1.0, help="time per measurement")
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024])
     args = ap.parse_args()

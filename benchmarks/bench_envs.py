@@ -1,6 +1,6 @@
 """Env throughput against gymnasium's Reacher-v5, side by side in one process.
 
-    python benchmarks/bench_envs.py [--dynamics learned|joint] [--model PATH] [--repeats 5] [--busy-core] [--num-threads N]
+    python benchmarks/bench_envs.py [--dynamics learned|joint] [--model-path PATH] [--repeats 5] [--busy-core] [--num-threads N]
 
 Prints steps/s of a single `Puba-Reach-v0` against a single `Reacher-v5` (both from
 `gym.make`, default wrappers), and env-steps/s of the native vector env at 1024 envs against
@@ -58,7 +58,7 @@ def main() -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--dynamics", choices=DYNAMICS, default="learned",
                         help="the PUBA envs' world (default learned: the paper's 2D GRU)")
-    parser.add_argument("--model", nargs="+", default=None,
+    parser.add_argument("--model-path", nargs="+", default=None, metavar="FILE",
                         help="model file of that world (default: shipped); several 2D models: "
                              "an ensemble")
     parser.add_argument("--repeats", type=int, default=5)
@@ -70,8 +70,8 @@ def main() -> None:
                         help="num_threads of the PUBA envs (default: theirs)")
     args = parser.parse_args()
     kw = {"dynamics": args.dynamics}
-    if args.model is not None:  # one file, or an ensemble
-        kw["model_path"] = args.model if len(args.model) > 1 else args.model[0]
+    if args.model_path is not None:  # one file, or an ensemble
+        kw["model_path"] = args.model_path if len(args.model_path) > 1 else args.model_path[0]
     if args.num_threads is not None:
         kw["num_threads"] = args.num_threads
     busy = None

@@ -1,10 +1,10 @@
 """Could a model whose state is the body's joints be right where the 2D GRU is not?
 
-    python benchmarks/joint_space_probe.py --data runs/white/data [--load M.joint.npz] [--model G]
+    python benchmarks/joint_space_probe.py --data runs/white/data [--load M.joint.npz] [--model-path G]
 
 Rolls a joint-space model (`puba_env.dynamics.joint_space`, made by `puba-dynamics
 joint-train`) out from the 3D start of every test window of each data source, and prints its
-50-step keypoint error beside the 2D GRU's (`--model`, default the shipped one) on the same
+50-step keypoint error beside the 2D GRU's (`--model-path`, default the shipped one) on the same
 windows and MuJoCo's own error from starts a little off (`--start-noise`), the floor under
 any model's.
 
@@ -50,10 +50,12 @@ def perturbed_physics(agent: ProxyAgent, w: EvalWindows, rad: float, seed: int =
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="dataset folder (puba-data generate / link)")
-    ap.add_argument("--model", default=None, help="2D GRU checkpoint (default: shipped)")
+    ap.add_argument("--model-path", default=None, metavar="FILE",
+                    help="2D GRU checkpoint (default: shipped)")
     ap.add_argument("--load", default=None, help="the joint-space model (*.joint.npz; default: "
                     "the shipped one)")
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads (torch.set_num_threads; default 1)")
     ap.add_argument("--seed", type=int, default=0, help="of the start noise")
     ap.add_argument("--start-noise", type=float, default=0.01, metavar="RAD",
                     help="the last column: MuJoCo from starts this far off (rad, per joint)")
@@ -62,7 +64,7 @@ def main() -> None:
     agent = ProxyAgent()
     ds = load_dataset(args.data)
     step = JointSpaceModel(args.load or default_path(), agent)
-    gru = load_checkpoint(args.model or default_weights_path()).model
+    gru = load_checkpoint(args.model_path or default_weights_path()).model
     print(f"\n50-step mean keypoint L2 (px), test windows every 50 steps, {args.data}\n")
     print(f"| source | windows | 2D GRU | joint-space model | MuJoCo, start {args.start_noise:g} "
           f"rad off |\n|---|---|---|---|---|")

@@ -13,7 +13,7 @@ from puba_render.video import write_video
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--dynamics", default="learned", choices=["learned", "mujoco"])
-parser.add_argument("--out", default="rollout.mp4")
+parser.add_argument("-o", "--out", default="rollout.mp4")
 args = parser.parse_args()
 
 env = gym.make("Puba-Reach-v0", dynamics=args.dynamics, render_mode="rgb_array")

@@ -21,7 +21,7 @@ import puba_env  # noqa: F401  (registers Puba-Reach-v0 and Puba-Track-v0)
 parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
 parser.add_argument("--env", default="Puba-Reach-v0")
 parser.add_argument("--timesteps", type=int, default=2000)
-parser.add_argument("--out", default=None, help="where to save the model (optional)")
+parser.add_argument("-o", "--out", default=None, help="where to save the model (optional)")
 parser.add_argument("--model-path", default=None, help="dynamics checkpoint (default: shipped)")
 args = parser.parse_args()
 # Small networks: one thread is fastest, and several oversubscribe a small CPU badly.

@@ -24,7 +24,7 @@ rerun from another start is refused rather than mixed into the rounds already ma
 rounds may change their own settings, e.g. more `--rounds` or other `--policy-steps`).
 
     puba-aggregate --data datasets/coverage --out runs/agg --rounds 2 \\
-        --model runs/dyn_cov/best.pt --reach runs/ppo/reach_cov --track runs/ppo/track_cov
+        --model-path runs/dyn_cov/best.pt --reach runs/ppo/reach_cov --track runs/ppo/track_cov
 
 `--ray [--address auto|HOST:PORT]` collects each round's rollouts as Ray tasks, both
 policies' at once (`collect_parts`: up to three independent rollouts per policy), with the
@@ -510,26 +510,29 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="puba-aggregate", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help="the base dataset (puba-data generate)")
-    ap.add_argument("--out", required=True, help="folder for the rounds")
-    ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--model", required=True, help="the starting dynamics checkpoint")
+    ap.add_argument("-o", "--out", required=True, help="folder for the rounds")
+    ap.add_argument("--rounds", type=int, default=2, help="rounds to make (default 2)")
+    ap.add_argument("--model-path", required=True, metavar="FILE",
+                    help="the starting dynamics model file (a 2D checkpoint or a *.joint.npz)")
     ap.add_argument("--reach", required=True, help="starting Reach policy (puba-train run; "
                                                    "'pretrained' with --policy-steps 0)")
     ap.add_argument("--track", required=True, help="starting Track policy (puba-train run; "
                                                    "'pretrained' with --policy-steps 0)")
     ap.add_argument("--episodes", type=int, default=4000,
-                    help="episodes collected per policy per round")
-    ap.add_argument("--noise", type=float, default=0.15, help="exploration noise (action units)")
-    ap.add_argument("--dyn-minutes", type=float, default=10.0)
+                    help="episodes collected per policy per round (default 4000)")
+    ap.add_argument("--noise", type=float, default=0.15, help="exploration noise, in action units (default 0.15)")
+    ap.add_argument("--dyn-minutes", type=float, default=10.0,
+                    help="wall-clock minutes of the model's fine-tuning per round (default 10)")
     ap.add_argument("--dyn-lr", type=float, default=5e-4,
-                    help="learning rate of the model's fine-tuning (2e-4 suits joint-space "
-                         "models)")
+                    help="learning rate of the model's fine-tuning (default 5e-4; 2e-4 suits "
+                         "joint-space models)")
     ap.add_argument("--joint-epochs", type=int, default=4,
-                    help="joint-space model (*.joint.npz): rollout fine-tune epochs per round")
+                    help="joint-space model (*.joint.npz): rollout fine-tune epochs per round (default 4)")
     ap.add_argument("--joint-rollout", type=int, default=10,
-                    help="joint-space model: steps of each rollout of its fine-tune")
+                    help="joint-space model: steps of each rollout of its fine-tune (default 10)")
     ap.add_argument("--focus-share", type=float, default=0.4,
-                    help="share of each dynamics epoch drawn from the policy rollouts")
+                    help="share in [0, 1) of each dynamics epoch drawn from the policy rollouts "
+                         "(default 0.4)")
     ap.add_argument("--policy-steps", type=float, default=1_000_000,
                     help="PPO steps added to each policy per round (0: keep the policies, "
                          "refit only the model to them)")
@@ -537,7 +540,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="steps for the Reach policy instead (it trains about twice as fast as "
                          "Track, so more steps fill the time Track takes)")
     ap.add_argument("--track-steps", type=float, default=None,
-                    help="steps for the Track policy instead")
+                    help="steps for the Track policy instead (default: --policy-steps)")
     ap.add_argument("--rest-share", type=float, default=0.0,
                     help="share of the episodes collected on physics that start at rest, as "
                          "a photo or the studio starts a person (half of Reach's holding the "
@@ -545,8 +548,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--release-share", type=float, default=0.0,
                     help="share of the episodes collected that are pushes of the studio's "
                          "kind held and let go, 150 steps each (closed_loop.ReleasePush)")
-    ap.add_argument("--report-episodes", type=int, default=200)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--report-episodes", type=int, default=200,
+                    help="episodes of each gap measurement in rounds.md (default 200)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="seed of the rollouts and of the training (default 0)")
     add_ray_arguments(ap, "collect each round's MuJoCo rollouts as Ray tasks (the ray extra), "
                           "both policies' at once; the same data as without it")
     args = ap.parse_args(argv)
@@ -578,7 +583,7 @@ def main(argv: list[str] | None = None) -> int:
                   f">= 0, got {v}", file=sys.stderr)
             return 2
     try:
-        run_rounds(args.data, args.out, args.rounds, args.model,
+        run_rounds(args.data, args.out, args.rounds, args.model_path,
                    dict(zip(ENVS, (Path(args.reach), Path(args.track)))),
                    episodes=args.episodes, noise=args.noise, dyn_minutes=args.dyn_minutes,
                    dyn_lr=args.dyn_lr,

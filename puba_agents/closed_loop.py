@@ -262,7 +262,7 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="puba-closed-loop", description=__doc__.split("\n")[0])
     ap.add_argument("--data", required=True, help="dataset folder (puba-data generate)")
-    ap.add_argument("--out", required=True, help="folder for the closed loops and the model")
+    ap.add_argument("-o", "--out", required=True, help="folder for the closed loops and the model")
     ap.add_argument("--init", required=True, help="the model to fine-tune (checkpoint)")
     ap.add_argument("--policy", action="append", required=True, metavar="ENV_ID=POLICY",
                     help="a policy whose closed loops the model must follow (repeatable): "
@@ -272,7 +272,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bone-weight", type=float, default=1.0,
                     help="weight, within the term, of the penalty on bones too long")
     ap.add_argument("--episodes", type=int, default=1500, help="closed loops per policy")
-    ap.add_argument("--val-episodes", type=int, default=200)
+    ap.add_argument("--val-episodes", type=int, default=200,
+                    help="held-out closed loops per policy (default 200)")
     ap.add_argument("--release-episodes", type=int, default=0,
                     help="closed loops per policy of a studio-like push that is let go "
                          "(0: none); half as many held out")
@@ -286,18 +287,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hold-horizon", type=int, default=250, help="steps of each such loop")
     ap.add_argument("--loops-batch", type=int, default=32,
                     help="closed loops per set and training batch")
-    ap.add_argument("--lr", type=float, default=1e-4)
-    ap.add_argument("--minutes", type=float, default=45.0)
-    ap.add_argument("--epochs", type=int, default=200)
-    ap.add_argument("--epoch-windows", type=int, default=50_000)
+    ap.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
+    ap.add_argument("--minutes", type=float, default=45.0,
+                    help="wall-clock budget of the fine-tuning in minutes (default 45)")
+    ap.add_argument("--epochs", type=int, default=200, help="most epochs (default 200)")
+    ap.add_argument("--epoch-windows", type=int, default=50_000,
+                    help="data windows per epoch (default 50000)")
     ap.add_argument("--focus-share", type=float, default=0.5,
                     help="share of every epoch drawn from the --focus-sources")
     ap.add_argument("--focus-sources", nargs="+", default=["policy", "rest"],
                     choices=SOURCES, metavar="SOURCE",
                     help=f"the data's sources that --focus-share draws from, of "
                          f"{', '.join(SOURCES)} (default: policy rest)")
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2,
+                    help="torch threads (torch.set_num_threads) of the fine-tuning (default 2)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the closed loops and batches (default 0)")
     ap.add_argument("--hidden", type=int, default=None,
                     help="widen the model's hidden state to this size first "
                          "(function-preserving; default: the --init model's)")
@@ -308,7 +312,7 @@ def main(argv: list[str] | None = None) -> int:
                          "(PCGrad), so that the closed loops are not bought with the data's fit")
     ap.add_argument("--keep-epochs", action="store_true",
                     help="also keep every epoch's weights as OUT/dyn/epoch_NNN.pt")
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
     if args.episodes < len(CONDITIONS) or args.val_episodes < 1 or args.loops_batch < 1 \
             or args.release_episodes < 0 or args.release_horizon < 10 \

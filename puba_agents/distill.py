@@ -444,31 +444,33 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="puba-distill", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--env", required=True, choices=sorted(ENV_TASKS))
-    ap.add_argument("--out", required=True, help="folder for the iterations and the student")
-    ap.add_argument("--iterations", type=int, default=6)
-    ap.add_argument("--episodes", type=int, default=512, help="episodes per iteration")
+    ap.add_argument("--env", required=True, choices=sorted(ENV_TASKS),
+                    help="the env id whose teacher the student learns from")
+    ap.add_argument("-o", "--out", required=True, help="folder for the iterations and the student")
+    ap.add_argument("--iterations", type=int, default=6, help="DAgger iterations (default 6)")
+    ap.add_argument("--episodes", type=int, default=512, help="episodes per iteration (default 512)")
     ap.add_argument("--beta-decay", type=float, default=0.5,
                     help="iteration k acts as the teacher with probability beta_decay**k")
-    ap.add_argument("--noise", type=float, default=0.1, help="exploration noise (action units)")
-    ap.add_argument("--epochs", type=int, default=60, help="student epochs per iteration")
+    ap.add_argument("--noise", type=float, default=0.1, help="exploration noise, in action units (default 0.1)")
+    ap.add_argument("--epochs", type=int, default=60, help="student epochs per iteration (default 60)")
     ap.add_argument("--net-arch", default=None, metavar="W,W,...",
                     help="hidden layers of the student's actor and critic (default: the PPO "
                          "config's)")
     ap.add_argument("--members", type=int, default=1,
                     help="students fitted side by side in one policy, which acts as their "
                          "mean (its actor's layers are this many times --net-arch)")
-    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--lr", type=float, default=1e-3, help="the student's Adam learning rate (default 1e-3)")
     ap.add_argument("--omega", type=float, default=None,
                     help="teacher PD natural frequency (rad/s); default "
                          + ", ".join(f"{k} {v:g}" for k, v in TEACHER_OMEGA.items()))
     ap.add_argument("--reach-plan", choices=REACH_PLANS, default="once",
                     help="Reach teacher: solve the goal pose once per episode from the start "
                          "(once) or every step from the current pose (step)")
-    ap.add_argument("--eval-episodes", type=int, default=200)
-    ap.add_argument("--model-path", default=None,
+    ap.add_argument("--eval-episodes", type=int, default=200,
+                    help="episodes of the student's final scoring (default 200)")
+    ap.add_argument("--model-path", default=None, metavar="FILE",
                     help="dynamics model the student is also scored on (default: shipped)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the rollouts and the student (default 0)")
     ap.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE",
                     help="env argument for the rollouts (YAML value), e.g. "
                          "'random_push={prob: 0.5, magnitude: [75, 225]}'")

@@ -323,7 +323,7 @@ def markdown_table(res: dict[str, Any]) -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="puba-eval", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env", default="Puba-Track-v0")
+    p.add_argument("--env", default="Puba-Track-v0", help="Puba-Reach-v0 or Puba-Track-v0 (default)")
     p.add_argument("--policy", default="pretrained",
                    help="'pretrained' (the shipped PPO), 'pretrained:distilled' (the shipped "
                         "student), a policy.pt, a run folder or (with --trust-pickle) an SB3 "
@@ -338,15 +338,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="learned model file (default: the shipped one of --dynamics; a "
                         "*.joint.npz runs the joint-space world); several 2D models: an "
                         "ensemble, each episode on one of them")
-    p.add_argument("--push", choices=("none", "waist"), default="none")
+    p.add_argument("--push", choices=("none", "waist"), default="none",
+                   help="none (default) or waist: the paper's push on waist_lateral")
     p.add_argument("--push-torque", type=float, default=None,
                    help=f"N·m on waist_lateral (default {PAPER_PUSH['torque']:g})")
-    p.add_argument("--episodes", type=int, default=500)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=int, default=500, help="test episodes per method and condition (default 500)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the test episodes (default 0)")
     p.add_argument("--methods", default=",".join(METHODS), help="comma list of " + ", ".join(METHODS))
     p.add_argument("--video", default=None, metavar="DIR", help="write a few rendered episodes")
     p.add_argument("--videos", type=int, default=2, help="episodes per method and condition")
-    p.add_argument("--out", default="runs/eval", help="folder for the JSON and markdown")
+    p.add_argument("-o", "--out", default="runs/eval", help="folder for the JSON and markdown")
     p.add_argument("--reuse", default=None, metavar="JSON",
                    help="take the methods not run now from an earlier result file of the same "
                         "episodes (e.g. the slow sim3d baseline)")

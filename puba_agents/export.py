@@ -92,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("src", help="an SB3 run folder (model.zip + vecnormalize.pkl) or model zip")
     p.add_argument("--env", required=True, help="Puba-Reach-v0 or Puba-Track-v0")
-    p.add_argument("--out", required=True, metavar="DIR", help="destination folder")
+    p.add_argument("-o", "--out", required=True, metavar="DIR", help="destination folder")
     p.add_argument("--vecnormalize", default=None, help="VecNormalize pickle (default: found "
                    "beside the zip)")
     p.add_argument("--trust-pickle", action="store_true",

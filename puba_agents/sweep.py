@@ -357,7 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "default: a local one on this machine's cores")
     p.add_argument("--resume", action="store_true",
                    help="continue the sweep in OUT/<name> after an interruption")
-    p.add_argument("--out", default="runs/sweeps",
+    p.add_argument("-o", "--out", default="runs/sweeps",
                    help="folder of the sweeps (default runs/sweeps); the sweep's own is "
                         "OUT/<name>")
     return p

@@ -273,7 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "updates of n_envs x n_steps (4096 with the shipped config)")
     p.add_argument("--seed", type=int, default=0, help="seed of the envs, the policy and "
                    "the evaluations (default 0)")
-    p.add_argument("--out", default=None, help="run folder (default runs/ppo_<env>_<seed>)")
+    p.add_argument("-o", "--out", default=None, help="run folder (default runs/ppo_<env>_<seed>)")
     p.add_argument("--resume", default=None, help="model zip to continue from (its "
                    "VecNormalize pickle is found next to it); both are unpickled, so this "
                    "needs --trust-pickle")

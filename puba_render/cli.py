@@ -109,16 +109,16 @@ def load_photo_motion(path: Path, size: tuple[int, int]) -> np.ndarray | None:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="puba-animate", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("photo_pos", nargs="?", type=Path, metavar="PHOTO", help="photo of the person")
+    p.add_argument("photo", nargs="?", type=Path, metavar="PHOTO",
+                   help="photo of the person (any format OpenCV reads)")
     src = p.add_argument_group("input person")
     src.add_argument("--demo", action="store_true",
                      help="animate the built-in illustrated person in four scenes (reach, track, "
                           "push, let go) and write them to --out DIR")
     src.add_argument("--demo-size", type=int, default=256, help="demo image size in px (default 256)")
-    src.add_argument("--photo", type=Path, help="photo of the person (any format OpenCV reads)")
     src.add_argument("--keypoints", type=Path, help="keypoint JSON: COCO-17, OpenPose BODY_25 or puba-13")
     src.add_argument("--person", type=int, default=0, help="which person in a multi-person keypoint file")
-    src.add_argument("--detect", action="store_true", help="detect keypoints with mediapipe (optional extra)")
+    src.add_argument("--detect", action="store_true", help="detect keypoints with mediapipe (the detect extra)")
     src.add_argument("--min-confidence", type=float, default=0.3,
                      help="joints scored below this count as missing and are filled from the "
                           "fitted body (default 0.3)")
@@ -154,7 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "'joint' (the joint-space learned world) or 'mujoco' (physics); "
                           "default: the one a studio take's --track file names, else the "
                           "animator's default")
-    mot.add_argument("--dynamics-model", type=Path, help="dynamics checkpoint (default: the shipped one)")
+    mot.add_argument("--model-path", type=Path, metavar="FILE",
+                     help="dynamics model file, as the envs' model_path (default: the shipped "
+                          "one of --dynamics)")
     length = mot.add_mutually_exclusive_group()
     length.add_argument("--seconds", type=float, help="length of the animation in seconds (default 1; "
                         "with --then, for each target)")
@@ -265,9 +267,7 @@ def check_arguments(args: argparse.Namespace) -> None:
 def load_person(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(photo, keypoints with NaN rows for missing joints, confidence), the photo at most
     MAX_PHOTO_SIDE px on its long side (larger photos are scaled down, with a message)."""
-    if args.photo_pos is not None and args.photo is not None:
-        raise InputError("give the photo once: as PHOTO or as --photo")
-    photo_path = args.photo_pos if args.photo_pos is not None else args.photo
+    photo_path = args.photo
     if args.demo:
         if photo_path or args.keypoints or args.detect:
             raise InputError("--demo cannot be combined with a photo, --keypoints or --detect")
@@ -494,7 +494,7 @@ def _demo(args, photo, kp, conf, names) -> int:
     K = KEYPOINT_INDEX
     for scene in demo_scenes(fit.photo_keypoints, photo.shape[1], _steps(args)):
         anim = Animator(photo, kp, scene.plan, fit=fit, renderer=renderer, pushes=scene.pushes,
-                        model_path=args.dynamics_model, policy=args.policy,
+                        model_path=args.model_path, policy=args.policy,
                         smooth=not args.no_smooth, trust_pickle=args.trust_pickle)
         path, n, traj = _animate(anim, args, out_dir / f"{scene.name}.mp4", names)
         anim.close()
@@ -573,7 +573,7 @@ def _main(argv: list[str] | None) -> int:
             from puba_render.fit import fit_body
             fit = fit_body(kp, conf, args.min_confidence)
             animator = Animator(photo, kp, plan, fit=fit, confidence=conf, mask=_mask(args, photo),
-                                pushes=pushes, policy=args.policy, model_path=args.dynamics_model,
+                                pushes=pushes, policy=args.policy, model_path=args.model_path,
                                 smooth=not args.no_smooth, trust_pickle=args.trust_pickle, **world)
             path, n, traj = _animate(animator, args, out, names)
             animator.close()

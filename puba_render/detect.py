@@ -17,7 +17,7 @@ import numpy as np
 from puba_env.skeleton import from_coco17
 
 INSTALL_HINT = (
-    "pose detection needs mediapipe 0.10.21, which is optional. Install it with\n"
+    "pose detection needs mediapipe 0.10.21, from the optional detect extra. Install it with\n"
     "  python -m puba_render.install_detector\n"
     'or by hand: pip install -e ".[detect]" && pip install --no-deps mediapipe==0.10.21\n'
     "or give the keypoints in a JSON file instead (COCO-17, OpenPose BODY_25 or puba-13)."

@@ -114,7 +114,7 @@ def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies, capsys):
     generate(data, GenerateConfig(frames=1000, frames_per_shard=1000, seed=1), progress=False,
              log=lambda s: None)
     args = ["--data", str(data), "--out", str(tmp_path / "agg"), "--rounds", "1",
-            "--model", str(tiny_model), "--reach", str(tiny_policies["Puba-Reach-v0"]),
+            "--model-path", str(tiny_model), "--reach", str(tiny_policies["Puba-Reach-v0"]),
             "--track", str(tiny_policies["Puba-Track-v0"]), "--episodes", "6",
             "--dyn-minutes", "0.02", "--policy-steps", "512", "--report-episodes", "3",
             "--rest-share", "0.5"]
@@ -151,7 +151,7 @@ def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies, capsys):
     other = tmp_path / "other.pt"
     other.write_bytes(tiny_model.read_bytes() + b"\0")
     moved = list(more)
-    moved[moved.index("--model") + 1] = str(other)
+    moved[moved.index("--model-path") + 1] = str(other)
     assert main(moved) == 2
     assert "another model_sha256_16" in capsys.readouterr().err
     start = tmp_path / "agg" / "start.json"
@@ -165,18 +165,18 @@ def test_rounds_run_and_resume(tmp_path, tiny_model, tiny_policies, capsys):
 
 def test_bad_arguments_are_refused(capsys):
     from puba_agents.aggregate import main
-    assert main(["--data", "d", "--out", "o", "--model", "m", "--reach", "r", "--track", "t",
+    assert main(["--data", "d", "--out", "o", "--model-path", "m", "--reach", "r", "--track", "t",
                  "--noise", "nan"]) == 2
     assert "--noise" in capsys.readouterr().err
-    assert main(["--data", "d", "--out", "o", "--model", "m", "--reach", "r", "--track", "t",
+    assert main(["--data", "d", "--out", "o", "--model-path", "m", "--reach", "r", "--track", "t",
                  "--rest-share", "2"]) == 2
     assert "--rest-share" in capsys.readouterr().err
     # A policy that is not there fails before any work; fine-tuning needs its SB3 run.
     for reach, steps in (("nowhere", "0"), ("pretrained", "100")):
-        assert main(["--data", "d", "--out", "o", "--model", "m", "--reach", reach, "--track",
+        assert main(["--data", "d", "--out", "o", "--model-path", "m", "--reach", reach, "--track",
                      "pretrained", "--rounds", "1", "--policy-steps", steps]) == 2
         assert "puba-aggregate: error:" in capsys.readouterr().err
-    assert main(["--data", "d", "--out", "o", "--model", "missing.pt", "--reach", "r",
+    assert main(["--data", "d", "--out", "o", "--model-path", "missing.pt", "--reach", "r",
                  "--track", "t", "--rounds", "1"]) == 2
 
 
@@ -194,7 +194,7 @@ def test_a_refit_keeps_a_hold_models_inputs_and_still_windows(tmp_path, tiny_mod
     generate(data, GenerateConfig(frames=1000, frames_per_shard=1000, seed=1), progress=False,
              log=lambda s: None)
     assert main(["--data", str(data), "--out", str(tmp_path / "agg"), "--rounds", "1",
-                 "--model", str(hold), "--reach", str(tiny_policies["Puba-Reach-v0"]),
+                 "--model-path", str(hold), "--reach", str(tiny_policies["Puba-Reach-v0"]),
                  "--track", str(tiny_policies["Puba-Track-v0"]), "--episodes", "4",
                  "--dyn-minutes", "0.02", "--policy-steps", "0",
                  "--report-episodes", "2"]) == 0
@@ -213,7 +213,7 @@ def test_a_round_on_a_joint_space_model_fine_tunes_it_on_rollouts(tmp_path, tiny
     generate(data, GenerateConfig(frames=1000, frames_per_shard=1000, seed=1), progress=False,
              log=lambda s: None)
     args = ["--data", str(data), "--out", str(tmp_path / "agg"), "--rounds", "1",
-            "--model", str(tiny_joint_model), "--reach", str(tiny_policies["Puba-Reach-v0"]),
+            "--model-path", str(tiny_joint_model), "--reach", str(tiny_policies["Puba-Reach-v0"]),
             "--track", str(tiny_policies["Puba-Track-v0"]), "--episodes", "6",
             "--policy-steps", "0", "--report-episodes", "3", "--joint-epochs", "1",
             "--joint-rollout", "4", "--dyn-lr", "2e-4"]

@@ -50,7 +50,7 @@ def test_damaged_joint_models_are_refused_by_name_on_the_command_line(tmp_path, 
                                                                     toy_data, command):
     from puba_env.dynamics.cli import main
     for name, path in _damaged(tmp_path).items():
-        argv = {"eval": ["eval", "--data", str(toy_data), "--model", str(path)],
+        argv = {"eval": ["eval", "--data", str(toy_data), "--model-path", str(path)],
                 "eval-joint": ["eval", "--data", str(toy_data),
                                "--joint-model", str(path)],
                 "joint-train": ["joint-train", "--data", str(toy_data), "--out",

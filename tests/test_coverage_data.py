@@ -126,7 +126,7 @@ def test_spread_states_cover_the_ranges(builder, agent):
 def test_inspect_reports_coverage(tmp_path, capsys):
     generate(tmp_path, GenerateConfig(frames=1500, frames_per_shard=1500, seed=4),
              progress=False, log=lambda s: None)
-    assert cli.main(["inspect", str(tmp_path)]) == 0
+    assert cli.main(["inspect", "--data", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "histogram over the range" in out and "r_shoulder_rot" in out
     assert "bangbang" in out and "ou" in out

@@ -149,11 +149,11 @@ def test_bad_mocap_keeps_shards_and_fails(tmp_path):
 
 def test_cli_inspect_and_errors(small_dataset, tmp_path, capsys):
     sheet = tmp_path / "sheet.png"
-    assert cli.main(["inspect", str(small_dataset), "--sheet", str(sheet)]) == 0
+    assert cli.main(["inspect", "--data", str(small_dataset), "--sheet", str(sheet)]) == 0
     out = capsys.readouterr().out
     assert "| mocap |" in out and "contact sheet" in out
     assert sheet.stat().st_size > 1000
-    assert cli.main(["inspect", str(tmp_path / "missing")]) == 1
+    assert cli.main(["inspect", "--data", str(tmp_path / "missing")]) == 1
     assert cli.main(["generate", "--frames", "10", "--out", str(tmp_path / "o"),
                      "--bvh", str(tmp_path / "nodir")]) == 2
     stats = json.loads((small_dataset / "stats.json").read_text())
@@ -221,7 +221,7 @@ def test_cli_link_joins_datasets_normalised_as_the_first(tmp_path, capsys):
     b = make_toy_dataset(tmp_path / "b", episodes=4, length=30, seed=1)
     out = tmp_path / "ab"
     for _ in range(2):  # a rerun replaces the links
-        assert cli.main(["link", str(a), str(b), "--out", str(out)]) == 0
+        assert cli.main(["link", "--data", str(a), str(b), "--out", str(out)]) == 0
     assert f"{out.resolve()}" in capsys.readouterr().out
     joined, first, second = load_dataset(out), load_dataset(a), load_dataset(b)
     n = len(first.arrays["episode"]) + len(second.arrays["episode"])
@@ -230,6 +230,6 @@ def test_cli_link_joins_datasets_normalised_as_the_first(tmp_path, capsys):
         [first.arrays["keypoints"], second.arrays["keypoints"]]))
     assert {k: v for k, v in joined.stats.items() if k not in ("counts", "linked_from")} == \
         {k: v for k, v in first.stats.items() if k != "counts"}
-    assert cli.main(["link", str(a), str(tmp_path / "none"), "--out", str(tmp_path / "x")]) == 2
-    assert cli.main(["link", str(a), "--out", str(a)]) == 2
+    assert cli.main(["link", "--data", str(a), str(tmp_path / "none"), "--out", str(tmp_path / "x")]) == 2
+    assert cli.main(["link", "--data", str(a), "--out", str(a)]) == 2
     assert "is one of the datasets" in capsys.readouterr().err

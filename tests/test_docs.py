@@ -42,6 +42,9 @@ TRIVIAL = {"cd", "cp", "mkdir", "ls", "git", "apt-get", "mkdocs", "rm", "export"
 THIRD_PARTY_PROGRAMS = {"ray"}
 #: Third-party modules run with `python -m`, checked by CI rather than here.
 THIRD_PARTY_MODULES = {"pytest", "rl_zoo3.train"}
+#: Flag names retired for one name per concept (tests/test_cli_names.py), which no command of
+#: the docs may use.
+RETIRED_FLAGS = {"--model", "--dynamics-model", "--photo", "--dataset", "--output"}
 
 
 @dataclass
@@ -202,6 +205,8 @@ def check_command(words: list[str], monkeypatch) -> None:
     scripts = console_scripts()
     if program in TRIVIAL or program in THIRD_PARTY_PROGRAMS:
         return
+    retired = sorted({w.split("=")[0] for w in argv} & RETIRED_FLAGS)
+    assert not retired, f"retired flag names {retired} (see tests/test_cli_names.py)"
     if program == "pip":
         named = re.findall(r"\.\[([^\]]+)\]", " ".join(argv))
         unknown = {e for group in named for e in group.split(",")} - extras()

@@ -46,7 +46,7 @@ def test_truncated_and_extended_files_are_refused(tmp_path):
 def test_resaved_checkpoint_round_trips(tmp_path, tiny_model):
     from puba_env.dynamics.cli import main
     out = tmp_path / "exported.pt"
-    assert main(["export", "--model", str(tiny_model), "--out", str(out)]) == 0
+    assert main(["export", "--model-path", str(tiny_model), "--out", str(out)]) == 0
     a, b = load_checkpoint(tiny_model), load_checkpoint(out)
     for k, v in a.model.state_dict().items():
         assert (b.model.state_dict()[k] == v).all()

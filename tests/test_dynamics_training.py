@@ -125,7 +125,7 @@ def test_bad_checkpoints_name_the_file(trained, tmp_path):
     # The numpy path and the CLI report the same errors.
     with pytest.raises(CheckpointError, match="corrupt.pt"):
         DynamicsModel.load(corrupt)
-    assert cli_main(["info", "--model", str(corrupt)]) == 2
+    assert cli_main(["info", "--model-path", str(corrupt)]) == 2
 
 
 def test_default_weights_missing_is_a_clear_error(monkeypatch, tmp_path):
@@ -164,7 +164,7 @@ def test_idle_ground_truth_is_simulated_with_zero_torque(toy, agent):
 
 def test_eval_writes_csv_json_png(toy, trained, tmp_path):
     out, _ = trained
-    rc = cli_main(["eval", "--model", str(out / "best.pt"), "--ablation-nodata",
+    rc = cli_main(["eval", "--model-path", str(out / "best.pt"), "--ablation-nodata",
                    str(out / "last.pt"), "--data", str(toy), "--out", str(tmp_path / "ev"),
                    "--threads", "1"])
     assert rc == 0
@@ -198,8 +198,8 @@ def test_cli_train_with_time_budget(toy, tmp_path):
     assert summary["epochs"] == 1 and summary["stop_reason"].startswith("time budget")
     assert (out / "best.pt").is_file() and (out / "last.pt").is_file()
     assert not list(out.glob("*.tmp"))
-    assert cli_main(["info", "--model", str(out / "best.pt")]) == 0
-    assert cli_main(["export", "--model", str(out / "last.pt"), "--out",
+    assert cli_main(["info", "--model-path", str(out / "best.pt")]) == 0
+    assert cli_main(["export", "--model-path", str(out / "last.pt"), "--out",
                      str(tmp_path / "ship.pt")]) == 0
     assert "optimizer" not in load_checkpoint(tmp_path / "ship.pt").payload
 

@@ -447,7 +447,7 @@ def test_own_clips_dataset_report_and_eval(tmp_path, tiny_model, capsys):
     mocap = ds["source"] == 0
     assert set(np.unique(ds["episode"][mocap])) == set(a.episodes + reports["b_second"].episodes)
 
-    assert dyn_cli.main(["eval", "--model", str(tiny_model), "--data", str(out),
+    assert dyn_cli.main(["eval", "--model-path", str(tiny_model), "--data", str(out),
                          "--split", "all", "--out", str(tmp_path / "eval")]) == 0
     table = capsys.readouterr().out
     saved = json.loads((tmp_path / "eval" / "ablation.json").read_text())

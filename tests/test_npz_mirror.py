@@ -79,7 +79,7 @@ def test_dynamics_from_its_mirror_equals_the_checkpoint(tmp_path, agent):
     dx0 = rng.normal(0, 0.5, x0.shape)
     torque = rng.normal(0, 20, (3, 40, agent.num_dofs))
     want = DynamicsModel(load_checkpoint(src)).rollout(x0, dx0, torque)[0]
-    out = subprocess.run([sys.executable, "-m", "puba_env.dynamics.cli", "export", "--model",
+    out = subprocess.run([sys.executable, "-m", "puba_env.dynamics.cli", "export", "--model-path",
                           str(src), "--out", str(tmp_path / "e.pt")],
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
@@ -91,7 +91,7 @@ def test_dynamics_from_its_mirror_equals_the_checkpoint(tmp_path, agent):
     np.testing.assert_allclose(DynamicsModel.load(tmp_path / "e.npz", backend="torch")
                                .rollout(x0, dx0, torque)[0], want, atol=1e-3)
     refused = subprocess.run([sys.executable, "-m", "puba_env.dynamics.cli", "export",
-                              "--model", str(src), "--out", str(tmp_path / "x.npz")],
+                              "--model-path", str(src), "--out", str(tmp_path / "x.npz")],
                              capture_output=True, text=True)
     assert refused.returncode == 2 and "beside it" in refused.stderr
 

@@ -29,7 +29,7 @@ def test_motion_file_replay(tmp_path, person):
 def test_passive_and_push_on_the_learned_model(tmp_path, person, tiny_model, capsys):
     photo, kpf, _ = person
     base = [str(photo), "--keypoints", str(kpf), "--passive", "--steps", "20",
-            "--dynamics-model", str(tiny_model), "--no-smooth"]
+            "--model-path", str(tiny_model), "--no-smooth"]
     assert main(base + ["-o", str(tmp_path / "calm.mp4")]) == 0
     assert main(base + ["-o", str(tmp_path / "push.mp4"),
                         "--push", "joint=waist_lateral,start=2,end=12,torque=250"]) == 0

@@ -116,7 +116,7 @@ def test_commands_say_how_to_install_ray_when_it_is_missing(tmp_path, monkeypatc
     assert main([str(cfg), "--out", str(tmp_path / "sweeps")]) == 2
     assert 'pip install -e ".[ray]"' in capsys.readouterr().err
     from puba_agents.aggregate import main as aggregate
-    assert aggregate(["--data", "d", "--out", str(tmp_path / "agg"), "--model", "m",
+    assert aggregate(["--data", "d", "--out", str(tmp_path / "agg"), "--model-path", "m",
                       "--reach", "pretrained", "--track", "pretrained", "--ray"]) == 2
     assert 'pip install -e ".[ray]"' in capsys.readouterr().err
     assert not (tmp_path / "agg").exists()
@@ -128,7 +128,7 @@ def test_an_address_without_ray_is_refused(tmp_path, capsys):
     assert cli.main(["generate", "--frames", "100", "--out", str(tmp_path / "d"),
                      "--address", "auto"]) == 2
     assert "add --ray" in capsys.readouterr().err
-    assert aggregate(["--data", "d", "--out", "o", "--model", "m", "--reach", "r",
+    assert aggregate(["--data", "d", "--out", "o", "--model-path", "m", "--reach", "r",
                       "--track", "t", "--address", "auto"]) == 2
     assert "add --ray" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()

@@ -3,10 +3,10 @@
     puba-data generate --frames N --out DIR --seed S [--bvh DIR [--joint-map FILE]] [--h36m FILE]
     puba-data generate --frames 0 --bvh DIR --out DIR     # only your own clips (+ augmentation)
     puba-data generate --frames N --out DIR --ray [--address auto|HOST:PORT]  # shards on Ray
-    puba-data inspect DIR [--sheet FILE]
+    puba-data inspect --data DIR [--sheet FILE]
     puba-data pool --data DIR [--out FILE] [--seed S] [--families paper|all|LIST]
     puba-data bones [--out FILE]      # the longest 2D length of each bone under physics
-    puba-data link DIR... --out DIR   # one dataset of links to several, normalised as the first
+    puba-data link --data DIR... --out DIR   # one dataset of links to several, normalised as the first
 """
 
 from __future__ import annotations
@@ -158,11 +158,11 @@ def contact_sheet(ds, path: Path, per_family: int = 8, seed: int = 0) -> Path:
 
 def _inspect(args: argparse.Namespace) -> int:
     try:
-        ds = load_dataset(args.dir)
+        ds = load_dataset(args.data)
     except DatasetError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    print(f"dataset {Path(args.dir).resolve()}: {len(ds)} frames, "
+    print(f"dataset {Path(args.data).resolve()}: {len(ds)} frames, "
           f"{ds.episodes().size} episodes")
     print(counts_table(ds))
     fam = ds.stats.get("families", [])
@@ -171,7 +171,7 @@ def _inspect(args: argparse.Namespace) -> int:
     print("frames per motion family:", ", ".join(f"{k} {v}" for k, v in per_fam.items()))
     print("coverage of the joint ranges, speeds and torques (all frames):")
     print(coverage_report(ds))
-    sheet = Path(args.sheet) if args.sheet else Path(args.dir) / "contact_sheet.png"
+    sheet = Path(args.sheet) if args.sheet else Path(args.data) / "contact_sheet.png"
     try:
         print(f"contact sheet: {contact_sheet(ds, sheet).resolve()}")
     except (DatasetError, OSError) as exc:
@@ -221,13 +221,13 @@ def _bones(args: argparse.Namespace) -> int:
 def _link(args: argparse.Namespace) -> int:
     from puba_env.dataset import STATS_FILE, link_datasets
     try:
-        out = link_datasets(args.out, [Path(s) for s in args.sources])
+        out = link_datasets(args.out, [Path(s) for s in args.data])
     except DatasetError as exc:
         print(f"puba-data link: error: {exc}", file=sys.stderr)
         return 2
     counts = json.loads((out / STATS_FILE).read_text())["counts"]
     print(f"{counts['frames']} frames, {counts['episodes']} episodes from "
-          f"{len(args.sources)} datasets: {out.resolve()}")
+          f"{len(args.data)} datasets: {out.resolve()}")
     return 0
 
 
@@ -240,14 +240,15 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--frames", type=int, required=True,
                    help="about how many procedural frames (mocap-like plus augmented); 0: "
                         "none, a dataset of the --bvh / --h36m clips and their augmentation")
-    g.add_argument("--out", required=True, help="output directory")
-    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("-o", "--out", required=True, help="output directory")
+    g.add_argument("--seed", type=int, default=0, help="seed of the procedural frames (default 0)")
     g.add_argument("--bvh", help="directory of .bvh files to add as mocap")
     g.add_argument("--joint-map", help="JSON file {our keypoint: the rig's joint name} for BVH "
                                        "rigs whose names are not detected (e.g. "
                                        "{\"l_wrist\": \"hand_left\"}); overrides detection")
     g.add_argument("--h36m", help="Human3.6M data_3d_h36m.npz to add as mocap")
-    g.add_argument("--frames-per-shard", type=int, default=20000)
+    g.add_argument("--frames-per-shard", type=int, default=20000,
+                   help="frames per shard file (default 20000)")
     g.add_argument("--mix", choices=tuple(MIXES), default="coverage",
                    help="coverage (default): the whole range of motion and of torques, "
                         "pushes; paper: the paper's mocap/noise/reach/passive mix; rest: "
@@ -259,14 +260,14 @@ def main(argv: list[str] | None = None) -> int:
     g.set_defaults(func=_generate)
     i = sub.add_parser("inspect", help="counts per source and split, coverage of the joint "
                                        "ranges, speeds and torques, and a contact sheet")
-    i.add_argument("dir")
+    i.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
     i.add_argument("--sheet", help="where to write the contact-sheet PNG "
-                                   "(default DIR/contact_sheet.png)")
+                                   "(default DIR/contact_sheet.png of --data)")
     i.set_defaults(func=_inspect)
     p = sub.add_parser("pool", help="sample the envs' start-pose pool from a dataset")
     p.add_argument("--data", required=True, help="dataset directory made by `generate`")
-    p.add_argument("--out", help="pool file (default: the one shipped in puba_env/data)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("-o", "--out", help="pool file (default: the one shipped in puba_env/data)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
     p.add_argument("--families", default="paper",
                    help="motion families the start poses, targets and trajectories come from: "
                         "'paper' (default: the paper's eight, so the tasks stay the "
@@ -274,15 +275,16 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=_pool)
     k = sub.add_parser("link", help="one dataset of links to the shards of several, "
                                     "normalised as the first")
-    k.add_argument("sources", nargs="+", help="dataset directories (the first sets the "
-                                              "normalisation statistics)")
-    k.add_argument("--out", required=True, help="the new dataset's directory")
+    k.add_argument("--data", nargs="+", required=True, metavar="DIR",
+                   help="dataset directories (the first sets the normalisation statistics)")
+    k.add_argument("-o", "--out", required=True, help="the new dataset's directory")
     k.set_defaults(func=_link)
     b = sub.add_parser("bones", help="measure the longest 2D length of each bone over the "
                                      "joint ranges (the envs' bone limits)")
-    b.add_argument("--out", help="JSON file (default: the one shipped in puba_env/data)")
-    b.add_argument("--samples", type=int, default=400_000)
-    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("-o", "--out", help="JSON file (default: the one shipped in puba_env/data)")
+    b.add_argument("--samples", type=int, default=400_000,
+                   help="random poses measured (default 400000)")
+    b.add_argument("--seed", type=int, default=0, help="seed of the poses (default 0)")
     b.set_defaults(func=_bones)
     args = parser.parse_args(argv)
     return args.func(args)

@@ -31,7 +31,7 @@ def check_counts(frames: int, frames_per_shard: int) -> None:
         raise ValueError(f"frames must be at most {MAX_FRAMES:,} (about "
                          f"{_gb(estimate_bytes(MAX_FRAMES))} on disk), got {frames:,}; make "
                          f"several datasets with other seeds and join them with "
-                         f"`puba-data link DIR... --out DIR`")
+                         f"`puba-data link --data DIR... --out DIR`")
     if frames_per_shard > MAX_FRAMES_PER_SHARD:
         raise ValueError(f"frames_per_shard must be at most {MAX_FRAMES_PER_SHARD:,} (each "
                          f"shard is built in memory), got {frames_per_shard:,}")

@@ -121,7 +121,7 @@ def _read(path: Path) -> dict:
 def _warn_unverified(path: Path) -> None:
     warnings.warn(f"dynamics checkpoint {path} carries no checksum (written before PUBA added "
                   f"them), so damage to it cannot be detected; re-save it with "
-                  f"`puba-dynamics export --model {path} --out NEW.pt`", stacklevel=4)
+                  f"`puba-dynamics export --model-path {path} --out NEW.pt`", stacklevel=4)
 
 
 def load_checkpoint(path: str | Path, *,

@@ -3,11 +3,12 @@
     puba-dynamics train --data datasets/default --out runs/dyn_gru --minutes 30
     puba-dynamics train --data datasets/default --out runs/dyn_nodata --sources mocap
     puba-dynamics train --data datasets/default --out runs/dyn_mlp --arch mlp
-    puba-dynamics eval --model runs/dyn_gru/best.pt --ablation-nodata runs/dyn_nodata/best.pt \
-        --ablation-mlp runs/dyn_mlp/best.pt --data datasets/default --out runs/eval
+    puba-dynamics eval --model-path runs/dyn_gru/best.pt --data datasets/default \\
+        --ablation-nodata runs/dyn_nodata/best.pt --ablation-mlp runs/dyn_mlp/best.pt \\
+        --out runs/eval
     puba-dynamics eval --data datasets/my_clips --split all   # every episode, per-clip table
-    puba-dynamics export --model runs/dyn_gru/best.pt --out puba_env/data/dynamics_default.pt
-    puba-dynamics info --model puba_env/data/dynamics_default.pt
+    puba-dynamics export --model-path runs/dyn_gru/best.pt --out puba_env/data/dynamics_default.pt
+    puba-dynamics info --model-path puba_env/data/dynamics_default.pt
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ def _eval(args: argparse.Namespace) -> int:
     from puba_env.dynamics.evaluate import evaluate, summary_table
     from puba_env.dynamics.inference import default_weights_path
 
-    model = args.model or default_weights_path()
+    model = args.model_path or default_weights_path()
     models: dict[str, str | Path] = {"gru": model}
     if args.ablation_nodata:
         models["no augmentation"] = args.ablation_nodata
@@ -112,15 +113,15 @@ def _export(args: argparse.Namespace) -> int:
         print("error: --out names the checkpoint (e.g. model.pt); its torch-free mirror "
               "(.npz) is written beside it", file=sys.stderr)
         return 2
-    load_checkpoint(args.model)  # refuse to ship a file that does not load
-    dst = strip_for_release(args.model, args.out)
+    load_checkpoint(args.model_path)  # refuse to ship a file that does not load
+    dst = strip_for_release(args.model_path, args.out)
     npz = export_mirror(dst)
     print(f"wrote {dst} ({dst.stat().st_size / 1e6:.2f} MB) and its torch-free mirror {npz}")
     return 0
 
 
 def _info(args: argparse.Namespace) -> int:
-    ck = load_checkpoint(args.model)
+    ck = load_checkpoint(args.model_path)
     p = ck.payload
     info = {"path": str(ck.path), "config": ck.config.to_dict(),
             "parameters": count_parameters(ck.model), "epoch": ck.epoch,
@@ -152,31 +153,34 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train a dynamics model (or an ablation)")
     t.add_argument("--data", required=True, help="dataset directory (puba-data generate)")
-    t.add_argument("--out", required=True, help="run directory for checkpoints and logs")
+    t.add_argument("-o", "--out", required=True, help="run directory for checkpoints and logs")
     t.add_argument("--arch", choices=ARCHS, default="gru",
                    help="gru: the paper's model; mlp: the single-step ablation")
-    t.add_argument("--epochs", type=int, default=200)
-    t.add_argument("--hidden", type=int, default=96, help="GRU hidden size")
+    t.add_argument("--epochs", type=int, default=200, help="most epochs (default 200)")
+    t.add_argument("--hidden", type=int, default=96, help="GRU hidden size, units (default 96)")
     t.add_argument("--action-size", type=int, default=48,
-                   help="width of the torque embedding (0: same as --hidden)")
-    t.add_argument("--layers", type=int, default=1, help="GRU layers")
-    t.add_argument("--mlp-hidden", type=int, default=512)
-    t.add_argument("--mlp-layers", type=int, default=3)
-    t.add_argument("--window", type=int, default=50, help="training window length T")
-    t.add_argument("--batch", type=int, default=256)
-    t.add_argument("--lr", type=float, default=1e-3)
+                   help="width of the torque embedding, units (default 48; 0: same as --hidden)")
+    t.add_argument("--layers", type=int, default=1, help="GRU layers (default 1)")
+    t.add_argument("--mlp-hidden", type=int, default=512,
+                   help="--arch mlp: hidden width, units (default 512)")
+    t.add_argument("--mlp-layers", type=int, default=3,
+                   help="--arch mlp: hidden layers (default 3)")
+    t.add_argument("--window", type=int, default=50, help="training window length T, steps of 20 ms (default 50)")
+    t.add_argument("--batch", type=int, default=256, help="windows per batch (default 256)")
+    t.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     t.add_argument("--epoch-windows", type=int, default=None,
                    help="windows per epoch (default: all training windows)")
-    t.add_argument("--patience", type=int, default=8, help="early-stopping patience, epochs")
+    t.add_argument("--patience", type=int, default=8, help="early-stopping patience, epochs (default 8)")
     t.add_argument("--val-stride", type=int, default=10,
-                   help="validation windows start every this many frames")
-    t.add_argument("--minutes", type=float, default=None, help="wall-clock budget")
+                   help="validation windows start every this many frames (default 10)")
+    t.add_argument("--minutes", type=float, default=None, help="wall-clock budget in minutes (default: none)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.add_argument("--sources", nargs="+", choices=SOURCES, default=None,
                    help="train only on these sources (mocap: the no-augmentation ablation)")
     t.add_argument("--tensorboard", action="store_true", help="log to OUT/tb")
-    t.add_argument("--threads", type=int, default=2)
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--threads", type=int, default=2,
+                   help="torch threads (torch.set_num_threads) of the training (default 2)")
+    t.add_argument("--seed", type=int, default=0, help="seed of the weights and batches (default 0)")
     t.add_argument("--no-progress", action="store_true", help="no tqdm bars")
     t.add_argument("--bone-weight", type=float, default=1.0,
                    help="penalty on bones longer than the body can project, on the "
@@ -191,7 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--focus-sources", nargs="+", choices=SOURCES, default=None,
                    help="draw --focus-share of every epoch's windows from these sources "
                         "(e.g. policy: the policies' own rollouts)")
-    t.add_argument("--focus-share", type=float, default=0.4)
+    t.add_argument("--focus-share", type=float, default=0.4,
+                   help="share in [0, 1) of the windows drawn from --focus-sources (default 0.4)")
     t.add_argument("--hold-share", type=float, default=0.0,
                    help="share of every training batch replaced by still windows: the start "
                         "pose held by its exact holding torque (what MuJoCo does with it)")
@@ -216,52 +221,64 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=_train)
 
     e = sub.add_parser("eval", help="the paper's ablation evaluation (synthetic/mocap/idle)")
-    e.add_argument("--model", default=None, help="checkpoint (default: shipped weights)")
-    e.add_argument("--data", default="datasets/default")
-    e.add_argument("--out", default=None, help="directory for ablation.csv/.json/.png")
-    e.add_argument("--ablation-nodata", default=None, help="no-augmentation checkpoint")
-    e.add_argument("--ablation-mlp", default=None, help="single-step MLP checkpoint")
+    e.add_argument("--model-path", default=None, metavar="FILE",
+                   help="the 2D GRU checkpoint evaluated (default: the shipped weights)")
+    e.add_argument("--data", default="datasets/default",
+                   help="dataset directory (default datasets/default)")
+    e.add_argument("-o", "--out", default=None, help="directory for ablation.csv/.json/.png")
+    e.add_argument("--ablation-nodata", default=None, help="one more row: the no-augmentation ablation's checkpoint")
+    e.add_argument("--ablation-mlp", default=None, help="one more row: the single-step MLP ablation's checkpoint")
     e.add_argument("--joint-model", default=None,
                    help="a joint-space model (*.joint.npz, e.g. the envs' default "
                         "puba_env/data/dynamics_joint.joint.npz) as one more row")
-    e.add_argument("--steps", type=int, default=50)
-    e.add_argument("--stride", type=int, default=50)
+    e.add_argument("--steps", type=int, default=50,
+                   help="rollout length, steps of 20 ms (default 50)")
+    e.add_argument("--stride", type=int, default=50,
+                   help="a test window starts every this many frames (default 50)")
     e.add_argument("--split", default="test", choices=SPLITS + ("all",),
                    help="episodes to evaluate on (all: every episode, e.g. a dataset of your "
                         "own clips made with `puba-data generate --frames 0 --bvh DIR`)")
-    e.add_argument("--synthetic-sources", nargs="+", choices=SOURCES, default=["noise"])
-    e.add_argument("--threads", type=int, default=2)
+    e.add_argument("--synthetic-sources", nargs="+", choices=SOURCES, default=["noise"],
+                   help="sources counted as synthetic in the table (default noise)")
+    e.add_argument("--threads", type=int, default=2,
+                   help="torch threads (torch.set_num_threads) of the evaluation (default 2)")
     e.set_defaults(func=_eval)
 
     x = sub.add_parser("export", help="copy a checkpoint without optimiser state, with its "
                        "torch-free mirror (.npz) beside it")
-    x.add_argument("--model", required=True)
-    x.add_argument("--out", required=True)
+    x.add_argument("--model-path", required=True, metavar="FILE",
+                   help="the checkpoint to export (e.g. a run's best.pt)")
+    x.add_argument("-o", "--out", required=True,
+                   help="the checkpoint to write (.pt); its mirror (.npz) goes beside it")
     x.set_defaults(func=_export)
 
     j = sub.add_parser("joint-train", help="fit a joint-space model (the envs' default "
                        "dynamics; see puba_env.dynamics.joint_space) for envs' model_path")
     j.add_argument("--data", required=True, help="dataset directory (puba-data generate/link)")
-    j.add_argument("--out", required=True, help="model file to write, ending in .joint.npz")
-    j.add_argument("--epochs", type=int, default=40)
-    j.add_argument("--hidden", type=int, default=256)
-    j.add_argument("--seed", type=int, default=0)
-    j.add_argument("--threads", type=int, default=1)
+    j.add_argument("-o", "--out", required=True, help="model file to write, ending in .joint.npz")
+    j.add_argument("--epochs", type=int, default=40, help="epochs (default 40)")
+    j.add_argument("--hidden", type=int, default=256, help="hidden width, units (default 256)")
+    j.add_argument("--seed", type=int, default=0, help="seed of the weights and batches (default 0)")
+    j.add_argument("--threads", type=int, default=1,
+                   help="torch threads (torch.set_num_threads) of the fit (default 1)")
     j.add_argument("--init", default=None, metavar="MODEL",
                    help="fine-tune this joint-space model on rollouts (needs --rollout)")
     j.add_argument("--rollout", type=int, default=0, metavar="K",
                    help="with --init: the loss is over K-step rollouts from each window's start")
     j.add_argument("--lr", type=float, default=None, help="rollout fine-tune's learning rate "
                    "(default 2e-4)")
-    j.add_argument("--windows-per-epoch", type=int, default=200_000)
+    j.add_argument("--windows-per-epoch", type=int, default=200_000,
+                   help="windows drawn per epoch (default 200000)")
     j.add_argument("--focus-sources", nargs="+", choices=SOURCES, default=None,
                    help="with --rollout: draw --focus-share of every epoch's windows from "
                         "these sources")
-    j.add_argument("--focus-share", type=float, default=0.3)
+    j.add_argument("--focus-share", type=float, default=0.3,
+                   help="share in [0, 1) of the windows drawn from --focus-sources (default 0.3)")
     j.set_defaults(func=_joint_train)
 
     i = sub.add_parser("info", help="print a checkpoint's config and training summary")
-    i.add_argument("--model", required=True)
+    i.add_argument("--model-path", required=True, metavar="FILE",
+                   help="the checkpoint to describe")
     i.set_defaults(func=_info)
     return ap
 

@@ -620,7 +620,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("photo", nargs="?", type=Path, help="photo of a person (PNG, JPEG, ...)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--keypoints", type=Path, help="the photo's keypoints (any layout puba-animate reads)")
-    g.add_argument("--detect", action="store_true", help="detect the keypoints (needs the detector extra)")
+    g.add_argument("--detect", action="store_true", help="detect the keypoints (needs the detect extra)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8050, help="port (default 8050; 0 picks a free one)")
@@ -637,7 +637,7 @@ def load_person(args: argparse.Namespace) -> Person:
             raise cli.InputError("--keypoints and --detect need a PHOTO")
         photo, kp = demo_photo(512)
         return Person(photo, kp)
-    ns = argparse.Namespace(photo_pos=args.photo, photo=None, demo=False, keypoints=args.keypoints,
+    ns = argparse.Namespace(photo=args.photo, demo=False, keypoints=args.keypoints,
                             detect=args.detect, person=0)
     photo, kp, conf = cli.load_person(ns)
     photo, kp = fit_display(photo, kp)
