@@ -507,7 +507,7 @@ def rounds_table(reports: list[dict[str, Any]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     from puba_env.ray_cluster import RayMissingError
-    ap = argparse.ArgumentParser(prog="puba-aggregate", description=__doc__.split("\n\n")[0],
+    ap = argparse.ArgumentParser(prog="puba-aggregate", allow_abbrev=False, description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help="the base dataset (puba-data generate)")
     ap.add_argument("-o", "--out", required=True, help="folder for the rounds")

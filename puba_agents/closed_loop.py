@@ -260,7 +260,7 @@ def fit(data: str, out: str, init: str, policies: Sequence[tuple[str, str]], wei
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="puba-closed-loop", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="puba-closed-loop", allow_abbrev=False, description=__doc__.split("\n")[0])
     ap.add_argument("--data", required=True, help="dataset folder (puba-data generate)")
     ap.add_argument("-o", "--out", required=True, help="folder for the closed loops and the model")
     ap.add_argument("--init", required=True, help="the model to fine-tune (checkpoint)")

@@ -442,7 +442,7 @@ def distill(env_id: str, out: str | Path, iterations: int = 6, episodes: int = 5
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="puba-distill", description=__doc__.split("\n\n")[0],
+    ap = argparse.ArgumentParser(prog="puba-distill", allow_abbrev=False, description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--env", required=True, choices=sorted(ENV_TASKS),
                     help="the env id whose teacher the student learns from")

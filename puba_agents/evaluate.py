@@ -321,7 +321,7 @@ def markdown_table(res: dict[str, Any]) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="puba-eval", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="puba-eval", allow_abbrev=False, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="Puba-Track-v0", help="Puba-Reach-v0 or Puba-Track-v0 (default)")
     p.add_argument("--policy", default="pretrained",

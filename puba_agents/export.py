@@ -87,7 +87,7 @@ def convert_run(src: str | Path, env_id: str, dest: str | Path,
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="puba-export-policy", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="puba-export-policy", allow_abbrev=False, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("src", help="an SB3 run folder (model.zip + vecnormalize.pkl) or model zip")

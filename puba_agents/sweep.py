@@ -348,7 +348,7 @@ def _record(result, stopped: set[str]):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="puba-sweep", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="puba-sweep", allow_abbrev=False, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("config", help="the sweep's YAML file")

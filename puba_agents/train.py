@@ -264,7 +264,7 @@ def _write_run_config(out: Path, spec: TrainSpec, env_kwargs: dict[str, Any],
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="puba-train", description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="puba-train", allow_abbrev=False, description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="Puba-Reach-v0", help="Puba-Reach-v0 or Puba-Track-v0")
     p.add_argument("--config", default=None, help="RL-Zoo3 style YAML (default: shipped ppo.yml)")

@@ -25,7 +25,7 @@ def minimum_jerk(q0: np.ndarray, q1: np.ndarray, steps: int) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="puba-demo", description=__doc__)
+    parser = argparse.ArgumentParser(prog="puba-demo", allow_abbrev=False, description=__doc__)
     parser.add_argument("--reach-steps", type=int, default=40,
                         help="steps of 20 ms of the reach (default 40)")
     parser.add_argument("--drop-steps", type=int, default=25,

@@ -107,7 +107,7 @@ def load_photo_motion(path: Path, size: tuple[int, int]) -> np.ndarray | None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="puba-animate", description=__doc__,
+    p = argparse.ArgumentParser(prog="puba-animate", allow_abbrev=False, description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("photo", nargs="?", type=Path, metavar="PHOTO",
                    help="photo of the person (any format OpenCV reads)")

@@ -9,7 +9,9 @@ arguments) has its parser built here; the rules below then hold for all of them:
 - a dataset is ``--data`` (never a positional ``dir``, never ``--dataset``);
 - ``--threads`` says which threads it sets (torch's, or BLAS/MuJoCo/OpenCV/numba);
 - the pose detector's extra is called the ``detect`` extra;
-- every flag of a console script has a help text, and ``--help`` has no broken line.
+- every flag of a console script has a help text, and ``--help`` has no broken line;
+- a console script takes no abbreviated flags, so that a retired name (``--model``) is refused
+  rather than read as a prefix of its successor (``--model-path``).
 """
 
 from __future__ import annotations
@@ -137,6 +139,20 @@ SCRIPTS = sorted(console_scripts())
 def test_console_script_uses_the_shared_names(name, monkeypatch):
     problems = check_names(script_parser(name, monkeypatch), name)
     assert not problems, "\n".join(problems)
+
+
+@pytest.mark.parametrize("name", SCRIPTS)
+def test_console_script_refuses_abbreviations(name, monkeypatch):
+    loose = [where for where, p in all_parsers(script_parser(name, monkeypatch), name)
+             if p.allow_abbrev]
+    assert not loose, f"parsers that read a prefix of a flag as the flag: {loose}"
+
+
+def test_a_retired_name_is_refused(capsys):
+    from puba_env.dynamics.cli import build_parser
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["info", "--model", "m.pt"])
+    assert "required: --model-path" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("name", SCRIPTS)

@@ -233,10 +233,10 @@ def _link(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     from puba_env.datagen.pipeline import MIXES
-    parser = argparse.ArgumentParser(prog="puba-data", description=__doc__,
+    parser = argparse.ArgumentParser(prog="puba-data", allow_abbrev=False, description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    g = sub.add_parser("generate", help="generate (or resume) a dataset")
+    g = sub.add_parser("generate", allow_abbrev=False, help="generate (or resume) a dataset")
     g.add_argument("--frames", type=int, required=True,
                    help="about how many procedural frames (mocap-like plus augmented); 0: "
                         "none, a dataset of the --bvh / --h36m clips and their augmentation")
@@ -258,13 +258,13 @@ def main(argv: list[str] | None = None) -> int:
                          "files as without it")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
-    i = sub.add_parser("inspect", help="counts per source and split, coverage of the joint "
+    i = sub.add_parser("inspect", allow_abbrev=False, help="counts per source and split, coverage of the joint "
                                        "ranges, speeds and torques, and a contact sheet")
     i.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
     i.add_argument("--sheet", help="where to write the contact-sheet PNG "
                                    "(default DIR/contact_sheet.png of --data)")
     i.set_defaults(func=_inspect)
-    p = sub.add_parser("pool", help="sample the envs' start-pose pool from a dataset")
+    p = sub.add_parser("pool", allow_abbrev=False, help="sample the envs' start-pose pool from a dataset")
     p.add_argument("--data", required=True, help="dataset directory made by `generate`")
     p.add_argument("-o", "--out", help="pool file (default: the one shipped in puba_env/data)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
@@ -273,13 +273,13 @@ def main(argv: list[str] | None = None) -> int:
                         "'paper' (default: the paper's eight, so the tasks stay the "
                         "benchmark's), 'all', or a comma-separated list")
     p.set_defaults(func=_pool)
-    k = sub.add_parser("link", help="one dataset of links to the shards of several, "
+    k = sub.add_parser("link", allow_abbrev=False, help="one dataset of links to the shards of several, "
                                     "normalised as the first")
     k.add_argument("--data", nargs="+", required=True, metavar="DIR",
                    help="dataset directories (the first sets the normalisation statistics)")
     k.add_argument("-o", "--out", required=True, help="the new dataset's directory")
     k.set_defaults(func=_link)
-    b = sub.add_parser("bones", help="measure the longest 2D length of each bone over the "
+    b = sub.add_parser("bones", allow_abbrev=False, help="measure the longest 2D length of each bone over the "
                                      "joint ranges (the envs' bone limits)")
     b.add_argument("-o", "--out", help="JSON file (default: the one shipped in puba_env/data)")
     b.add_argument("--samples", type=int, default=400_000,

@@ -147,11 +147,11 @@ def _joint_train(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="puba-dynamics", description=__doc__,
+    ap = argparse.ArgumentParser(prog="puba-dynamics", allow_abbrev=False, description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
 
-    t = sub.add_parser("train", help="train a dynamics model (or an ablation)")
+    t = sub.add_parser("train", allow_abbrev=False, help="train a dynamics model (or an ablation)")
     t.add_argument("--data", required=True, help="dataset directory (puba-data generate)")
     t.add_argument("-o", "--out", required=True, help="run directory for checkpoints and logs")
     t.add_argument("--arch", choices=ARCHS, default="gru",
@@ -220,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "alone")
     t.set_defaults(func=_train)
 
-    e = sub.add_parser("eval", help="the paper's ablation evaluation (synthetic/mocap/idle)")
+    e = sub.add_parser("eval", allow_abbrev=False, help="the paper's ablation evaluation (synthetic/mocap/idle)")
     e.add_argument("--model-path", default=None, metavar="FILE",
                    help="the 2D GRU checkpoint evaluated (default: the shipped weights)")
     e.add_argument("--data", default="datasets/default",
@@ -244,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="torch threads (torch.set_num_threads) of the evaluation (default 2)")
     e.set_defaults(func=_eval)
 
-    x = sub.add_parser("export", help="copy a checkpoint without optimiser state, with its "
+    x = sub.add_parser("export", allow_abbrev=False, help="copy a checkpoint without optimiser state, with its "
                        "torch-free mirror (.npz) beside it")
     x.add_argument("--model-path", required=True, metavar="FILE",
                    help="the checkpoint to export (e.g. a run's best.pt)")
@@ -252,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the checkpoint to write (.pt); its mirror (.npz) goes beside it")
     x.set_defaults(func=_export)
 
-    j = sub.add_parser("joint-train", help="fit a joint-space model (the envs' default "
+    j = sub.add_parser("joint-train", allow_abbrev=False, help="fit a joint-space model (the envs' default "
                        "dynamics; see puba_env.dynamics.joint_space) for envs' model_path")
     j.add_argument("--data", required=True, help="dataset directory (puba-data generate/link)")
     j.add_argument("-o", "--out", required=True, help="model file to write, ending in .joint.npz")
@@ -276,7 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="share in [0, 1) of the windows drawn from --focus-sources (default 0.3)")
     j.set_defaults(func=_joint_train)
 
-    i = sub.add_parser("info", help="print a checkpoint's config and training summary")
+    i = sub.add_parser("info", allow_abbrev=False, help="print a checkpoint's config and training summary")
     i.add_argument("--model-path", required=True, metavar="FILE",
                    help="the checkpoint to describe")
     i.set_defaults(func=_info)

@@ -614,7 +614,7 @@ def _detect(photo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 # -- the command ---------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="puba-studio", description=(
+    p = argparse.ArgumentParser(prog="puba-studio", allow_abbrev=False, description=(
         "Open a photo in the browser and drag the person's hands or push them, live. Without "
         "a PHOTO the built-in illustrated person is shown."))
     p.add_argument("photo", nargs="?", type=Path, help="photo of a person (PNG, JPEG, ...)")
