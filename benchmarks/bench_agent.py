@@ -33,8 +33,8 @@ def timed(fn, repeats: int) -> float:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--frames", type=int, default=2000)
-    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--frames", type=int, default=2000, help="frames (poses) per measurement (default 2000)")
+    p.add_argument("--repeats", type=int, default=5, help="runs of each measurement; the median is printed (default 5)")
     args = p.parse_args()
     agent = ProxyAgent()
     sim = Simulator(agent)

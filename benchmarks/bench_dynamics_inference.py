@@ -52,11 +52,13 @@ def main() -> None:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model-path", default=None, metavar="FILE",
                     help="dynamics checkpoint (default: the shipped one)")
-    ap.add_argument("--hidden", type=int, default=96)
+    ap.add_argument("--hidden", type=int, default=96,
+                    help="GRU hidden size, units, of the random model used when none is shipped (default 96)")
     ap.add_argument("--threads", type=int, default=2,
                     help="torch threads (torch.set_num_threads; default 2)")
     ap.add_argument("--seconds", type=float, default=1.0, help="time per measurement")
-    ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024])
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024],
+                    help="batch sizes measured, states per call (default 1 64 1024)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:

@@ -30,9 +30,11 @@ def rss_mb() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--num-envs", type=int, default=1000)
-    ap.add_argument("--dynamics", default="learned", choices=("learned", "mujoco"))
-    ap.add_argument("--model-path", default=None)
+    ap.add_argument("--num-envs", type=int, default=1000, help="envs created (default 1000)")
+    ap.add_argument("--dynamics", default="learned", choices=("learned", "mujoco"),
+                    help="the envs' world (default learned)")
+    ap.add_argument("--model-path", default=None, metavar="FILE",
+                    help="dynamics model file (default: the shipped one)")
     args = ap.parse_args()
     kw = {"dynamics": args.dynamics}
     if args.model_path:

@@ -61,9 +61,11 @@ def main() -> None:
     parser.add_argument("--model-path", nargs="+", default=None, metavar="FILE",
                         help="model file of that world (default: shipped); several 2D models: "
                              "an ensemble")
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--steps", type=int, default=5000)
-    parser.add_argument("--vector-steps", type=int, default=100)
+    parser.add_argument("--repeats", type=int, default=5,
+                        help="runs of each measurement; the median is printed (default 5)")
+    parser.add_argument("--steps", type=int, default=5000, help="env steps per single-env run (default 5000)")
+    parser.add_argument("--vector-steps", type=int, default=100,
+                        help="steps of each vector-env run (default 100)")
     parser.add_argument("--busy-core", action="store_true",
                         help="keep one core busy with another process while measuring")
     parser.add_argument("--num-threads", type=int, default=None,

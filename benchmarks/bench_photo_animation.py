@@ -57,8 +57,9 @@ def real_photo(name: str):
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
-    parser.add_argument("--runs", type=int, default=7)
+    parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512],
+                        help="demo image sizes in px (default 256 512)")
+    parser.add_argument("--runs", type=int, default=7, help="runs of 50 frames; the median is printed (default 7)")
     parser.add_argument("--threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's)")
     args = parser.parse_args(argv)
     if args.threads is not None:

@@ -128,12 +128,13 @@ def time_algos(root: Path, steps: int) -> dict[str, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=80_000)
-    ap.add_argument("--frames-per-shard", type=int, default=5000)
-    ap.add_argument("--trials", type=int, default=4)
-    ap.add_argument("--timesteps", type=int, default=8192)
-    ap.add_argument("--skip-sweep", action="store_true")
-    ap.add_argument("--skip-data", action="store_true")
+    ap.add_argument("--frames", type=int, default=80_000, help="frames of the data generation (default 80000)")
+    ap.add_argument("--frames-per-shard", type=int, default=5000,
+                    help="frames per shard, one Ray task each (default 5000)")
+    ap.add_argument("--trials", type=int, default=4, help="trials of the sweep (default 4)")
+    ap.add_argument("--timesteps", type=int, default=8192, help="env steps per sweep trial (default 8192)")
+    ap.add_argument("--skip-sweep", action="store_true", help="do not measure the sweep")
+    ap.add_argument("--skip-data", action="store_true", help="do not measure the data generation")
     ap.add_argument("--repeat", type=int, default=3,
                     help="runs of each Ray workload per cluster; the best is compared")
     ap.add_argument("--rate-steps", type=int, default=8192,

@@ -114,9 +114,9 @@ def latency_trial(page, offset) -> tuple[float, float]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seconds", type=float, default=3.0)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--trials", type=int, default=12)
+    p.add_argument("--seconds", type=float, default=3.0, help="length of each frame-rate window in seconds (default 3)")
+    p.add_argument("--repeats", type=int, default=5, help="frame-rate windows; the median is printed (default 5)")
+    p.add_argument("--trials", type=int, default=12, help="pointer-to-frame latency trials (default 12)")
     p.add_argument("--screenshot", type=Path, help="also save a screenshot of the page here")
     args = p.parse_args()
     if not Path(CHROMIUM).exists():

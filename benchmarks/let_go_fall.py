@@ -38,7 +38,8 @@ HOLD, FALL = 25, 30
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model-path", default=None)
+    ap.add_argument("--model-path", default=None, metavar="FILE",
+                    help="dynamics model file (default: the shipped one)")
     args = ap.parse_args()
     start = rest_keypoints()
     targets = np.stack([start[K["r_shoulder"]] + [-50.0, 0.0],

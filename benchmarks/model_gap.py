@@ -23,8 +23,8 @@ def main() -> None:
     ap.add_argument("--policies", default=None, help="folder of policies (default: shipped)")
     ap.add_argument("--reach", default=None, help="a Reach policy run folder or policy.pt")
     ap.add_argument("--track", default=None, help="a Track policy run folder or policy.pt")
-    ap.add_argument("--episodes", type=int, default=200)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--episodes", type=int, default=200, help="test episodes per figure (default 200)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the test episodes (default 0)")
     ap.add_argument("--json", default=None, help="also write the report here")
     args = ap.parse_args()
     from puba_agents.evaluate import load_policy

@@ -35,9 +35,11 @@ def passive_run(dynamics: str, torque: float, episodes: int, model_path=None) ->
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--model-path", default=None)
-    ap.add_argument("--episodes", type=int, default=64)
-    ap.add_argument("--torques", default="50,100,150,200,300")
+    ap.add_argument("--model-path", default=None, metavar="FILE",
+                    help="dynamics model file (default: the shipped one)")
+    ap.add_argument("--episodes", type=int, default=64, help="passive test episodes per push (default 64)")
+    ap.add_argument("--torques", default="50,100,150,200,300",
+                    help="comma-separated push magnitudes in N·m (default 50,100,150,200,300)")
     args = ap.parse_args()
     th = KEYPOINT_INDEX["thorax"]
     print("| backend | torque (N·m) | thorax at t=30 (px) | thorax max (px) | wrists max (px) |")

@@ -246,11 +246,12 @@ def take_screenshot(page, path: Path) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seconds", type=float, default=3.0)
-    p.add_argument("--trials", type=int, default=8)
+    p.add_argument("--seconds", type=float, default=3.0, help="length of the browser's playback window in seconds (default 3)")
+    p.add_argument("--trials", type=int, default=8, help="browser playback trials (default 8)")
     p.add_argument("--screenshot", type=Path, help="also save a picture of a path being tracked here")
     p.add_argument("--no-browser", action="store_true", help="only the figures without a browser")
-    p.add_argument("--worlds", nargs="*", default=list(WORLDS))
+    p.add_argument("--worlds", nargs="*", default=list(WORLDS),
+                   help="worlds the take is played in (default: " + " ".join(WORLDS) + ")")
     args = p.parse_args()
     from puba_render.cli import _one_torch_thread
     _one_torch_thread()

@@ -72,7 +72,7 @@ def markdown(res: dict[str, Any], worlds: tuple[str, ...] = DYNAMICS) -> str:
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--episodes", type=int, default=500, help="test episodes per cell")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the test episodes (default 0)")
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = ap.parse_args(argv)
     t0 = time.time()

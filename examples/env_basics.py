@@ -12,8 +12,9 @@ import puba_env  # noqa: F401  (registers Puba-Reach-v0 and Puba-Track-v0)
 from puba_render.video import write_video
 
 parser = argparse.ArgumentParser()
-parser.add_argument("--dynamics", default="learned", choices=["learned", "mujoco"])
-parser.add_argument("-o", "--out", default="rollout.mp4")
+parser.add_argument("--dynamics", default="learned", choices=["learned", "mujoco"],
+                    help="the env's world (default learned)")
+parser.add_argument("-o", "--out", default="rollout.mp4", help="video to write (default rollout.mp4)")
 args = parser.parse_args()
 
 env = gym.make("Puba-Reach-v0", dynamics=args.dynamics, render_mode="rgb_array")

@@ -19,8 +19,8 @@ from stable_baselines3 import SAC
 import puba_env  # noqa: F401  (registers Puba-Reach-v0 and Puba-Track-v0)
 
 parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-parser.add_argument("--env", default="Puba-Reach-v0")
-parser.add_argument("--timesteps", type=int, default=2000)
+parser.add_argument("--env", default="Puba-Reach-v0", help="Puba-Reach-v0 (default) or Puba-Track-v0")
+parser.add_argument("--timesteps", type=int, default=2000, help="env steps of training (default 2000)")
 parser.add_argument("-o", "--out", default=None, help="where to save the model (optional)")
 parser.add_argument("--model-path", default=None, help="dynamics checkpoint (default: shipped)")
 args = parser.parse_args()

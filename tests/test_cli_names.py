@@ -9,7 +9,7 @@ arguments) has its parser built here; the rules below then hold for all of them:
 - a dataset is ``--data`` (never a positional ``dir``, never ``--dataset``);
 - ``--threads`` says which threads it sets (torch's, or BLAS/MuJoCo/OpenCV/numba);
 - the pose detector's extra is called the ``detect`` extra;
-- every flag of a console script has a help text, and ``--help`` has no broken line;
+- every flag has a help text, and ``--help`` has no broken line;
 - a console script takes no abbreviated flags, so that a retired name (``--model``) is refused
   rather than read as a prefix of its successor (``--model-path``).
 """
@@ -169,7 +169,8 @@ FILES = sorted(p for p in [*ROOT.glob("benchmarks/*.py"), *ROOT.glob("examples/*
 def test_scripts_use_the_shared_names(path, monkeypatch):
     parser = file_parser(path, monkeypatch)
     assert parser is not None, f"{path.name} never parsed its arguments"
-    problems = check_names(parser, path.relative_to(ROOT).as_posix())
+    name = path.relative_to(ROOT).as_posix()
+    problems = check_names(parser, name) + check_help(parser, name)
     assert not problems, "\n".join(problems)
 
 
