@@ -188,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--dx-loss-quantile", default="0.999",
                    help="offset errors are measured in this quantile of |dx| per keypoint "
                         "(default 0.999); 'none': in the output scale (the paper's loss)")
-    t.add_argument("--init", default=None,
+    t.add_argument("--init", default=None, metavar="FILE",
                    help="start from this checkpoint's weights (fine-tuning on new data); a "
                         "GRU smaller than --hidden / --action-size is widened first, keeping "
                         "what it computes")
@@ -223,12 +223,12 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", allow_abbrev=False, help="the paper's ablation evaluation (synthetic/mocap/idle)")
     e.add_argument("--model-path", default=None, metavar="FILE",
                    help="the 2D GRU checkpoint evaluated (default: the shipped weights)")
-    e.add_argument("--data", default="datasets/default",
+    e.add_argument("--data", default="datasets/default", metavar="DIR",
                    help="dataset directory (default datasets/default)")
     e.add_argument("-o", "--out", default=None, help="directory for ablation.csv/.json/.png")
-    e.add_argument("--ablation-nodata", default=None, help="one more row: the no-augmentation ablation's checkpoint")
-    e.add_argument("--ablation-mlp", default=None, help="one more row: the single-step MLP ablation's checkpoint")
-    e.add_argument("--joint-model", default=None,
+    e.add_argument("--ablation-nodata", default=None, metavar="FILE", help="one more row: the no-augmentation ablation's checkpoint")
+    e.add_argument("--ablation-mlp", default=None, metavar="FILE", help="one more row: the single-step MLP ablation's checkpoint")
+    e.add_argument("--joint-model", default=None, metavar="FILE",
                    help="a joint-space model (*.joint.npz, e.g. the envs' default "
                         "puba_env/data/dynamics_joint.joint.npz) as one more row")
     e.add_argument("--steps", type=int, default=50,
@@ -239,7 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="episodes to evaluate on (all: every episode, e.g. a dataset of your "
                         "own clips made with `puba-data generate --frames 0 --bvh DIR`)")
     e.add_argument("--synthetic-sources", nargs="+", choices=SOURCES, default=["noise"],
-                   help="sources counted as synthetic in the table (default noise)")
+                   metavar="SOURCE", help="sources counted as synthetic in the table, of "
+                   + ", ".join(SOURCES) + " (default noise)")
     e.add_argument("--threads", type=int, default=2,
                    help="torch threads (torch.set_num_threads) of the evaluation (default 2)")
     e.set_defaults(func=_eval)
