@@ -505,10 +505,18 @@ def test_a_moving_arm_leaves_no_streaks_on_the_illustrated_person(studio, browse
     drag(page, start, start + np.array([-70.0, -120.0]), steps=6)
     worst = 0.0
     t0 = time.monotonic()
+    seen = [rest]
     while time.monotonic() - t0 < 1.2:
+        # The canvas shows a frame once its image has decoded, so the keypoints read beside
+        # it may be a frame newer or older: the arm is in the footprint of one of those poses.
+        before_pose = {n: kp(page, n).tolist() for n in ("r_shoulder", "r_elbow", "r_wrist")}
         now = frame_image(page).astype(int)
         pose = {n: kp(page, n).tolist() for n in ("r_shoulder", "r_elbow", "r_wrist")}
-        outside = ~(arm_capsule(rest, radius) | arm_capsule(pose, radius))
+        seen = seen[-1:] + [before_pose, pose]
+        covered = arm_capsule(rest, radius)
+        for p in seen:
+            covered |= arm_capsule(p, radius)
+        outside = ~covered
         streak = ((now < low) | (now > high)).any(axis=2)[outside]
         worst = max(worst, float(streak.mean()))
         time.sleep(0.1)

@@ -210,12 +210,16 @@ def wait_take(page, frames: int | None = None, timeout: float = 30000):
 
 
 def draw_stroke(page, points, hold_ms: float = 0.0):
-    """Draw ``points`` (photo px) with the mouse in Draw mode (a move takes tens of ms, more
-    on a busy machine: the stroke's own times say how fast it was drawn)."""
+    """Draw ``points`` (photo px, or (x, y, ms) to draw each at its time) with the mouse in
+    Draw mode (a move takes tens of ms, more on a busy machine: without times the stroke's
+    own times say how fast it was drawn)."""
     box = page.locator("#overlay").bounding_box()
     page.mouse.move(box["x"] + points[0][0], box["y"] + points[0][1])
     page.mouse.down()
+    t0 = time.monotonic()
     for p in points[1:]:
+        if len(p) > 2:  # paced: no earlier than its time
+            page.wait_for_timeout(max(0.0, p[2] - 1000 * (time.monotonic() - t0)))
         page.mouse.move(box["x"] + p[0], box["y"] + p[1])
         if hold_ms:
             page.wait_for_timeout(hold_ms)
@@ -240,7 +244,8 @@ def test_a_drawn_circle_is_tracked_within_8_px(page):
     assert page.evaluate("studio.state.world") == "joint"
     page.click("#draw")
     start = kp(page, "r_wrist")
-    stroke = [p[:2] for p in circle(start, 40.0, 2.5, rate=10.0)]  # (each move takes a while)
+    # The benchmark's circle (radius 40 px in 3 s), paced by its own times.
+    stroke = circle(start, 40.0, 3.0, rate=20.0)
     t0 = time.monotonic()
     draw_stroke(page, stroke)
     drawn_s = time.monotonic() - t0
@@ -254,7 +259,8 @@ def test_a_drawn_circle_is_tracked_within_8_px(page):
     keys = json.loads(fetch(page, f"/take/{page.evaluate('studio.tab')}/keypoints.json"))
     wrist = np.asarray(keys["trajectory"])[:, R]
     err = np.linalg.norm(wrist[1:] - path[1:], axis=1)
-    assert err.mean() <= 8.0, f"mean wrist error {err.mean():.1f} px (max {err.max():.1f})"
+    assert err.mean() <= 8.0, (f"mean wrist error {err.mean():.1f} px (max {err.max():.1f}), "
+                               f"drawn in {drawn_s:.2f} s, {len(path)} steps")
     # the left hand, given no path, holds where it was (its targets), as closely
     left = np.asarray(keys["trajectory"])[:, L]
     assert np.linalg.norm(left - left[0], axis=1).mean() <= 8.0

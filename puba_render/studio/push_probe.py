@@ -30,11 +30,11 @@ SETTLE_STEPS = 15
 
 def push_and_let_go(policy: Any, model_path: str | Path | None = None, size: int = 512
                     ) -> dict[str, tuple[float, np.ndarray]]:
-    """The push on the built-in person, both panels: per dynamics ("learned", "mujoco") the
+    """The push on the built-in person, both panels: per dynamics (the studio's world, "mujoco") the
     push's peak thorax offset (photo px) and the thorax offsets of the `AFTER_STEPS` steps
     after the release, from where the thorax stood before the push."""
     img, pts = demo_photo(size)
-    s = StudioSession(img, pts, policy, model_path=model_path, render=False, world="learned")
+    s = StudioSession(img, pts, policy, model_path=model_path, render=False)
     try:
         s.set_side_by_side(True)
         th = KEYPOINT_INDEX["thorax"]
@@ -42,7 +42,7 @@ def push_and_let_go(policy: Any, model_path: str | Path | None = None, size: int
             s.step()
         rest = {d: s.keypoints(d)[th].copy() for d in s.animators}
         off: dict[str, list[float]] = {d: [] for d in s.animators}
-        s.start_push(rest["learned"])
+        s.start_push(rest[s.world])
         for i in range(HOLD_STEPS + AFTER_STEPS):
             if i < HOLD_STEPS:
                 s.drag_push([PUSH_PX * min(1.0, (i + 1) / 4), 0.0])
@@ -98,17 +98,16 @@ def drag(photo: np.ndarray, keypoints: np.ndarray, policy: Any, keypoint: str, v
          settle_steps: int = 5) -> dict[str, Drag]:
     """Grab ``keypoint`` of the person in ``photo`` (its fitted keypoints, photo px) and drag
     it by ``vector`` (photo px; built up over 4 steps) for ``hold_steps``, then let go and
-    watch ``after_steps``: per panel ("learned", "mujoco") a `Drag`."""
+    watch ``after_steps``: per panel (the studio's world, "mujoco") a `Drag`."""
     k = KEYPOINT_INDEX[keypoint]
     vec = np.asarray(vector, np.float64).reshape(2)
-    s = StudioSession(photo, keypoints, policy, confidence, model_path=model_path, render=False,
-                      world="learned")
+    s = StudioSession(photo, keypoints, policy, confidence, model_path=model_path, render=False)
     try:
         s.set_side_by_side(True)
         for _ in range(settle_steps):
             s.step()
         rest = {d: s.keypoints(d).copy() for d in s.animators}
-        s.start_push(rest["learned"][k])
+        s.start_push(rest[s.world][k])
         if s.push.keypoint != keypoint:
             raise ValueError(f"{keypoint!r} is not a keypoint a push grabs ({s.push.keypoint!r} "
                              f"is nearest)")

@@ -55,6 +55,7 @@ from puba_env.skeleton import KEYPOINT_INDEX as K
 from puba_env.skeleton import KEYPOINT_NAMES
 from puba_env.wrappers import ImageSpacePush
 from puba_env.envs.backend_factory import DYNAMICS as WORLDS
+from puba_env.envs.backend_factory import learned_dynamics
 from puba_render.animator import (ANIMATION_POLICY, RELAX_MODES, SMOOTH_HALF, WRISTS, Animator, Segment,
                                   load_policy)
 from puba_render.fit import fit_body
@@ -274,7 +275,10 @@ class StudioSession:
         self._load_policies()
         return LiveAnimator(None, self.fit.photo_keypoints, plan, policy=self.policies,
                             dynamics=dynamics,
-                            model_path=self.model_path if dynamics == "learned" else None,
+                            # A model file runs the world it is of (a *.joint.npz the
+                            # joint-space one); the other worlds run their shipped models.
+                            model_path=self.model_path if self.model_path is not None
+                            and dynamics == learned_dynamics(self.model_path) else None,
                             smooth=plan[0].label != "live", fit=self.fit, env_cache=self._envs)
 
     def _close_animators(self) -> None:
