@@ -51,7 +51,7 @@ def main() -> None:
     held = roll.keypoints[HOLD]
     restart = float(np.mean(roll.keypoints[-1][wr, 1] - held[wr, 1]))
 
-    policy = pretrained(ENV_IDS["reach"])
+    policy = pretrained(ENV_IDS["reach"], method="distilled")  # the policy photos move with
     core = PubaCore(1, make_config("reach", model_path=args.model_path))
     core.reset([0], seeds=[0], options={"keypoints": start, "targets": targets})
     for _ in range(HOLD):

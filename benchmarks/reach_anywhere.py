@@ -30,7 +30,7 @@ WRISTS = [K["r_wrist"], K["l_wrist"]]
 
 def main() -> None:
     t0 = time.perf_counter()
-    policy = pretrained(ENV_IDS["reach"])
+    policy = pretrained(ENV_IDS["reach"], method="distilled")  # the policy photos move with
     fits = {name: fit_body(kp, conf) for name, (_, kp, conf) in photos().items()}
     print("| photo | targets | dynamics | arm off the target (deg) | proxy wrist to its reachable "
           "point | closer to the target by |\n|---|---|---|---|---|---|")

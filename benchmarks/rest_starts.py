@@ -240,11 +240,11 @@ def photo_holds(policy, learned: dict, model_path: str | None) -> None:
           "alone | Reach policy alone |\n|---|---|---|---|---|")
     for name, fit in project_photo_fits().items():
         width = probes.shoulder_width(fit)
-        for dyn, kw in (("learned", learned), ("mujoco", {"dynamics": "mujoco"})):
-            extra = {"model_path": model_path} if dyn == "learned" and model_path else {}
+        for dyn in ("joint", "mujoco"):  # the worlds photos are animated in
+            extra = {"model_path": model_path} if dyn != "mujoco" and model_path else {}
             runs = [probes.run(fit, [Segment("reach", 500, fit.photo_keypoints[list(WRISTS)])],
                                policy, dyn, hold=mode, **extra)[1] for mode in ("still", "posture")]
-            runs.append(policy_hold(fit, policy, kw))
+            runs.append(policy_hold(fit, policy, {"dynamics": dyn, **extra}))
             cells = " | ".join(f"{probes.largest_motion(t) / width:.3f} S, {probes.first_step(t):.2f} px"
                                for t in runs)
             print(f"| {name} (S = {width:.0f} px) | {dyn} | {cells} |")
@@ -260,7 +260,7 @@ def main() -> None:
     learned = {} if args.model_path is None else {"model_path": args.model_path}
     mujoco = {"dynamics": "mujoco"}
     if args.photos_only:
-        report_idle_and_holds(pretrained(ENV), learned, args.model_path)
+        report_idle_and_holds(pretrained(ENV, method="distilled"), learned, args.model_path)
         return
     print("| let go (zero torque) | first step, learned / physics (photo px) | "
           "off physics after 1 / 10 / 50 steps (canonical px) |\n|---|---|---|")
@@ -312,7 +312,7 @@ def report_idle_and_holds(policy, learned: dict, model_path: str | None) -> None
     print("studio, the demo person left alone, wrist drift at 1 / 2 / 3 / 5 / 10 s: "
           + "; ".join(f"{d} " + " / ".join(f"{v:.1f}" for v in idle[d][0])
                       + f" px (largest keypoint drift {idle[d][1]:.3f} S)"
-                      for d in ("learned", "mujoco")))
+                      for d in idle))
     photo_holds(policy, learned, model_path)
 
 

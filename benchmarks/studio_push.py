@@ -53,12 +53,12 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="drags of half a shoulder width only")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    policy = puba_agents.pretrained(ENV_IDS["reach"])
+    policy = puba_agents.pretrained(ENV_IDS["reach"], method="distilled")  # the studio's
     res = push_and_let_go(policy, args.model_path)
     print("| panel | peak while pushed | 0.5 s after | 1 s after | 2 s after | comes back |")
     print("|---|---|---|---|---|---|")
     at = [int(s * FPS) - 1 for s in (0.5, 1.0, 2.0)]  # the step ending each time
-    for d in ("learned", "mujoco"):
+    for d in res:  # the studio's world, then MuJoCo
         peak, after = res[d]
         cells = " | ".join(f"{after[i]:.1f} px" for i in at)
         print(f"| {d} | {peak:.1f} px | {cells} | {'yes' if recovers(peak, after) else 'no'} |")

@@ -20,8 +20,9 @@ import puba_agents
 import puba_env  # noqa: F401  (registers the envs)
 
 parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-parser.add_argument("--episodes", type=int, default=100)
-parser.add_argument("--dataset-id", default="puba/reach-expert-v0")
+parser.add_argument("--episodes", type=int, default=100, help="episodes to record")
+parser.add_argument("--dataset-id", default="puba/reach-expert-v0",
+                    help="the Minari dataset id to write")
 args = parser.parse_args()
 
 env = minari.DataCollector(gym.make("Puba-Reach-v0"), record_infos=True)

@@ -40,10 +40,12 @@ from ray.tune.registry import register_env
 ENV_IDS = ("Puba-Reach-v0", "Puba-Track-v0")
 
 parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-parser.add_argument("--env", choices=ENV_IDS + ("both",), default="both")
-parser.add_argument("--iterations", type=int, default=3)
-parser.add_argument("--env-runners", type=int, default=1)
-parser.add_argument("--envs-per-runner", type=int, default=4)
+parser.add_argument("--env", choices=ENV_IDS + ("both",), default="both",
+                    help="which env to train on (default both, one after the other)")
+parser.add_argument("--iterations", type=int, default=3, help="RLlib training iterations per env")
+parser.add_argument("--env-runners", type=int, default=1, help="RLlib env runners (processes)")
+parser.add_argument("--envs-per-runner", type=int, default=4,
+                    help="vector sub-environments per env runner")
 parser.add_argument("--vectorize", choices=("vector_entry_point", "sync"),
                     default="vector_entry_point",
                     help="PUBA's batched vector env, or gymnasium's vector of single envs")

@@ -78,12 +78,11 @@ def script_parser(name: str, monkeypatch) -> argparse.ArgumentParser:
 
 
 def file_parser(path: Path, monkeypatch) -> argparse.ArgumentParser | None:
+    from test_docs import stub_missing_tools  # a tool CI installs in a venv of its own
     monkeypatch.syspath_prepend(str(path.parent))
     monkeypatch.setattr(sys, "argv", [str(path)])
-    try:
-        return _capture(lambda: runpy.run_path(str(path), run_name="__main__"), monkeypatch)
-    except ImportError:
-        pytest.skip(f"{path.name} needs a tool this environment lacks")
+    stub_missing_tools(path.read_text(), monkeypatch)
+    return _capture(lambda: runpy.run_path(str(path), run_name="__main__"), monkeypatch)
 
 
 def all_parsers(parser: argparse.ArgumentParser, name: str):

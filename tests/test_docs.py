@@ -176,15 +176,9 @@ def _parse_through_main(main, argv: list[str], monkeypatch, *, sys_argv: bool = 
     raise AssertionError(f"{argv[:2]} never parsed its arguments")
 
 
-def _parse_script(path: Path, argv: list[str], monkeypatch) -> None:
-    assert path.is_file(), f"no such script {path}"
-    source = path.read_text()
-    if "argparse" not in source:
-        assert not argv, f"{path.relative_to(ROOT)} takes no arguments, got {argv}"
-        return
-    monkeypatch.syspath_prepend(str(path.parent))
-    # A tool the script drives but this environment lacks (CI installs it in a venv of its
-    # own) is stubbed: only the script's parser runs here.
+def stub_missing_tools(source: str, monkeypatch) -> None:
+    """Stub each top-level package the script `source` imports that this environment lacks
+    (CI installs such a tool in a venv of its own), so that only the script's parser runs."""
     stubbed: set[str] = set()
     for node in ast.walk(ast.parse(source)):
         names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
@@ -196,6 +190,16 @@ def _parse_script(path: Path, argv: list[str], monkeypatch) -> None:
                 # Every level of a dotted name (`from ray.tune.registry import ...`).
                 for i in range(1, len(parts) + 1):
                     monkeypatch.setitem(sys.modules, ".".join(parts[:i]), unittest.mock.MagicMock())
+
+
+def _parse_script(path: Path, argv: list[str], monkeypatch) -> None:
+    assert path.is_file(), f"no such script {path}"
+    source = path.read_text()
+    if "argparse" not in source:
+        assert not argv, f"{path.relative_to(ROOT)} takes no arguments, got {argv}"
+        return
+    monkeypatch.syspath_prepend(str(path.parent))
+    stub_missing_tools(source, monkeypatch)
     _parse_through_main(lambda: runpy.run_path(str(path), run_name="__main__"),
                         [str(path), *argv], monkeypatch, sys_argv=True)
 

@@ -427,8 +427,10 @@ def test_a_pushed_person_recovers_on_physics(pushed):
     assert recovers(peak, after), (peak, after[::10].round(1))
 
 
-def test_a_pushed_person_recovers_on_the_learned_model(pushed):
-    peak, after = pushed["learned"]
+def test_a_pushed_person_recovers_in_the_studios_learned_world(pushed):
+    from puba_render.studio.session import DEFAULT_WORLD
+    assert DEFAULT_WORLD == "joint"
+    peak, after = pushed[DEFAULT_WORLD]
     assert peak > 30.0
     assert recovers(peak, after), (peak, after[::10].round(1))
 
