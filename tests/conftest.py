@@ -68,3 +68,23 @@ def write_person(tmp_path):
                                                       "keypoints": kp.tolist()}))
         return tmp_path / "p.png", tmp_path / "kp.json", kp
     return write
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Debian's Chromium driven by Playwright (never its own browser download), one per test
+    module: Playwright's sync API holds an event loop while it runs, which `asyncio.run` in
+    other modules' tests must not meet."""
+    from pathlib import Path
+
+    from puba_render.studio.background import CHROMIUM, CHROMIUM_ARGS
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:  # pragma: no cover - playwright is in the test extra
+        pytest.skip("needs playwright (the test extra)")
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"needs {CHROMIUM} (apt-get install chromium)")
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()

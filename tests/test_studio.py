@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 import pytest
 
-from puba_render.studio.background import CHROMIUM, CHROMIUM_ARGS, running_studio
+from puba_render.studio.background import CHROMIUM, running_studio
 from puba_render.studio.push_probe import PUSH_PX, push_and_let_go, recovers
 from puba_render.studio.server import build_parser, check_command, main
 from puba_render.studio.uploads import UploadError, decode_photo, parse_keypoints_upload
@@ -104,16 +104,6 @@ def studio(policy):
         pytest.skip("needs /usr/bin/chromium and playwright")
     with running_studio(policy=policy) as (url, server):
         yield url, server
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not Path(CHROMIUM).exists() or sync_playwright is None:
-        pytest.skip("needs /usr/bin/chromium and playwright")
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 def open_page(browser, url):

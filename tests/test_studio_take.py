@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from puba_env.skeleton import KEYPOINT_INDEX as K
-from puba_render.studio.background import CHROMIUM, CHROMIUM_ARGS, running_studio
+from puba_render.studio.background import CHROMIUM, running_studio
 from puba_render.studio.server import check_command
 from puba_render.take import MAX_PATH_POINTS, read_take, resample_path
 
@@ -156,16 +156,6 @@ def studio():
         pytest.skip("needs /usr/bin/chromium and playwright")
     with running_studio() as (url, server):  # the policies puba-animate uses
         yield url, server
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not Path(CHROMIUM).exists() or sync_playwright is None:
-        pytest.skip("needs /usr/bin/chromium and playwright")
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 def open_page(browser, url):

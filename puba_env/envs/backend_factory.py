@@ -1,6 +1,6 @@
 """The envs' dynamics backend by name: the paper's learned 2D model (a GRU, or an ensemble of
-2D models), our learned joint-space world, or MuJoCo physics. The backends themselves live in `backends`,
-`joint_backend` and `ensemble`; only this factory knows all three.
+2D models), our learned joint-space world, or MuJoCo physics. The backends themselves live in
+`backends`, `joint_backend` and `ensemble`; only this factory knows all three.
 """
 
 from __future__ import annotations
