@@ -20,16 +20,10 @@ import cv2
 import numpy as np
 import pytest
 
-from puba_render.studio.background import CHROMIUM, running_studio
+from puba_render.studio.background import running_studio
 from puba_render.studio.push_probe import PUSH_PX, push_and_let_go, recovers
 from puba_render.studio.server import build_parser, check_command, main
 from puba_render.studio.uploads import UploadError, decode_photo, parse_keypoints_upload
-
-try:
-    from playwright.sync_api import sync_playwright
-except ImportError:  # pragma: no cover - playwright is in the test extra
-    sync_playwright = None
-
 
 
 # -- input checks, no browser ----------------------------------------------------------------
@@ -100,8 +94,6 @@ def policy():
 
 @pytest.fixture(scope="module")
 def studio(policy):
-    if not Path(CHROMIUM).exists() or sync_playwright is None:
-        pytest.skip("needs /usr/bin/chromium and playwright")
     with running_studio(policy=policy) as (url, server):
         yield url, server
 

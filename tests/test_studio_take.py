@@ -10,21 +10,16 @@ import json
 import logging
 import time
 import urllib.request
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
 from puba_env.skeleton import KEYPOINT_INDEX as K
-from puba_render.studio.background import CHROMIUM, running_studio
+from puba_render.studio.background import running_studio
 from puba_render.studio.server import check_command
 from puba_render.take import MAX_PATH_POINTS, read_take, resample_path
 
-try:
-    from playwright.sync_api import sync_playwright
-except ImportError:  # pragma: no cover - playwright is in the test extra
-    sync_playwright = None
 
 R, L = K["r_wrist"], K["l_wrist"]
 
@@ -152,8 +147,6 @@ def test_chained_targets_play_in_turn_and_a_take_ends_paused(session):
 # -- in the browser --------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def studio():
-    if not Path(CHROMIUM).exists() or sync_playwright is None:
-        pytest.skip("needs /usr/bin/chromium and playwright")
     with running_studio() as (url, server):  # the policies puba-animate uses
         yield url, server
 
